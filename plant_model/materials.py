@@ -1,0 +1,109 @@
+"""Material and fluid parameters, as frozen dataclasses in SI units.
+
+The values of :data:`REFERENCE_LIMESTONE` and :data:`AIR` are the calibrated
+default powder of ``validation.md`` (Tomas & Kache 2012 give no material data;
+this set reproduces their b_min and rig A's pulse times).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from plant_model.errors import ModelError
+
+#: Largest packing density (1 - ε) that Eq. 12 allows: 0.95³.
+MAX_PACKING_DENSITY = 0.95**3
+
+
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ModelError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Fluid:
+    """The interstitial fluid that permeates the bridge (Eqs. 9-10).
+
+    Parameters
+    ----------
+    density_kg_m3 : float
+        ρ_f, in kg/m³. Must be > 0.
+    viscosity_pa_s : float
+        Dynamic viscosity η, in Pa·s. Must be > 0.
+    """
+
+    density_kg_m3: float = 1.2
+    viscosity_pa_s: float = 1.8e-5
+
+    def __post_init__(self) -> None:
+        _positive("density_kg_m3", self.density_kg_m3)
+        _positive("viscosity_pa_s", self.viscosity_pa_s)
+
+
+#: Air at room conditions, as in validation.md.
+AIR = Fluid()
+
+
+@dataclass(frozen=True)
+class Powder:
+    """A cohesive powder, as Eqs. 6-14 see it.
+
+    Parameters
+    ----------
+    bulk_density_kg_m3 : float
+        ρ_b = ρ_b,crit, in kg/m³ (the paper does not distinguish the two at
+        the outlet). Must be > 0.
+    porosity : float
+        ε of the bulk and of the moving bridge, dimensionless, in the open
+        interval (1 - 0.95³, 1) that Eq. 12 allows.
+    permeation_size_m : float
+        d_eff, used as d_ST in Eqs. 9-13, in m. Must be > 0.
+    internal_friction_angle_rad, stationary_friction_angle_rad, wall_friction_angle_rad : float
+        φ_i, φ_st, φ_W in rad, each in (0, π/2).
+    tensile_strength_pa : float
+        σ0, isostatic tensile strength of the unconsolidated powder, in Pa; >= 0.
+    flow_factor : float
+        Jenike's ff, dimensionless, >= 1.
+    """
+
+    bulk_density_kg_m3: float
+    porosity: float
+    permeation_size_m: float
+    internal_friction_angle_rad: float
+    stationary_friction_angle_rad: float
+    wall_friction_angle_rad: float
+    tensile_strength_pa: float
+    flow_factor: float
+
+    def __post_init__(self) -> None:
+        _positive("bulk_density_kg_m3", self.bulk_density_kg_m3)
+        _positive("permeation_size_m", self.permeation_size_m)
+        lo = 1.0 - MAX_PACKING_DENSITY
+        if not lo < self.porosity < 1.0:
+            raise ModelError(f"porosity must be in ({lo:.6f}, 1) for Eq. 12, got {self.porosity!r}")
+        for name in (
+            "internal_friction_angle_rad",
+            "stationary_friction_angle_rad",
+            "wall_friction_angle_rad",
+        ):
+            value = getattr(self, name)
+            if not 0.0 < value < math.pi / 2:  # NaN fails too
+                raise ModelError(f"{name} must be in (0, π/2), got {value!r}")
+        if not (math.isfinite(self.tensile_strength_pa) and self.tensile_strength_pa >= 0.0):
+            raise ModelError(f"tensile_strength_pa must be >= 0, got {self.tensile_strength_pa!r}")
+        if not (math.isfinite(self.flow_factor) and self.flow_factor >= 1.0):
+            raise ModelError(f"flow_factor must be >= 1, got {self.flow_factor!r}")
+
+
+#: The calibrated default powder of validation.md (ultrafine limestone).
+REFERENCE_LIMESTONE = Powder(
+    bulk_density_kg_m3=751.0,
+    porosity=0.722,
+    permeation_size_m=33e-6,
+    internal_friction_angle_rad=math.radians(32.0),
+    stationary_friction_angle_rad=math.radians(40.0),
+    wall_friction_angle_rad=math.radians(22.0),
+    tensile_strength_pa=814.0,
+    flow_factor=1.35,
+)

@@ -1,0 +1,153 @@
+"""Vibration: the unbalanced-motor drive, v_peak, and how b_min falls with it (model.md §5)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import PchipInterpolator
+
+from plant_model.errors import ModelError
+
+
+@dataclass(frozen=True)
+class VibrationCurve:
+    """How b_min falls with the peak vibration velocity v_peak (model.md §5, Fig. 4).
+
+    Either the default exponential curve, which scales σ0 and so both wedge and
+    cone alike::
+
+        b_min(v_peak) = b_min,rest · [k_inf + (1 − k_inf)·exp(−v_peak / v_c)]
+
+    or, where ``table_peak_velocity_m_s`` and ``table_wedge_b_min_m`` are given, a
+    measured table of (v_peak, wedge b_min) interpolated monotonically (PCHIP),
+    held at its end values outside the table; the cone takes twice the wedge.
+
+    Parameters
+    ----------
+    k_inf : float
+        Share of b_min left at very strong vibration, in [0, 1].
+    v_c : float
+        Characteristic peak velocity of the decay, in m/s; > 0.
+    table_peak_velocity_m_s, table_wedge_b_min_m : tuple of float, optional
+        The measured table: v_peak strictly increasing (>= 0) and wedge b_min
+        (> 0, non-increasing, in m).
+    """
+
+    k_inf: float = 0.06
+    v_c: float = 0.05
+    table_peak_velocity_m_s: tuple[float, ...] | None = None
+    table_wedge_b_min_m: tuple[float, ...] | None = None
+    _interp: PchipInterpolator | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.k_inf <= 1.0:
+            raise ModelError(f"k_inf must be in [0, 1], got {self.k_inf!r}")
+        if not self.v_c > 0.0:
+            raise ModelError(f"v_c must be > 0, got {self.v_c!r}")
+        xs, ys = self.table_peak_velocity_m_s, self.table_wedge_b_min_m
+        if (xs is None) != (ys is None):
+            raise ModelError("a b_min table needs both its peak velocities and its widths")
+        if xs is None:
+            return
+        x = np.asarray(xs, dtype=float)
+        y = np.asarray(ys, dtype=float)
+        if x.ndim != 1 or x.shape != y.shape or x.size < 2:
+            raise ModelError(
+                f"a b_min table needs two equally long lists of >= 2 points, got {x.size} and {y.size}"
+            )
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            raise ModelError(f"a b_min table must hold finite numbers, got {list(xs)} and {list(ys)}")
+        if np.any(x < 0.0) or np.any(np.diff(x) <= 0.0):
+            raise ModelError(f"table peak velocities must be >= 0 and strictly increasing, got {list(xs)}")
+        if np.any(y <= 0.0) or np.any(np.diff(y) > 0.0):
+            raise ModelError(f"table b_min values must be > 0 and non-increasing, got {list(ys)}")
+        object.__setattr__(self, "_interp", PchipInterpolator(x, y, extrapolate=False))
+
+    @property
+    def is_table(self) -> bool:
+        """True where the curve is a measured table."""
+        return self._interp is not None
+
+    def b_min(
+        self, peak_velocity_m_s: ArrayLike, *, shape: ArrayLike, b_min_rest_wedge_m: ArrayLike
+    ) -> NDArray[np.float64]:
+        """b_min of a wedge (m = 0) or cone (m = 1) at the peak vibration velocity, in m.
+
+        ``b_min_rest_wedge_m`` is Eq. 6's wedge width at rest; a table ignores it.
+
+        Examples
+        --------
+        >>> curve = VibrationCurve()
+        >>> round(float(curve.b_min(0.15, shape=0, b_min_rest_wedge_m=0.452)), 4)
+        0.0483
+        """
+        v = np.asarray(peak_velocity_m_s, dtype=float)
+        if np.any(v < 0.0):
+            raise ModelError(f"peak velocity must be >= 0, got {float(np.min(v))!r}")
+        m = np.asarray(shape, dtype=float)
+        if self._interp is None:
+            factor = self.k_inf + (1.0 - self.k_inf) * np.exp(-v / self.v_c)
+            wedge = np.asarray(b_min_rest_wedge_m, dtype=float) * factor
+        else:
+            x = self._interp.x
+            wedge = self._interp(np.clip(v, x[0], x[-1]))
+        return np.asarray((m + 1.0) * wedge, dtype=float)
+
+
+def peak_velocity(frequency_hz: ArrayLike, amplitude_m: ArrayLike) -> NDArray[np.float64]:
+    """Peak vibration velocity v_peak = 2π·f·A of a harmonic oscillation (model.md §5).
+
+    Examples
+    --------
+    >>> round(float(peak_velocity(25.0, 1e-3)), 4)
+    0.1571
+    """
+    return np.asarray(
+        2.0 * np.pi * np.asarray(frequency_hz, dtype=float) * np.asarray(amplitude_m), dtype=float
+    )
+
+
+def unbalance_amplitude(static_moment_kg_m: ArrayLike, vibrating_mass_kg: ArrayLike) -> NDArray[np.float64]:
+    """Single amplitude A = M_stat / m_vib of an unbalanced motor above resonance (model.md §5)."""
+    return np.asarray(
+        np.asarray(static_moment_kg_m, dtype=float) / np.asarray(vibrating_mass_kg), dtype=float
+    )
+
+
+@dataclass(frozen=True)
+class Drive:
+    """The unbalanced motor on its frequency drive (VFD).
+
+    Parameters
+    ----------
+    frequency_hz : float
+        Commanded running frequency f, in Hz; > 0.
+    amplitude_m : float
+        Single vibration amplitude A, in m; > 0 (see :func:`unbalance_amplitude`).
+    ramp_up_s, ramp_down_s : float
+        Time of the VFD to ramp from 0 to ``frequency_hz`` and back, in s; >= 0
+        (0 switches at once). The ramp rate is frequency_hz / ramp time.
+    """
+
+    frequency_hz: float
+    amplitude_m: float
+    ramp_up_s: float = 0.0
+    ramp_down_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("frequency_hz", "amplitude_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ModelError(f"{name} must be a finite number > 0, got {value!r}")
+        for name in ("ramp_up_s", "ramp_down_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ModelError(f"{name} must be a finite number >= 0, got {value!r}")
+
+    @property
+    def peak_velocity_m_s(self) -> float:
+        """v_peak at the commanded frequency, 2π·f·A."""
+        return float(peak_velocity(self.frequency_hz, self.amplitude_m))

@@ -1,0 +1,5 @@
+"""The sub-commands of ``pulsectl``; each module has ``add_parser(subparsers)`` and sets ``run``."""
+
+from pulsectl.commands import design
+
+COMMANDS = (design,)

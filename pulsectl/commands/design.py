@@ -1,0 +1,121 @@
+"""``pulsectl design SCENARIO [--json]``: the closed-form answer for one silo, hopper and powder."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from plant_model.bridge import G
+from plant_model.design import HopperDesign
+from pulsectl.design import design_scenario
+from pulsectl.scenario import Scenario, load_scenario
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "design",
+        help="b_min, both bottlenecks and the Ψ_max pulse schedule, in closed form",
+        description=(
+            "Compute b_min of the annular gap and the outlet at rest and under the configured "
+            "vibration, steady velocities, t76, the mass flows ṁ_I and ṁ_II, which bottleneck "
+            "limits, the pulse schedule t_op/t_idle of Eqs. 33-34, duty cycle, mean throughput "
+            "and the time to empty the silo."
+        ),
+    )
+    p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/rig_a_gap160.toml")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (SI units)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    design = design_scenario(scenario)
+    if args.json:
+        json.dump(design_json(scenario, design), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        sys.stdout.write(format_design(scenario, design))
+    return 0
+
+
+def design_json(scenario: Scenario, design: HopperDesign) -> dict[str, Any]:
+    """The JSON of ``pulsectl design --json``: the design's keys plus the scenario's name and drive."""
+    out = {"scenario": scenario.name, "source": scenario.source}
+    out.update(design.to_dict())
+    out["drive"] = {
+        "frequency_hz": scenario.drive.frequency_hz,
+        "amplitude_m": scenario.drive.amplitude_m,
+    }
+    out["gap_bridges"] = design.gap.bridges
+    out["outlet_bridges"] = design.outlet.bridges
+    return out
+
+
+def format_design(scenario: Scenario, d: HopperDesign) -> str:
+    """The human-readable table of ``pulsectl design``."""
+    drive = scenario.drive
+    accel_g = (2.0 * math.pi * drive.frequency_hz) ** 2 * drive.amplitude_m / G
+    full_kg = d.hopper_volume_m3 * scenario.powder.bulk_density_kg_m3
+    rows: list[str] = [
+        f"{scenario.name}  ({scenario.source})",
+        "",
+        f"vibration        {drive.frequency_hz:g} Hz x {drive.amplitude_m * 1e3:g} mm -> "
+        f"v_peak {d.peak_velocity_m_s:.3f} m/s, {accel_g:.2f} g",
+        f"b_min at rest    wedge (gap) {d.b_min_rest_wedge_m * 1e3:.0f} mm, "
+        f"cone (outlet) {d.b_min_rest_cone_m * 1e3:.0f} mm",
+        "",
+        f"{'':18}{'gap (I, m=0)':>16}{'outlet (II, m=1)':>18}",
+    ]
+
+    def line(label: str, fmt, attr) -> str:
+        return f"{label:18}{fmt(attr(d.gap)):>16}{fmt(attr(d.outlet)):>18}"
+
+    def mm(x: float) -> str:
+        return f"{x * 1e3:.1f} mm"
+
+    rows += [
+        line("width", mm, lambda b: b.width_m),
+        line("b_min vibrated", mm, lambda b: b.b_min_m),
+        line("area", lambda x: f"{x:.4f} m²", lambda b: b.area_m2),
+        line("v_st", lambda x: f"{x * 1e3:.2f} mm/s", lambda b: b.velocity_m_s),
+        line("t76", lambda x: "bridges" if x is None else f"{x * 1e3:.2f} ms", lambda b: b.t76_s),
+        line("mass flow", lambda x: f"{x:.3f} kg/s", lambda b: b.mass_flow_kg_s),
+        "",
+        f"volume below gap {d.hopper_volume_m3:.4f} m³ ({full_kg:.1f} kg full)",
+    ]
+    for name, neck in (("GAP", d.gap), ("OUTLET", d.outlet)):
+        if neck.bridges:
+            rows.append(
+                f"THE {name} BRIDGES: {neck.width_m * 1e3:.1f} mm <= b_min {neck.b_min_m * 1e3:.1f} mm "
+                f"at v_peak {d.peak_velocity_m_s:.3f} m/s; it does not discharge"
+            )
+    region = "region I, the annular gap" if d.limiting == "gap" else "region II, the outlet"
+    rows.append(f"limiting         {d.limiting} ({region})")
+    if d.gap.bridges:
+        rows.append("schedule         none: nothing passes the gap at this vibration")
+    elif d.t_op_s is None:
+        rows.append("schedule         continuous: ṁ_I <= ṁ_II, the gap cannot overfill the volume")
+    else:
+        idle = "never empties (the outlet bridges)" if d.t_idle_s is None else f"{d.t_idle_s:.1f} s"
+        rows.append(
+            f"schedule         t_op {d.t_op_s:.1f} s, t_idle {idle}  (Ψ_max {d.psi_max:g}, Eqs. 33-34)"
+        )
+    if d.duty_cycle is not None:
+        rows.append(f"duty cycle       {d.duty_cycle:.3f}")
+    rows.append(
+        f"mean throughput  {d.mean_throughput_kg_s:.3f} kg/s ({d.mean_throughput_kg_s * 3.6:.2f} t/h)"
+    )
+    if d.silo_discharge_time_s is None:
+        rows.append(f"silo ({d.silo_fill_volume_m3:g} m³)    never empties")
+    else:
+        t = d.silo_discharge_time_s
+        rows.append(
+            f"silo empty after {t:.0f} s ({t / 3600:.2f} h) for {d.silo_fill_volume_m3:g} m³ (Eq. 23)"
+        )
+    return "\n".join(rows) + "\n"
+
+
+__all__ = ["add_parser", "design_json", "format_design", "run"]
