@@ -1,0 +1,210 @@
+"""The flows of both bottlenecks as functions of the drive frequency, and their integrals over a ramp.
+
+The discrete-event plant needs, at any drive frequency f, the gap flow ṁ_I(f)
+(Eq. 27 at b_min,wedge(v_peak(f))) and the outlet flow ṁ_II(f) (Eq. 28), the
+frequencies at which the gap and the outlet open, and the exact mass that
+passes while the frequency ramps linearly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import brentq
+
+from plant_model.bridge import CONE, WEDGE, powder_minimum_outlet_width
+from plant_model.discharge import steady_discharge_velocity
+from plant_model.hopper import HopperGeometry
+from plant_model.materials import AIR, Fluid, Powder
+from plant_model.vibration import VibrationCurve
+
+#: Gauss-Legendre nodes and weights on [-1, 1] for the ramp integrals. The
+#: integrands are analytic between the opening frequencies, where the
+#: integration is split, so 20 nodes give them to round-off.
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(20)
+
+
+class FlowModel:
+    """ṁ_I(f) and ṁ_II(f) of one hopper, powder and drive amplitude.
+
+    Parameters
+    ----------
+    hopper, powder, air, vibration
+        As in :func:`plant_model.design.design_hopper`.
+    amplitude_m : float
+        Vibration amplitude A; v_peak = 2π·f·A.
+    nominal_frequency_hz : float
+        The drive's running frequency; with ``outlet_follows_vibration=False``
+        the outlet discharges ṁ_II at this frequency whatever the present
+        vibration (what Eq. 34 assumes).
+    outlet_follows_vibration : bool
+        True: ṁ_II follows the present v_peak and is 0 while b_outlet <=
+        b_min,cone (the ``bridges_below_b_min`` behaviour).
+    """
+
+    def __init__(
+        self,
+        hopper: HopperGeometry,
+        powder: Powder,
+        *,
+        amplitude_m: float,
+        nominal_frequency_hz: float,
+        air: Fluid = AIR,
+        vibration: VibrationCurve | None = None,
+        outlet_follows_vibration: bool = False,
+    ) -> None:
+        self.hopper = hopper
+        self.powder = powder
+        self.air = air
+        self.vibration = vibration or VibrationCurve()
+        self.amplitude_m = float(amplitude_m)
+        self.nominal_frequency_hz = float(nominal_frequency_hz)
+        self.outlet_follows_vibration = bool(outlet_follows_vibration)
+        self.b_min_rest_wedge_m = float(
+            powder_minimum_outlet_width(WEDGE, half_angle_rad=hopper.half_angle_rad, powder=powder)
+        )
+        self.capacity_kg = powder.bulk_density_kg_m3 * hopper.hopper_volume_m3
+        self._gap_area = hopper.gap_area_m2
+        self._outlet_area = hopper.outlet_area_m2
+        self._nominal_outlet = float(self._outlet_flow_vibrated(self.nominal_frequency_hz))
+        self.gap_open_hz = self._opening_frequency(hopper.gap_width_m, WEDGE)
+        self.outlet_open_hz = (
+            self._opening_frequency(hopper.outlet_width_m, CONE)
+            if self.outlet_follows_vibration
+            else -math.inf
+        )
+        self._cache: dict[float, tuple[float, float]] = {}
+        self._balance: dict[float, float] = {}
+
+    # -- flows at a frequency -------------------------------------------------
+
+    def _velocity(self, width: float, shape: int, frequency_hz: ArrayLike) -> NDArray[np.float64]:
+        f = np.asarray(frequency_hz, dtype=float)
+        b_min = self.vibration.b_min(
+            2.0 * np.pi * np.maximum(f, 0.0) * self.amplitude_m,
+            shape=shape,
+            b_min_rest_wedge_m=self.b_min_rest_wedge_m,
+        )
+        return steady_discharge_velocity(
+            width,
+            b_min,
+            shape=shape,
+            half_angle_rad=self.hopper.half_angle_rad,
+            bulk_density_kg_m3=self.powder.bulk_density_kg_m3,
+            porosity=self.powder.porosity,
+            permeation_size_m=self.powder.permeation_size_m,
+            fluid_density_kg_m3=self.air.density_kg_m3,
+            viscosity_pa_s=self.air.viscosity_pa_s,
+        )
+
+    def gap_flow(self, frequency_hz: ArrayLike) -> NDArray[np.float64]:
+        """ṁ_I, Eq. 27, at the drive frequency, in kg/s (0 where the gap bridges)."""
+        v = self._velocity(self.hopper.gap_width_m, WEDGE, frequency_hz)
+        return self.powder.bulk_density_kg_m3 * self._gap_area * v
+
+    def _outlet_flow_vibrated(self, frequency_hz: ArrayLike) -> NDArray[np.float64]:
+        v = self._velocity(self.hopper.outlet_width_m, CONE, frequency_hz)
+        return self.powder.bulk_density_kg_m3 * self._outlet_area * v
+
+    def outlet_flow(self, frequency_hz: ArrayLike) -> NDArray[np.float64]:
+        """ṁ_II, Eq. 28, in kg/s: at the present frequency, or at the nominal one (see class)."""
+        if self.outlet_follows_vibration:
+            return self._outlet_flow_vibrated(frequency_hz)
+        return np.full(np.shape(frequency_hz), self._nominal_outlet)
+
+    def flows_at(self, frequency_hz: float) -> tuple[float, float]:
+        """(ṁ_I, ṁ_II) at one frequency, memoised: constant-frequency phases reuse them."""
+        key = float(frequency_hz)
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = (float(self.gap_flow(key)), float(self.outlet_flow(key)))
+            if len(self._cache) < 4096:
+                self._cache[key] = hit
+        return hit
+
+    @property
+    def nominal_outlet_flow_kg_s(self) -> float:
+        """ṁ_II at the nominal frequency."""
+        return self._nominal_outlet
+
+    # -- opening frequencies ----------------------------------------------------
+
+    def _opening_frequency(self, width: float, shape: int) -> float:
+        """Lowest frequency above which b_min(v_peak) < width: 0 if open at rest, +inf if never."""
+
+        def b_min_at(f: float) -> float:
+            return float(
+                self.vibration.b_min(
+                    2.0 * np.pi * f * self.amplitude_m,
+                    shape=shape,
+                    b_min_rest_wedge_m=self.b_min_rest_wedge_m,
+                )
+            )
+
+        if width > b_min_at(0.0):
+            return 0.0
+        curve = self.vibration
+        if not curve.is_table:
+            ratio = width / ((shape + 1) * self.b_min_rest_wedge_m)
+            if ratio <= curve.k_inf:
+                return math.inf
+            v_peak = -curve.v_c * math.log((ratio - curve.k_inf) / (1.0 - curve.k_inf))
+            return v_peak / (2.0 * math.pi * self.amplitude_m)
+        v_last = float(curve.table_peak_velocity_m_s[-1])
+        f_last = v_last / (2.0 * math.pi * self.amplitude_m)
+        if width <= b_min_at(f_last):
+            return math.inf
+        return float(brentq(lambda f: b_min_at(f) - width, 0.0, f_last, xtol=1e-14, rtol=1e-15))
+
+    def balance_frequency(self, outlet_factor: float = 1.0) -> float:
+        """Frequency where ṁ_I(f) = outlet_factor·ṁ_II with ṁ_II constant (``keeps_flowing``).
+
+        +inf where the gap never passes that much (up to 10× the nominal frequency),
+        the gap's opening frequency where ṁ_II is 0. Memoised.
+        """
+        key = float(outlet_factor)
+        hit = self._balance.get(key)
+        if hit is not None:
+            return hit
+        target = outlet_factor * self._nominal_outlet
+        lo = max(self.gap_open_hz, 0.0)
+        hi = 10.0 * self.nominal_frequency_hz
+        if not math.isfinite(lo) or float(self.gap_flow(hi)) <= target:
+            result = math.inf
+        elif target <= 0.0:
+            result = lo
+        else:
+            result = float(brentq(lambda f: float(self.gap_flow(f)) - target, lo, hi, xtol=1e-13, rtol=1e-15))
+        self._balance[key] = result
+        return result
+
+    # -- mass over a linear ramp -------------------------------------------------
+
+    def ramp_integral(self, which: str, f_start: float, f_end: float, duration_s: float) -> float:
+        """Mass through the gap (``which="gap"``) or outlet while f ramps linearly, in kg.
+
+        ∫ ṁ(f(t)) dt over ``duration_s`` with f going linearly from ``f_start`` to
+        ``f_end``; split at the opening frequency and integrated by Gauss-Legendre.
+        """
+        if duration_s <= 0.0:
+            return 0.0
+        if f_start == f_end:
+            return self.flows_at(f_start)[0 if which == "gap" else 1] * duration_s
+        flow = self.gap_flow if which == "gap" else self.outlet_flow
+        f_open = self.gap_open_hz if which == "gap" else self.outlet_open_hz
+        lo, hi = min(f_start, f_end), max(f_start, f_end)
+        lo = max(lo, f_open)
+        if lo >= hi:
+            return 0.0
+        if lo == f_open:
+            # Near the opening the velocity goes as L + c·L^1.5 + ... in the driving term
+            # L ∝ f − f_open; f = f_open + (hi − lo)·u² makes the integrand smooth in u.
+            u = 0.5 * (_GL_X + 1.0)
+            nodes = lo + (hi - lo) * u * u
+            integral_f = (hi - lo) * float(np.dot(_GL_W, flow(nodes) * u))
+        else:
+            half, mid = 0.5 * (hi - lo), 0.5 * (hi + lo)
+            integral_f = half * float(np.dot(_GL_W, flow(mid + half * _GL_X)))
+        return integral_f * duration_s / abs(f_end - f_start)

@@ -1,0 +1,650 @@
+"""The discrete-event plant: one silo, its vibrating hopper, the drive and the sensors, on SimPy.
+
+State: powder in the silo, in the volume below the gap (Ψ·ρ_b·V_hopper), and
+discharged; the drive's frequency, which ramps linearly towards its target.
+Between events the state follows the closed form (constant flows, or the exact
+integral of the flows over a linear ramp, :meth:`FlowModel.ramp_integral`);
+every crossing (the gap or outlet opening or closing as b_min crosses the width
+during a ramp, Ψ reaching a watched level, 0 or 1, the two flows balancing,
+the silo emptying, consolidation setting in) is computed from that trajectory
+by root finding, never by small time steps.
+
+Mass moves only from the silo into the hopper volume and from there out, so
+silo + hopper + discharged equals the initial mass to round-off at every instant.
+
+Regimes of the volume below the gap (Eq. 32 with its two bounds):
+
+- ``filling``/``draining``: V·ρ_b·dΨ/dt = ṁ_I − ṁ_II;
+- ``passing`` (Ψ = 0, ṁ_I <= ṁ_II): the outlet passes what the gap delivers;
+- ``throttled`` (Ψ = 1, ṁ_I >= ṁ_II): the gap is throttled to what the outlet
+  takes (region II of Fig. 6).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import simpy
+from scipy.optimize import brentq
+
+from plant_model.errors import ModelError
+from plant_model.flows import FlowModel
+from plant_model.hopper import HopperGeometry
+from plant_model.materials import AIR, Fluid, Powder
+from plant_model.settings import (
+    OUTLET_IDLE_BEHAVIOURS,
+    ConsolidationSettings,
+    SensorSettings,
+)
+from plant_model.vibration import Drive, VibrationCurve
+
+#: Ψ closer than this to a level counts as at the level (guards re-triggering).
+PSI_TOL = 1e-12
+#: Drive states, as the drive status reports them.
+DRIVE_STATES = ("off", "accelerating", "running", "decelerating", "fault")
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Everything the plant needs, in SI units.
+
+    ``psi_max`` sets the level above which vibration counts as consolidating
+    exposure; ``watch_levels`` are extra Ψ levels whose crossings are events
+    (a level controller's thresholds, say).
+    """
+
+    hopper: HopperGeometry
+    powder: Powder
+    drive: Drive
+    fill_mass_kg: float
+    air: Fluid = AIR
+    vibration: VibrationCurve = field(default_factory=VibrationCurve)
+    outlet_when_idle: str = "keeps_flowing"
+    sensors: SensorSettings = field(default_factory=SensorSettings)
+    consolidation: ConsolidationSettings = field(default_factory=ConsolidationSettings)
+    psi_max: float = 0.8
+    initial_psi: float = 0.0
+    watch_levels: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.outlet_when_idle not in OUTLET_IDLE_BEHAVIOURS:
+            raise ModelError(
+                f"outlet_when_idle must be one of {OUTLET_IDLE_BEHAVIOURS}, got {self.outlet_when_idle!r}"
+            )
+        if not (math.isfinite(self.fill_mass_kg) and self.fill_mass_kg >= 0.0):
+            raise ModelError(f"fill_mass_kg must be >= 0, got {self.fill_mass_kg!r}")
+        if not 0.0 < self.psi_max <= 1.0:
+            raise ModelError(f"psi_max must be in (0, 1], got {self.psi_max!r}")
+        if not 0.0 <= self.initial_psi <= 1.0:
+            raise ModelError(f"initial_psi must be in [0, 1], got {self.initial_psi!r}")
+        for level in self.watch_levels:
+            if not 0.0 < level < 1.0:
+                raise ModelError(f"watch levels must be in (0, 1), got {level!r}")
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the sensors and the drive report at one instant (noise and quantisation applied)."""
+
+    time_s: float
+    mass_kg: float  # load cells: silo plus hopper contents
+    level_psi: float  # continuous level measurement of Ψ
+    switches: tuple[bool, ...]  # point level switches, in the order of SensorSettings.level_switches
+    drive_state: str
+    frequency_hz: float
+    drive_fault: int = 0
+
+
+@dataclass
+class PlantEvent:
+    """One event of the plant: a crossing, a command or a drive edge."""
+
+    time_s: float
+    kind: str
+    detail: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"t_s": self.time_s, "event": self.kind, **self.detail}
+
+
+#: Columns of the trace, in order.
+TRACE_COLUMNS = (
+    "t_s",
+    "silo_mass_kg",
+    "hopper_mass_kg",
+    "discharged_kg",
+    "psi",
+    "frequency_hz",
+    "peak_velocity_m_s",
+    "gap_flow_kg_s",
+    "outlet_flow_kg_s",
+    "drive_state",
+    "gap_bridged",
+    "consolidated",
+    "event",
+)
+
+
+class HopperPlant:
+    """The plant as a SimPy process: mass balance, drive ramps, bridging, sensors.
+
+    Parameters
+    ----------
+    env : simpy.Environment
+        The environment it runs in (also a ``simpy.rt.RealtimeEnvironment``).
+    config : PlantConfig
+    record : bool
+        Keep the trace rows and events in memory (:attr:`rows`, :attr:`events`).
+    on_event : callable, optional
+        Called with each :class:`PlantEvent` as it happens (to stream a log).
+
+    Notes
+    -----
+    Drive it with :meth:`command` (from a controller process); read it with
+    :meth:`observe`; wait for its next event with ``yield plant.changed``; it
+    fires :attr:`done` once silo and hopper are empty.
+    """
+
+    def __init__(
+        self,
+        env: simpy.Environment,
+        config: PlantConfig,
+        *,
+        record: bool = True,
+        on_event: Callable[[PlantEvent], None] | None = None,
+    ) -> None:
+        self.env = env
+        self.config = config
+        self.flows = FlowModel(
+            config.hopper,
+            config.powder,
+            amplitude_m=config.drive.amplitude_m,
+            nominal_frequency_hz=config.drive.frequency_hz,
+            air=config.air,
+            vibration=config.vibration,
+            outlet_follows_vibration=config.outlet_when_idle == "bridges_below_b_min",
+        )
+        self.capacity_kg = self.flows.capacity_kg
+        self.record = record
+        self.on_event = on_event
+        self._rng = np.random.default_rng(config.sensors.seed)
+        levels = {config.psi_max, *config.sensors.level_switches, *config.watch_levels}
+        self._levels = sorted(x for x in levels if 0.0 < x < 1.0)
+        # Inventory and time of the state.
+        self.t_s = float(env.now)
+        self.initial_mass_kg = config.fill_mass_kg + config.initial_psi * self.capacity_kg
+        self.silo_kg = config.fill_mass_kg
+        self.hopper_kg = config.initial_psi * self.capacity_kg
+        self.discharged_kg = 0.0
+        # Drive: frequency f(t) = f0 + rate·(t − t_f0) until the target.
+        self.frequency_hz = 0.0
+        self.target_hz = 0.0
+        self.rate_hz_s = 0.0
+        self.run_requested = False
+        self.commanded_hz = 0.0
+        self.fault = 0
+        # Consolidation and the integrals the summary reports.
+        self.exposure_s = 0.0
+        self.consolidated = False
+        self.max_psi = config.initial_psi
+        self.time_above_psi_max_vibrating_s = 0.0
+        self.time_full_vibrating_s = 0.0
+        self.gap_bridged_time_s = 0.0
+        self.silo_empty_time_s: float | None = 0.0 if config.fill_mass_kg == 0.0 else None
+        self.rows: list[tuple] = []
+        self.events: list[PlantEvent] = []
+        self.changed: simpy.Event = env.event()
+        self.done: simpy.Event = env.event()
+        self._wake: simpy.Event = env.event()
+        self._planned: tuple[float, str, Any] | None = None
+        self.process = env.process(self._run())
+
+    # -- public interface -----------------------------------------------------
+
+    @property
+    def psi(self) -> float:
+        """Filling degree Ψ of the volume below the gap."""
+        return self.hopper_kg / self.capacity_kg
+
+    @property
+    def drive_state(self) -> str:
+        if self.fault:
+            return "fault"
+        if self.rate_hz_s > 0.0:
+            return "accelerating"
+        if self.rate_hz_s < 0.0:
+            return "decelerating"
+        return "running" if self.frequency_hz > 0.0 else "off"
+
+    @property
+    def gap_bridged(self) -> bool:
+        """The gap bridges: b_gap <= b_min,wedge at the present v_peak (includes the drive off)."""
+        return self.frequency_hz <= self.flows.gap_open_hz
+
+    def command(self, run: bool, frequency_hz: float | None = None) -> None:
+        """Command the drive: run at ``frequency_hz`` (default the scenario's), or stop.
+
+        Takes effect at ``env.now``; the frequency then ramps at the drive's rates.
+        """
+        self._catch_up()
+        f_cmd = self.config.drive.frequency_hz if frequency_hz is None else float(frequency_hz)
+        if not (math.isfinite(f_cmd) and f_cmd >= 0.0):
+            raise ModelError(f"commanded frequency must be >= 0, got {f_cmd!r}")
+        changed = (bool(run), f_cmd) != (self.run_requested, self.commanded_hz)
+        if changed:
+            self._row("")  # the state just before the edge, so the trace steps where the drive does
+        self.run_requested, self.commanded_hz = bool(run), f_cmd
+        self._set_target(f_cmd if (run and not self.fault) else 0.0)
+        if changed:
+            self._emit("command", run=bool(run), frequency_hz=f_cmd)
+        self._poke()
+
+    def trip(self, code: int) -> None:
+        """Latch a drive fault: the drive ramps to stop and ignores run requests until :meth:`reset`."""
+        self._catch_up()
+        if not self.fault:
+            self._row("")
+            self.fault = int(code)
+            self._set_target(0.0)
+            self._emit("drive_fault", code=int(code))
+        self._set_target(0.0)
+        self._poke()
+
+    def reset(self) -> None:
+        """Clear a latched drive fault; the drive stays stopped until the next run command."""
+        self._catch_up()
+        if self.fault:
+            self.fault = 0
+            self.run_requested = False
+            self._emit("fault_reset")
+        self._poke()
+
+    def observe(self) -> Observation:
+        """The sensors now: load cells, level Ψ, switches, drive state and frequency."""
+        self._advance(self.env.now)
+        s = self.config.sensors
+        mass = self.silo_kg + self.hopper_kg
+        level = self.psi
+        if s.mass_noise_kg > 0.0:
+            mass += float(self._rng.normal(0.0, s.mass_noise_kg))
+        if s.level_noise > 0.0:
+            level += float(self._rng.normal(0.0, s.level_noise))
+        if s.mass_resolution_kg > 0.0:
+            mass = round(mass / s.mass_resolution_kg) * s.mass_resolution_kg
+        if s.level_resolution > 0.0:
+            level = round(level / s.level_resolution) * s.level_resolution
+        psi = self.psi
+        return Observation(
+            time_s=self.t_s,
+            mass_kg=max(mass, 0.0),
+            level_psi=min(max(level, 0.0), 1.0),
+            switches=tuple(psi >= x - PSI_TOL for x in s.level_switches),
+            drive_state=self.drive_state,
+            frequency_hz=self.frequency_hz,
+            drive_fault=self.fault,
+        )
+
+    def sample(self) -> None:
+        """Advance to ``env.now`` and record a trace row."""
+        self._advance(self.env.now)
+        self._row("")
+
+    def current_flows(self) -> tuple[float, float]:
+        """The realised (ṁ_I, ṁ_II) now, after the bounds of the volume, in kg/s."""
+        q_in, q_out = self._available(self.frequency_hz)
+        regime = self._regime(q_in, q_out)
+        return self._realised(regime, q_in, q_out)
+
+    # -- the process -------------------------------------------------------------
+
+    def _run(self):
+        self._row("start")
+        while True:
+            if self.silo_kg <= 0.0 and self.hopper_kg <= 0.0 and not self.done.triggered:
+                self._emit("empty")
+                self.done.succeed(self.env.now)
+            t_event, kind, data = self._next_event()
+            self._planned = (t_event, kind, data)
+            self._wake = self.env.event()
+            if math.isinf(t_event):
+                yield self._wake
+                continue
+            delay = max(t_event - self.env.now, 0.0)
+            timer = self.env.timeout(delay)
+            yield timer | self._wake
+            if self._wake.triggered:
+                continue  # a command changed the trajectory (after taking any event due now): plan anew
+            self._planned = None
+            self._advance(t_event)
+            self._apply(kind, data)
+
+    def _catch_up(self) -> None:
+        """Advance to ``env.now`` and take the planned event if it is due now.
+
+        A command at the very instant of a planned event (SimPy may run the
+        command's process first) must not swallow the event: the trajectory up
+        to now is unchanged, so the event holds and is taken before the command.
+        """
+        now = self.env.now
+        planned = self._planned
+        if planned is not None and planned[0] <= now + 1e-12 * max(1.0, abs(now)):
+            self._planned = None
+            self._advance(planned[0])
+            self._apply(planned[1], planned[2])
+        self._advance(now)
+
+    def _poke(self) -> None:
+        if not self._wake.triggered:
+            self._wake.succeed()
+
+    def _emit(self, kind: str, **detail: Any) -> None:
+        event = PlantEvent(self.t_s, kind, detail)
+        if self.record:
+            self.events.append(event)
+            self._row(kind)
+        if self.on_event is not None:
+            self.on_event(event)
+        old, self.changed = self.changed, self.env.event()
+        old.succeed(event)
+
+    def _row(self, event: str) -> None:
+        if not self.record:
+            return
+        q_in, q_out = self.current_flows()
+        self.rows.append(
+            (
+                self.t_s,
+                self.silo_kg,
+                self.hopper_kg,
+                self.discharged_kg,
+                self.psi,
+                self.frequency_hz,
+                2.0 * math.pi * self.frequency_hz * self.config.drive.amplitude_m,
+                q_in,
+                q_out,
+                self.drive_state,
+                self.gap_bridged,
+                self.consolidated,
+                event,
+            )
+        )
+
+    # -- drive ---------------------------------------------------------------------
+
+    def _set_target(self, target_hz: float) -> None:
+        d = self.config.drive
+        self.target_hz = target_hz
+        if target_hz > self.frequency_hz:
+            if d.ramp_up_s == 0.0:
+                self.frequency_hz, self.rate_hz_s = target_hz, 0.0
+            else:
+                self.rate_hz_s = d.frequency_hz / d.ramp_up_s
+        elif target_hz < self.frequency_hz:
+            if d.ramp_down_s == 0.0:
+                self.frequency_hz, self.rate_hz_s = target_hz, 0.0
+            else:
+                self.rate_hz_s = -d.frequency_hz / d.ramp_down_s
+        else:
+            self.rate_hz_s = 0.0
+
+    def _frequency_after(self, dt: float) -> float:
+        f = self.frequency_hz + self.rate_hz_s * dt
+        return min(f, self.target_hz) if self.rate_hz_s > 0.0 else max(f, self.target_hz)
+
+    def _ramp_left_s(self) -> float:
+        if self.rate_hz_s == 0.0:
+            return math.inf
+        return max((self.target_hz - self.frequency_hz) / self.rate_hz_s, 0.0)
+
+    # -- flows and regimes ---------------------------------------------------------
+
+    def _available(self, f: float) -> tuple[float, float]:
+        """Flows the bottlenecks can pass at frequency f, before the bounds of the volume."""
+        q_gap, q_out = self.flows.flows_at(f)
+        if self.silo_kg <= 0.0:
+            q_gap = 0.0
+        if self.consolidated:
+            q_out *= self.config.consolidation.outlet_flow_factor
+        return q_gap, q_out
+
+    def _regime(self, q_in: float, q_out: float) -> str:
+        psi = self.psi
+        if psi <= PSI_TOL and q_in <= q_out:
+            return "passing"
+        if psi >= 1.0 - PSI_TOL and q_in >= q_out:
+            return "throttled"
+        return "filling" if q_in > q_out else "draining"
+
+    @staticmethod
+    def _realised(regime: str, q_in: float, q_out: float) -> tuple[float, float]:
+        if regime == "passing":
+            return q_in, q_in
+        if regime == "throttled":
+            return q_out, q_out
+        return q_in, q_out
+
+    def _masses(self, dt: float) -> tuple[float, float]:
+        """Mass (into the volume, out of it) over the next dt in the present regime, no event inside."""
+        if dt <= 0.0:
+            return 0.0, 0.0
+        f0, f1 = self.frequency_hz, self._frequency_after(dt)
+        factor = self.config.consolidation.outlet_flow_factor if self.consolidated else 1.0
+        if f0 == f1:
+            q_in, q_out = self._available(f0)
+            regime = self._regime(q_in, q_out)
+            r_in, r_out = self._realised(regime, q_in, q_out)
+            return r_in * dt, r_out * dt
+        m_gap = 0.0 if self.silo_kg <= 0.0 else self.flows.ramp_integral("gap", f0, f1, dt)
+        m_out = factor * self.flows.ramp_integral("outlet", f0, f1, dt)
+        # The regime at the start of the interval holds throughout (balance crossings are events).
+        regime = self._regime(*self._available_just_after())
+        if regime == "passing":
+            return m_gap, m_gap
+        if regime == "throttled":
+            return m_out, m_out
+        return m_gap, m_out
+
+    def _advance(self, t: float) -> None:
+        """Move the state along its closed-form trajectory to time t (no event may lie before t)."""
+        dt = t - self.t_s
+        if dt <= 0.0:
+            return
+        vibrating = self.frequency_hz > 0.0 or self.rate_hz_s > 0.0
+        psi0 = self.psi
+        m_in, m_out = self._masses(dt)
+        m_in = min(m_in, self.silo_kg)
+        new_hopper = self.hopper_kg + m_in - m_out
+        # Round-off at the bounds: keep Ψ in [0, 1] and the mass balance closed.
+        if new_hopper < 0.0:
+            m_out += new_hopper
+            new_hopper = 0.0
+        elif new_hopper > self.capacity_kg:
+            m_in -= new_hopper - self.capacity_kg
+            new_hopper = self.capacity_kg
+        self.silo_kg -= m_in
+        if self.silo_kg < 1e-12 * self.initial_mass_kg:
+            # The silo-empty event lands within round-off; move the crumb on.
+            new_hopper += self.silo_kg
+            self.silo_kg = 0.0
+        self.hopper_kg = new_hopper
+        self.discharged_kg += m_out
+        psi1 = self.psi
+        self.max_psi = max(self.max_psi, psi1)
+        # Integrals over the interval: Ψ is monotone within it, levels are events.
+        above = min(psi0, psi1) >= self.config.psi_max - PSI_TOL and max(psi0, psi1) > self.config.psi_max
+        if vibrating and above:
+            self.time_above_psi_max_vibrating_s += dt
+            if not self.consolidated and self.config.consolidation.model == "step":
+                self.exposure_s += dt
+        if vibrating and min(psi0, psi1) >= 1.0 - PSI_TOL:
+            self.time_full_vibrating_s += dt
+        f1 = self._frequency_after(dt)
+        # Openings are events, so the interval is bridged or not throughout: judge at its middle,
+        # which round-off at the opening frequency cannot move to the wrong side.
+        if self._frequency_after(0.5 * dt) <= self.flows.gap_open_hz:
+            self.gap_bridged_time_s += dt
+        self.frequency_hz = f1
+        if self.rate_hz_s != 0.0 and f1 == self.target_hz:
+            self.rate_hz_s = 0.0
+        self.t_s = t
+
+    # -- events -----------------------------------------------------------------
+
+    def _next_event(self) -> tuple[float, str, Any]:
+        """Earliest coming event on the present trajectory: (time, kind, data)."""
+        now = self.t_s
+        best: list[tuple[float, str, Any]] = [(math.inf, "", None)]
+        ramp = self._ramp_left_s()
+        if math.isfinite(ramp):
+            best.append((now + ramp, "ramp_end", None))
+            for f_open, kind in ((self.flows.gap_open_hz, "gap"), (self.flows.outlet_open_hz, "outlet")):
+                if not math.isfinite(f_open) or f_open <= 0.0:
+                    continue
+                tau = (f_open - self.frequency_hz) / self.rate_hz_s
+                if 0.0 < tau < ramp:
+                    opening = self.rate_hz_s > 0.0
+                    best.append((now + tau, f"{kind}_{'opens' if opening else 'closes'}", f_open))
+        horizon = min(ramp, min(t for t, _, _ in best) - now)
+        q_in, q_out = self._available_just_after()
+        regime = self._regime(q_in, q_out)
+        if math.isfinite(ramp):
+            tau = self._balance_crossing(horizon)
+            if tau is not None:
+                best.append((now + tau, "balance", None))
+                horizon = tau
+        if regime in ("filling", "draining"):
+            rising = regime == "filling"
+            psi = self.psi
+            targets = (
+                [x for x in [*self._levels, 1.0] if x > psi + PSI_TOL]
+                if rising
+                else [x for x in [0.0, *self._levels] if x < psi - PSI_TOL]
+            )
+            if targets:
+                level = min(targets) if rising else max(targets)
+                tau = self._time_to_level(level, q_in, q_out, horizon, ramp)
+                if tau is not None:
+                    kind = "full" if level == 1.0 else "hopper_empty" if level == 0.0 else "level"
+                    best.append((now + tau, kind, (level, rising)))
+        # The silo emptying.
+        r_in = self._realised(regime, q_in, q_out)[0]
+        if self.silo_kg > 0.0 and (r_in > 0.0 or math.isfinite(ramp)):
+            tau = self._time_to_silo_empty(regime, r_in, ramp)
+            if tau is not None:
+                best.append((now + tau, "silo_empty", None))
+        # Consolidation setting in.
+        c = self.config.consolidation
+        vibrating = self.frequency_hz > 0.0 or self.rate_hz_s > 0.0
+        psi, psi_max = self.psi, self.config.psi_max
+        # Exposed: above Ψ_max, or at it and rising (just after the rising Ψ_max event).
+        exposing = psi > psi_max + PSI_TOL or (psi >= psi_max - PSI_TOL and regime == "filling")
+        if c.model == "step" and not self.consolidated and vibrating and exposing:
+            best.append((now + max(c.exposure_time_s - self.exposure_s, 0.0), "consolidated", None))
+        return min(best, key=lambda e: e[0])
+
+    def _psi_after(self, tau: float) -> float:
+        m_in, m_out = self._masses(tau)
+        return (self.hopper_kg + min(m_in, self.silo_kg) - m_out) / self.capacity_kg
+
+    def _time_to_level(self, level, q_in, q_out, horizon, ramp) -> float | None:
+        if not math.isfinite(ramp):
+            rate = (q_in - q_out) / self.capacity_kg
+            if rate == 0.0:
+                return None
+            return max((level - self.psi) / rate, 0.0)
+        end = min(horizon, ramp)
+        g0 = self.psi - level
+        g1 = self._psi_after(end) - level
+        if g0 * g1 > 0.0:
+            return None
+        if g1 == 0.0:
+            return end
+        return float(brentq(lambda tau: self._psi_after(tau) - level, 0.0, end, xtol=1e-12, rtol=1e-15))
+
+    def _balance_crossing(self, horizon: float) -> float | None:
+        """During a ramp, where ṁ_I(f) − ṁ_II(f) changes sign (a bound is left, or Ψ turns)."""
+        if self.silo_kg <= 0.0 or not horizon > 0.0:
+            return None
+        factor = self.config.consolidation.outlet_flow_factor if self.consolidated else 1.0
+        if not self.flows.outlet_follows_vibration:
+            # ṁ_II is constant and ṁ_I(f) increasing: the balance is one frequency, found once.
+            f_bal = self.flows.balance_frequency(factor)
+            tau = (f_bal - self.frequency_hz) / self.rate_hz_s
+            return tau if 1e-12 < tau < horizon else None
+
+        def gap_minus_outlet(tau):
+            f = (
+                np.minimum(self.frequency_hz + self.rate_hz_s * np.asarray(tau), self.target_hz)
+                if self.rate_hz_s > 0.0
+                else np.maximum(self.frequency_hz + self.rate_hz_s * np.asarray(tau), self.target_hz)
+            )
+            return self.flows.gap_flow(f) - factor * self.flows.outlet_flow(f)
+
+        taus = np.linspace(0.0, horizon, 17)
+        taus[0] = min(1e-9, 0.5 * taus[1])
+        values = gap_minus_outlet(taus)
+        change = np.nonzero(values[:-1] * values[1:] < 0.0)[0]
+        if change.size == 0:
+            return None
+        i = int(change[0])
+        return float(
+            brentq(lambda t: float(gap_minus_outlet(t)), taus[i], taus[i + 1], xtol=1e-12, rtol=1e-15)
+        )
+
+    def _time_to_silo_empty(self, regime: str, r_in: float, ramp: float) -> float | None:
+        if not math.isfinite(ramp):
+            return self.silo_kg / r_in if r_in > 0.0 else None
+        # ṁ_I(f) grows with f: its largest value on the ramp bounds what can leave the silo.
+        q_max = self.flows.flows_at(max(self.frequency_hz, self.target_hz))[0]
+        if q_max * ramp < self.silo_kg:
+            return None
+        m_in, _ = self._masses(ramp)
+        if m_in < self.silo_kg:
+            # It empties after the ramp; the event is planned once the ramp has ended.
+            return None
+        return float(
+            brentq(lambda tau: self._masses(tau)[0] - self.silo_kg, 0.0, ramp, xtol=1e-12, rtol=1e-15)
+        )
+
+    def _apply(self, kind: str, data: Any) -> None:
+        if kind == "ramp_end":
+            self.frequency_hz, self.rate_hz_s = self.target_hz, 0.0
+            self._emit(
+                "drive_running" if self.frequency_hz > 0.0 else "drive_stopped",
+                frequency_hz=self.frequency_hz,
+            )
+        elif kind in ("full", "hopper_empty", "level"):
+            level, rising = data
+            snap = level * self.capacity_kg
+            # Move the round-off to the discharged side, so the balance stays closed.
+            self.discharged_kg -= snap - self.hopper_kg
+            self.hopper_kg = snap
+            self.max_psi = max(self.max_psi, level)
+            self._emit(kind, psi=level, rising=rising)
+        elif kind == "silo_empty":
+            self.hopper_kg += self.silo_kg
+            self.silo_kg = 0.0
+            self.silo_empty_time_s = self.t_s
+            self._emit("silo_empty")
+        elif kind == "consolidated":
+            self.consolidated = True
+            self._emit("consolidated", exposure_s=self.exposure_s)
+        elif kind in ("gap_opens", "gap_closes", "outlet_opens", "outlet_closes"):
+            self.frequency_hz = data  # exactly at the opening, so it is not found again
+            self._emit(kind, frequency_hz=self.frequency_hz)
+        elif kind == "balance":
+            self._emit(kind, frequency_hz=self.frequency_hz)
+        if self.consolidated and self.hopper_kg <= 0.0:
+            self.consolidated = False
+            self.exposure_s = 0.0
+            self._emit("consolidation_recovered")
+
+    def _available_just_after(self) -> tuple[float, float]:
+        """Available flows just after now: on a ramp, those a moment into it."""
+        if self.rate_hz_s == 0.0:
+            return self._available(self.frequency_hz)
+        return self._available(self._frequency_after(min(1e-9, 0.5 * self._ramp_left_s())))

@@ -1,0 +1,150 @@
+"""Invariants of the discrete-event plant: mass balance at every trace row, Ψ in [0, 1], flows >= 0.
+
+Deterministic on the full rig A discharge, and under Hypothesis over random valid scenarios
+(geometry, drive and its ramps, fill, outlet behaviour, consolidation, level switches) and random
+command sequences. Each run is bounded in simulated time and in its number of events, so that a
+zero-progress loop fails instead of hanging (see conftest.run_plant).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from plant_model.hopper import HopperGeometry
+from plant_model.materials import REFERENCE_LIMESTONE
+from plant_model.plant import TRACE_COLUMNS, PlantConfig
+from plant_model.settings import ConsolidationSettings, SensorSettings
+from plant_model.vibration import Drive
+
+COL = {name: i for i, name in enumerate(TRACE_COLUMNS)}
+#: Ψ may leave [0, 1] by this much (round-off).
+PSI_SLACK = 1e-12
+
+
+def assert_invariants(plant):
+    """Mass balance (1e-9 relative) at every row, Ψ in [0, 1], masses and flows >= 0, time order."""
+    rows = plant.rows
+    assert rows, "the plant recorded no trace"
+    m0 = plant.initial_mass_kg
+    scale = m0 if m0 > 0.0 else 1.0
+    numeric = np.array([[row[COL[name]] for name in TRACE_COLUMNS[:9]] for row in rows], dtype=float)
+    t, silo, hopper, discharged, psi = (numeric[:, COL[n]] for n in TRACE_COLUMNS[:5])
+    gap, outlet = numeric[:, COL["gap_flow_kg_s"]], numeric[:, COL["outlet_flow_kg_s"]]
+    assert_allclose(silo + hopper + discharged, m0, rtol=0, atol=1e-9 * scale)
+    assert np.all(psi >= -PSI_SLACK) and np.all(psi <= 1.0 + PSI_SLACK), (psi.min(), psi.max())
+    assert np.all(silo >= 0.0) and np.all(hopper >= 0.0) and np.all(discharged >= -1e-12 * scale)
+    assert np.all(gap >= 0.0) and np.all(outlet >= 0.0)
+    assert np.all(np.diff(t) >= 0.0)
+    assert np.all(np.diff(discharged) >= -1e-12 * scale), "discharged mass never decreases"
+    assert np.all(np.diff(silo) <= 1e-12 * scale), "the silo never refills"
+    exposure_time = plant.config.consolidation.exposure_time_s
+    for event in plant.events:
+        if event.kind == "consolidated":
+            assert event.detail["exposure_s"] == pytest.approx(exposure_time, rel=1e-9), event
+    times = [e.time_s for e in plant.events]
+    assert all(a <= b for a, b in itertools.pairwise(times))
+
+
+def test_mass_balance_every_row_full_discharge_3s_ramps(plant_runner, rig_a_160, limestone, rig_a_160_design):
+    """Rig A, 2.5 m³, 3 s ramps, 21 s timer, to empty: silo + hopper + discharged = M0 (1e-9), every row."""
+    d = rig_a_160_design
+    config = PlantConfig(rig_a_160, limestone, Drive(25.0, 1e-3, 3.0, 3.0), fill_mass_kg=2.5 * 751.0)
+    run = plant_runner(config, timer=(21.0, d.t_idle_s))
+    plant = run.plant
+    assert plant.done.triggered
+    assert len(plant.rows) > 4000
+    assert_invariants(plant)
+    assert plant.discharged_kg == pytest.approx(config.fill_mass_kg, rel=1e-12)
+
+
+def test_mass_balance_every_row_bridging_outlet_and_consolidation(plant_runner, rig_a_160, limestone):
+    """bridges_below_b_min, consolidation "step", level switches, frequency changes while ramping."""
+    config = PlantConfig(
+        rig_a_160,
+        limestone,
+        Drive(25.0, 1e-3, 4.0, 2.0),
+        fill_mass_kg=60.0,
+        outlet_when_idle="bridges_below_b_min",
+        sensors=SensorSettings(level_switches=(0.3, 0.9)),
+        consolidation=ConsolidationSettings("step", exposure_time_s=4.0, outlet_flow_factor=0.3),
+    )
+    commands = [
+        (0.0, True, None),
+        (2.0, True, 40.0),
+        (5.0, True, 12.0),
+        (30.0, False, None),
+        (31.0, True, 30.0),
+        (90.0, False, None),
+        (150.0, True, None),
+    ]
+    run = plant_runner(config, commands=commands, until_s=600.0)
+    assert_invariants(run.plant)
+    kinds = {e.kind for e in run.plant.events}
+    assert {"outlet_opens", "outlet_closes", "full", "consolidated", "silo_empty"} <= kinds
+
+
+# -- Hypothesis -------------------------------------------------------------------------------------
+
+ramp_s = st.one_of(st.just(0.0), st.floats(0.0, 10.0))
+
+
+@st.composite
+def scenarios(draw):
+    """A valid PlantConfig, a command sequence (t_s, run, frequency_hz) and a horizon, in s."""
+    diameter = draw(st.floats(0.3, 1.5))
+    hopper = HopperGeometry(
+        diameter,
+        diameter * draw(st.floats(0.03, 0.45)),
+        diameter * draw(st.floats(0.15, 0.9)),
+        math.radians(draw(st.floats(15.0, 45.0))),
+        draw(st.one_of(st.none(), st.floats(0.005, 0.5))),
+    )
+    powder = replace(REFERENCE_LIMESTONE, permeation_size_m=draw(st.floats(20e-6, 80e-6)))
+    drive = Drive(draw(st.floats(10.0, 50.0)), draw(st.floats(0.3e-3, 2e-3)), draw(ramp_s), draw(ramp_s))
+    consolidation = draw(
+        st.one_of(
+            st.just(ConsolidationSettings()),
+            st.builds(
+                lambda e, f: ConsolidationSettings("step", e, f), st.floats(0.1, 30.0), st.floats(0.1, 1.0)
+            ),
+        )
+    )
+    switches = tuple(sorted(draw(st.lists(st.floats(0.05, 0.95), max_size=3, unique=True))))
+    config = PlantConfig(
+        hopper,
+        powder,
+        drive,
+        fill_mass_kg=draw(st.one_of(st.just(0.0), st.floats(0.0, 1.0), st.floats(1.0, 3000.0))),
+        outlet_when_idle=draw(st.sampled_from(["keeps_flowing", "bridges_below_b_min"])),
+        sensors=SensorSettings(level_switches=switches),
+        consolidation=consolidation,
+        psi_max=draw(st.one_of(st.just(0.8), st.just(1.0), st.floats(0.3, 1.0))),
+        initial_psi=draw(st.one_of(st.just(0.0), st.floats(0.0, 1.0))),
+    )
+    t, commands = 0.0, []
+    for _ in range(draw(st.integers(0, 8))):
+        t += draw(st.one_of(st.just(0.0), st.floats(0.0, 60.0)))
+        commands.append((t, draw(st.booleans()), draw(st.one_of(st.none(), st.floats(0.0, 50.0)))))
+    return config, commands, t + draw(st.floats(1.0, 300.0))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenarios())
+def test_invariants_random_scenarios_and_commands(plant_runner, scenario):
+    """Mass conserved (1e-9) at every row, Ψ in [0, 1], flows >= 0, ordered events, and the run ends."""
+    config, commands, until_s = scenario
+    run = plant_runner(config, commands=commands, until_s=until_s, sample_every_s=5.0)
+    plant = run.plant
+    assert_invariants(plant)
+    assert plant.done.triggered or run.plant.t_s == pytest.approx(until_s)
+    if plant.done.triggered:
+        assert plant.silo_kg == 0.0 and plant.hopper_kg == 0.0
+        assert plant.discharged_kg == pytest.approx(plant.initial_mass_kg, rel=1e-9, abs=1e-300)
