@@ -9,6 +9,7 @@ passes while the frequency ramps linearly.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -69,14 +70,18 @@ class FlowModel:
         self._gap_area = hopper.gap_area_m2
         self._outlet_area = hopper.outlet_area_m2
         self._nominal_outlet = float(self._outlet_flow_vibrated(self.nominal_frequency_hz))
+        self._cache: dict[float, tuple[float, float]] = {}
+        self._tables: dict[str, Any] = {}
         self.gap_open_hz = self._opening_frequency(hopper.gap_width_m, WEDGE)
         self.outlet_open_hz = (
             self._opening_frequency(hopper.outlet_width_m, CONE)
             if self.outlet_follows_vibration
             else -math.inf
         )
-        self._cache: dict[float, tuple[float, float]] = {}
         self._balance: dict[float, float] = {}
+        # The running frequency and rest, exact and memoised: constant phases use them.
+        for f in (0.0, self.nominal_frequency_hz):
+            self._cache[f] = (float(self.gap_flow(f)), float(self.outlet_flow(f)))
 
     # -- flows at a frequency -------------------------------------------------
 
@@ -118,11 +123,46 @@ class FlowModel:
         """(ṁ_I, ṁ_II) at one frequency, memoised: constant-frequency phases reuse them."""
         key = float(frequency_hz)
         hit = self._cache.get(key)
-        if hit is None:
-            hit = (float(self.gap_flow(key)), float(self.outlet_flow(key)))
-            if len(self._cache) < 4096:
-                self._cache[key] = hit
+        if hit is not None:
+            return hit
+        # A frequency on a ramp: from the tables (within 1e-12 of ṁ at the top). Memoised too: a
+        # repeated schedule meets the same ramp frequencies in every cycle.
+        hit = (self._from_table("gap", key), self._from_table("outlet", key))
+        if len(self._cache) < 65536:
+            self._cache[key] = hit
         return hit
+
+    def _from_table(self, which: str, f: float) -> float:
+        if which == "outlet" and not self.outlet_follows_vibration:
+            return self._nominal_outlet
+        table = self._flow_table(which)
+        if table is not None and table[1] < f <= table[2]:
+            series, lo, top = table
+            return float(series(math.sqrt((f - lo) / (top - lo))))
+        flow = self.gap_flow if which == "gap" else self._outlet_flow_vibrated
+        return float(flow(f))
+
+    def _flow_table(self, which: str):
+        """ṁ(f) on (f_open, 1.2·nominal] as a Chebyshev series in u, f = f_open + span·u² (or None)."""
+        key = f"flow_{which}"
+        if key in self._tables:
+            return self._tables[key]
+        flow = self.gap_flow if which == "gap" else self._outlet_flow_vibrated
+        f_open = self.gap_open_hz if which == "gap" else self.outlet_open_hz
+        top = 1.2 * self.nominal_frequency_hz
+        table = None
+        if math.isfinite(f_open) and f_open < top:
+            lo = max(f_open, 0.0)
+            series = np.polynomial.Chebyshev.interpolate(
+                lambda u: flow(lo + (top - lo) * u * u), 64, domain=[0.0, 1.0]
+            )
+            probes = lo + (top - lo) * np.array([0.013, 0.1, 0.37, 0.61, 0.83, 0.97]) ** 2
+            exact = flow(probes)
+            approx = series(np.sqrt((probes - lo) / (top - lo)))
+            if np.max(np.abs(approx - exact)) <= 1e-12 * float(flow(top)):
+                table = (series, lo, top)
+        self._tables[key] = table
+        return table
 
     @property
     def nominal_outlet_flow_kg_s(self) -> float:
@@ -192,10 +232,57 @@ class FlowModel:
             return 0.0
         if f_start == f_end:
             return self.flows_at(f_start)[0 if which == "gap" else 1] * duration_s
+        if which == "outlet" and not self.outlet_follows_vibration:
+            return self._nominal_outlet * duration_s
         flow = self.gap_flow if which == "gap" else self.outlet_flow
         f_open = self.gap_open_hz if which == "gap" else self.outlet_open_hz
         lo, hi = min(f_start, f_end), max(f_start, f_end)
         lo = max(lo, f_open)
+        if lo >= hi:
+            return 0.0
+        table = self._antiderivative(which)
+        if table is not None and hi <= table[1]:
+            antiderivative, f_top = table
+            return (antiderivative(hi) - antiderivative(lo)) * duration_s / abs(f_end - f_start)
+        return self._quadrature(flow, f_open, lo, hi) * duration_s / abs(f_end - f_start)
+
+    def _antiderivative(self, which: str):
+        """G(f) = ∫ ṁ(φ) dφ from the opening up to f ≤ 1.2·nominal, tabulated once (or None).
+
+        A Chebyshev series in u, f = f_open + (f_top − f_open)·u², of the integrand
+        dG/du, integrated term by term. Checked against the quadrature when built;
+        None (use the quadrature) where it does not meet 1e-12 of the full integral.
+        """
+        if which in self._tables:
+            return self._tables[which]
+        flow = self.gap_flow if which == "gap" else self.outlet_flow
+        f_open = self.gap_open_hz if which == "gap" else self.outlet_open_hz
+        f_top = 1.2 * self.nominal_frequency_hz
+        table = None
+        if math.isfinite(f_open) and f_open < f_top:
+            lo = max(f_open, 0.0)
+            span = f_top - lo
+
+            def integrand(u):
+                return flow(lo + span * u * u) * 2.0 * span * u
+
+            series = np.polynomial.Chebyshev.interpolate(integrand, 64, domain=[0.0, 1.0]).integ(lbnd=0.0)
+
+            def antiderivative(f: float) -> float:
+                return float(series(math.sqrt(max(f - lo, 0.0) / span)))
+
+            probes = [lo + span * x for x in (0.1, 0.37, 0.61, 0.83, 1.0)]
+            ok = all(
+                abs(antiderivative(f) - self._quadrature(flow, f_open, lo, f)) <= 1e-12 * abs(antiderivative(f_top))
+                for f in probes
+            )
+            table = (antiderivative, f_top) if ok else None
+        self._tables[which] = table
+        return table
+
+    @staticmethod
+    def _quadrature(flow, f_open: float, lo: float, hi: float) -> float:
+        """∫ flow(f) df over [lo, hi] (lo at or above the opening), Gauss-Legendre."""
         if lo >= hi:
             return 0.0
         if lo == f_open:
@@ -207,4 +294,4 @@ class FlowModel:
         else:
             half, mid = 0.5 * (hi - lo), 0.5 * (hi + lo)
             integral_f = half * float(np.dot(_GL_W, flow(mid + half * _GL_X)))
-        return integral_f * duration_s / abs(f_end - f_start)
+        return integral_f
