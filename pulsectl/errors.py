@@ -44,6 +44,16 @@ class ScenarioError(PulsectlError, ValueError):
         super().__init__(one_line(message))
 
 
+class OptionError(PulsectlError, ValueError):
+    """A command-line option has a bad value; the message is one line naming the flag.
+
+    Example: ``--until must be > 0 s, got "0 s"``.
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__(one_line(message))
+
+
 def one_line(text: str) -> str:
     """``text`` with every line break escaped, so that it prints as one line.
 

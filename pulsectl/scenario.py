@@ -35,6 +35,7 @@ import difflib
 import itertools
 import math
 import os
+import re
 import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -57,12 +58,15 @@ from pulsectl.errors import QuantityError, ScenarioError, describe_value, show_v
 __all__ = [
     "CONTROL_MODES",
     "SECTIONS",
+    "UNCERTAIN_PARAMETERS",
     "ControlSettings",
     "Key",
+    "ParameterSpread",
     "Rule",
     "Scenario",
     "Section",
     "SimulationSettings",
+    "UncertaintySettings",
     "apply_overrides",
     "load_scenario",
     "parse_scenario",
@@ -148,6 +152,16 @@ class SimulationSettings:
 
 
 @dataclass(frozen=True)
+class CanSettings:
+    """``[can]``: the safety timeouts of the nodes and the faults to inject (see :mod:`pulsectl.faults`)."""
+
+    command_timeout_s: float = 0.06
+    status_timeout_s: float = 0.1
+    faults: tuple[str, ...] = ()
+    fault_seed: int = 0
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One silo, vibrating hopper, powder, drive and controller, in SI units (see :func:`load_scenario`).
 
@@ -170,6 +184,8 @@ class Scenario:
     simulation: SimulationSettings
     primary_particle_size_m: float | None = None
     raw: dict = field(default_factory=dict, repr=False, compare=False)
+    uncertainty: UncertaintySettings | None = None
+    can: CanSettings = field(default_factory=CanSettings)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.fill_volume_m3) and self.fill_volume_m3 > 0.0):
@@ -309,6 +325,16 @@ class Section:
     checks: tuple[Callable[[SectionValues], None], ...] = ()
 
 
+def _check_faults(v: SectionValues) -> None:
+    from pulsectl.faults import FaultSpecError, parse_fault
+
+    for i, text in enumerate(v["faults"] or ()):
+        try:
+            parse_fault(text, where=f"{v.where('faults')}[{i}]")
+        except FaultSpecError as exc:
+            raise ScenarioError(str(exc)) from exc
+
+
 def _check_hopper_widths(v: SectionValues) -> None:
     d = v["diameter"]
     if not v["gap_width"] < d / 2:
@@ -389,6 +415,159 @@ def _build_drive(v: SectionValues) -> dict[str, object]:
         frequency_hz=v["frequency"], amplitude_m=amplitude, ramp_up_s=v["ramp_up"], ramp_down_s=v["ramp_down"]
     )
     return {"drive": drive}
+
+
+# --------------------------------------------------------------------------- [uncertainty]
+
+#: The parameters an ``[uncertainty]`` section may vary: its key -> (the section
+#: the nominal value comes from, the kind of an absolute spread). Dimensionless
+#: ones take an absolute spread as a bare number; the others a relative spread
+#: ("15 %") or an absolute one in their dimension ("3 um").
+UNCERTAIN_PARAMETERS: Mapping[str, tuple[str, str]] = {
+    "permeation_size": ("powder", "length"),
+    "porosity": ("powder", "number"),
+    "bulk_density": ("powder", "density"),
+    "tensile_strength": ("powder", "pressure"),
+    "k_inf": ("vibration", "number"),
+    "v_c": ("vibration", "velocity"),
+    "volume_below_gap": ("hopper", "volume"),
+    "amplitude": ("drive", "length"),
+}
+#: Sampling distributions: the spread is the standard deviation of a normal, or
+#: the half-width of a uniform, around the nominal value.
+DISTRIBUTIONS = ("normal", "uniform")
+_PERCENT = re.compile(r"\s*(?:±|\+/-|\+-)?\s*((?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*%\s*")
+
+
+@dataclass(frozen=True)
+class ParameterSpread:
+    """The spread of one uncertain parameter (a key of :data:`UNCERTAIN_PARAMETERS`).
+
+    ``spread`` is a fraction of the nominal value where ``relative`` (0.15 for
+    "15 %"), else an absolute value in SI units; σ of a normal or the half-width
+    of a uniform, as :attr:`UncertaintySettings.distribution` says.
+    """
+
+    name: str
+    spread: float
+    relative: bool
+
+    def __post_init__(self) -> None:
+        if self.name not in UNCERTAIN_PARAMETERS:
+            raise ScenarioError(
+                f"uncertain parameter must be one of {', '.join(UNCERTAIN_PARAMETERS)}, got {self.name!r}"
+            )
+        if not (math.isfinite(self.spread) and self.spread >= 0.0):
+            raise ScenarioError(f"spread of {self.name} must be a finite number >= 0, got {self.spread!r}")
+
+
+@dataclass(frozen=True)
+class UncertaintySettings:
+    """Sampled powder and vibration parameters for robust tuning ([uncertainty]).
+
+    Parameters
+    ----------
+    spreads : tuple of ParameterSpread
+        At least one.
+    samples : int
+        Number of sampled parameter sets, >= 1.
+    seed : int
+        Seed of the generator; the same seed gives the same samples.
+    share : float
+        Share of the samples that must keep Ψ <= psi_max, in (0, 1].
+    distribution : str
+        One of :data:`DISTRIBUTIONS`.
+    """
+
+    spreads: tuple[ParameterSpread, ...]
+    samples: int = 100
+    seed: int = 0
+    share: float = 0.95
+    distribution: str = "normal"
+
+    def __post_init__(self) -> None:
+        if not self.spreads:
+            raise ScenarioError("uncertainty needs at least one parameter spread")
+        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
+            raise ScenarioError(f"samples must be an integer >= 1, got {self.samples!r}")
+        if not 0.0 < self.share <= 1.0:
+            raise ScenarioError(f"share must be in (0, 1], got {self.share!r}")
+        if self.distribution not in DISTRIBUTIONS:
+            raise ScenarioError(
+                f"distribution must be one of {', '.join(DISTRIBUTIONS)}, got {self.distribution!r}"
+            )
+
+
+def _uncertainty_keys() -> dict[str, Key]:
+    keys = {
+        "samples": Key(
+            INTEGER,
+            default=100,
+            rule=Rule(lambda n: 1 <= n <= 100_000, "must be in [1, 100000]"),
+            example="100",
+        ),
+        "seed": Key(INTEGER, default=0, rule=NON_NEGATIVE, example="1"),
+        "share": Key(NUMBER, default=0.95, rule=FRACTION, example="0.95"),
+        "distribution": Key(CHOICE, default="normal", choices=DISTRIBUTIONS),
+    }
+    for name, (_, kind) in UNCERTAIN_PARAMETERS.items():
+        keys[name] = (
+            Key(NUMBER, rule=NON_NEGATIVE, example="0.02") if kind == NUMBER else Key(TEXT, example='"15 %"')
+        )
+    return keys
+
+
+def _parse_spread(v: SectionValues, name: str) -> ParameterSpread:
+    """The spread of ``name`` as written: "15 %" (relative), "3 um" (absolute), or a bare number."""
+    kind = UNCERTAIN_PARAMETERS[name][1]
+    written = v[name]
+    if kind == NUMBER:
+        return ParameterSpread(name, float(written), relative=False)
+    match = _PERCENT.fullmatch(written)
+    if match is not None:
+        value, relative = float(match.group(1)) / 100.0, True
+    else:
+        dim = units.DIMENSIONS[kind]
+        try:
+            value, relative = units.parse(written.strip().lstrip("±").strip(), kind).si, False
+        except QuantityError:
+            raise v.error(
+                name,
+                f'must be a relative spread such as "15 %" or {dim.with_article} such as "{dim.example}", '
+                f"got {describe_value(written)}",
+            ) from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise v.error(name, f"must be a spread >= 0, got {v.shown(name)}")
+    return ParameterSpread(name, value, relative)
+
+
+def _uncertainty_spreads(v: SectionValues) -> tuple[ParameterSpread, ...]:
+    return tuple(_parse_spread(v, name) for name in UNCERTAIN_PARAMETERS if v.given(name))
+
+
+def _check_uncertainty(v: SectionValues) -> None:
+    spreads = _uncertainty_spreads(v)
+    others = [k for k in ("samples", "seed", "share", "distribution") if v.given(k)]
+    if others and not spreads:
+        raise ScenarioError(
+            f"{v.where()} needs at least one parameter spread ({', '.join(UNCERTAIN_PARAMETERS)}), "
+            f"got only {', '.join(others)}"
+        )
+
+
+def _build_uncertainty(v: SectionValues) -> dict[str, object]:
+    spreads = _uncertainty_spreads(v)
+    if not spreads:
+        return {"uncertainty": None}
+    return {
+        "uncertainty": UncertaintySettings(
+            spreads=spreads,
+            samples=v["samples"],
+            seed=v["seed"],
+            share=v["share"],
+            distribution=v["distribution"],
+        )
+    }
 
 
 _POROSITY = Rule(
@@ -554,6 +733,24 @@ SECTIONS: Mapping[str, Section] = {
             )
         },
     ),
+    "can": Section(
+        keys={
+            "command_timeout": Key("time", default="60 ms", rule=POSITIVE),
+            "status_timeout": Key("time", default="100 ms", rule=POSITIVE),
+            "faults": Key(TEXT, many=True, default=[], example='"DriveCommand:drop@10-12"'),
+            "fault_seed": Key(INTEGER, default=0),
+        },
+        required=False,
+        build=lambda v: {
+            "can": CanSettings(
+                command_timeout_s=v["command_timeout"],
+                status_timeout_s=v["status_timeout"],
+                faults=tuple(v["faults"]),
+                fault_seed=v["fault_seed"],
+            )
+        },
+        checks=(lambda v: _check_faults(v),),
+    ),
     "simulation": Section(
         keys={
             "until": Key("time", rule=POSITIVE),
@@ -563,6 +760,12 @@ SECTIONS: Mapping[str, Section] = {
         build=lambda v: {
             "simulation": SimulationSettings(until_s=v["until"], sample_interval_s=v["sample_interval"])
         },
+    ),
+    "uncertainty": Section(
+        keys=_uncertainty_keys(),
+        required=False,
+        checks=(_check_uncertainty,),
+        build=_build_uncertainty,
     ),
 }
 

@@ -1,5 +1,5 @@
 """The sub-commands of ``pulsectl``; each module has ``add_parser(subparsers)`` and sets ``run``."""
 
-from pulsectl.commands import design
+from pulsectl.commands import dbc, design, node, simulate
 
-COMMANDS = (design,)
+COMMANDS = (design, simulate, node, dbc)

@@ -1,0 +1,99 @@
+"""The one module of pulsectl that opens python-can buses (and CAN log files).
+
+Commands take python-can's standard bus flags (``-i/--interface``,
+``-c/--channel``, ``-b/--bitrate``, ``--bus-kwargs``; :func:`can.cli.add_bus_arguments`),
+``virtual`` by default. Nodes and links never open a bus: they get one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import can.cli
+
+from pulsectl.errors import PulsectlError
+
+#: Log formats that ``--can-log`` writes, by file extension.
+LOG_SUFFIXES = (".blf", ".asc")
+DEFAULT_INTERFACE = "virtual"
+DEFAULT_CHANNEL = "pulsectl"
+
+
+class BusOpenError(PulsectlError, OSError):
+    """A bus could not be opened (no such interface or channel, no driver, no permission)."""
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """python-can's bus flags, ``virtual`` on channel ``pulsectl`` by default."""
+    can.cli.add_bus_arguments(parser, group_title="CAN bus (python-can's flags)")
+    parser.set_defaults(interface=DEFAULT_INTERFACE, channel=DEFAULT_CHANNEL)
+    parser.add_argument(
+        "--can-log", metavar="FILE", help="record every frame to FILE (.blf or .asc, by extension)"
+    )
+
+
+def open_bus(args: argparse.Namespace, **kwargs) -> can.BusABC:
+    """The bus the flags name; one line of error where it cannot be opened.
+
+    python-can's configuration files (~/.canrc, CAN_INTERFACE, ...) are not read:
+    what the command line says is what is opened.
+    """
+    try:
+        return can.cli.create_bus_from_namespace(args, ignore_config=True, **kwargs)
+    except (argparse.ArgumentError, can.CanError, OSError, ValueError, ImportError) as exc:
+        cause = exc.__cause__ or exc
+        where = f"interface {getattr(args, 'interface', None)!r}, channel {getattr(args, 'channel', None)!r}"
+        raise BusOpenError(f"cannot open the CAN bus ({where}): {' '.join(str(cause).split())}") from exc
+
+
+@contextlib.contextmanager
+def virtual_bus_pair() -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    """Two ends of a fresh in-process ``virtual`` channel that keep the senders' (simulated) timestamps."""
+    channel = f"pulsectl-{uuid.uuid4().hex}"
+    buses = [
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True, ignore_config=True)
+        for _ in range(2)
+    ]
+    try:
+        yield buses[0], buses[1]
+    finally:
+        for bus in buses:
+            bus.shutdown()
+
+
+def open_log(path: str | None) -> can.Listener | None:
+    """A python-can logger for ``--can-log`` (BLF or ASC by the file's extension), or None."""
+    if not path:
+        return None
+    suffix = Path(path).suffix.lower()
+    if suffix not in LOG_SUFFIXES:
+        raise BusOpenError(f"--can-log must end in {' or '.join(LOG_SUFFIXES)}, got {path!r}")
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    try:
+        return can.Logger(path)
+    except OSError as exc:
+        raise BusOpenError(f"--can-log: cannot write {path}: {exc.strerror or exc}") from exc
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM raises KeyboardInterrupt, so ``finally`` blocks flush and close."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)

@@ -1,0 +1,23 @@
+"""``pulsectl dbc``: print the DBC file, the wire contract of the message set."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from pulsectl.can_codec import dbc_text
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "dbc",
+        help="print the DBC of the CAN message set (pulsectl dbc > hopper.dbc)",
+        description="Print the DBC file of the message set: ids, lengths, cycle times, signals with "
+        "scales, units and ranges. Every message is protected by a CRC-8 SAE J1850 and an alive counter.",
+    )
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    sys.stdout.write(dbc_text())
+    return 0

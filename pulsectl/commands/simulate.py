@@ -1,0 +1,351 @@
+"""``pulsectl simulate SCENARIO [--out DIR]``: run the plant and its pulse controller, write the outputs.
+
+Runs :class:`pulsectl.simulation.Simulation` from a full silo to empty (or to
+``--until``), prints a summary (a table, or JSON with ``--json``) and, with
+``--out``, writes ``trace.csv``, ``events.jsonl``, ``summary.json`` and
+``plot.png`` there (:mod:`pulsectl.outputs`, each file whole or not at all).
+
+Ctrl-C or SIGTERM during the run stops it at the next sample tick, where the
+plant's state is consistent; the outputs up to that moment are written and the
+exit status is 130. A second signal stops at once, and still leaves no partial
+file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from pulsectl.bus import open_log, virtual_bus_pair
+from pulsectl.errors import OptionError, QuantityError
+from pulsectl.faults import parse_fault
+from pulsectl.outputs import dumps_json, write_outputs
+from pulsectl.scenario import Scenario, load_scenario
+from pulsectl.simulation import STATUSES, Simulation, SimulationResult
+from pulsectl.units import parse_quantity
+
+log = logging.getLogger(__name__)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="simulate the pulsed discharge over time and write its trace, events, summary and plot",
+        description=(
+            "Run the discrete-event plant (mass balance, drive, bridging) under the pulse controller "
+            "of the scenario's [control], from the full silo until it is empty, print a summary and "
+            "with --out write trace.csv, events.jsonl, summary.json and plot.png. "
+            f"Statuses: {', '.join(STATUSES)}. Ctrl-C or SIGTERM stops the run, writes what it has "
+            "and exits with status 130."
+        ),
+    )
+    p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/rig_a_gap160.toml")
+    p.add_argument("--out", metavar="DIR", help="write the four files into DIR (made if missing)")
+    p.add_argument(
+        "--until",
+        metavar="TIME",
+        help='stop at this simulated time, e.g. "2h" or "7200 s" (default [simulation] until, else empty)',
+    )
+    p.add_argument(
+        "--sample-interval",
+        metavar="TIME",
+        help='trace sampling, e.g. "1 s" (default [simulation] sample_interval); events are always rows',
+    )
+    can_group = p.add_argument_group("closed loop over CAN, in simulated time")
+    can_group.add_argument(
+        "--bus",
+        choices=("inprocess", "virtual"),
+        default="inprocess",
+        help="inprocess: the controller drives the plant directly (default); virtual: the plant and "
+        "controller nodes exchange the DBC's frames on python-can's in-process virtual bus",
+    )
+    can_group.add_argument(
+        "--can-log",
+        metavar="FILE",
+        help="with --bus virtual: record every frame (.blf or .asc) with its simulated time",
+    )
+    can_group.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="with --bus virtual: inject MESSAGE:KIND[=VALUE][@START[-END]] (see pulsectl.faults)",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as JSON (SI units)")
+    p.add_argument("--no-plot", action="store_true", help="do not write plot.png")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pulsectl.cli import EXIT_INTERRUPTED  # here: pulsectl.cli imports the commands
+
+    until_s = time_option("--until", args.until)
+    sample_interval_s = time_option("--sample-interval", args.sample_interval)
+    scenario = load_scenario(args.scenario)
+    out_dir = Path(args.out) if args.out else None
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)  # a bad --out fails before the run, not after
+    progress = not args.no_progress and sys.stderr.isatty()
+    if args.bus == "inprocess" and (args.can_log or args.fault):
+        raise OptionError("--can-log and --fault need --bus virtual")
+    faults = [parse_fault(f) for f in args.fault]
+    with contextlib.ExitStack() as stack:
+        can_options: dict[str, Any] | None = None
+        buses = None
+        if args.bus == "virtual":
+            buses = stack.enter_context(virtual_bus_pair())
+            logger = open_log(args.can_log)
+            if logger is not None:
+                stack.callback(logger.stop)  # flushed and closed, also on Ctrl-C
+            can_options = {"on_frame": logger, "faults": faults}
+        result = run_simulation(
+            scenario,
+            until_s=until_s,
+            sample_interval_s=sample_interval_s,
+            progress=progress,
+            can_buses=buses,
+            can_options=can_options,
+        )
+    # SIGTERM while writing: as Ctrl-C, so the atomic writers remove their temporary files.
+    with _handle_signals({signal.SIGTERM: _raise_keyboard_interrupt}):
+        files = write_outputs(out_dir, result, plot=not args.no_plot) if out_dir is not None else {}
+    if args.json:
+        sys.stdout.write(dumps_json(result.summary, indent=2) + "\n")
+    else:
+        sys.stdout.write(format_summary(result.summary, files, message=result.message))
+    if result.status == "interrupted":
+        print("pulsectl: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+def time_option(flag: str, text: str | None) -> float | None:
+    """The seconds of a time option such as ``--until 2h``; a one-line :class:`OptionError` naming the flag.
+
+    >>> time_option("--until", "10min")
+    600.0
+    >>> time_option("--until", "0 s")
+    Traceback (most recent call last):
+    ...
+    pulsectl.errors.OptionError: --until must be > 0 s, got "0 s"
+    """
+    if text is None:
+        return None
+    try:
+        seconds = parse_quantity(text, "time")
+    except QuantityError as exc:
+        raise OptionError(f"{flag} {exc.reason}") from exc
+    if not seconds > 0.0:
+        raise OptionError(f'{flag} must be > 0 s, got "{text}"')
+    return seconds
+
+
+def run_simulation(
+    scenario: Scenario,
+    *,
+    until_s: float | None = None,
+    sample_interval_s: float | None = None,
+    progress: bool = False,
+    can_buses: tuple[Any, Any] | None = None,
+    can_options: dict[str, Any] | None = None,
+) -> SimulationResult:
+    """Run ``scenario``; SIGINT and SIGTERM stop it at the next sample tick (status ``interrupted``).
+
+    Stopping at a sample tick rather than wherever the signal lands keeps the
+    plant's state whole (a KeyboardInterrupt inside a state update could leave
+    the mass balance open in the last row). A second signal raises at once.
+    """
+    stop = _StopRequest()
+    bar = None
+
+    def on_progress(now_s: float, horizon_s: float) -> None:
+        stop.check()
+        if bar is not None:
+            bar.update(now_s - bar.n)
+
+    with _handle_signals({signal.SIGINT: stop.handler, signal.SIGTERM: stop.handler}):
+        sim = Simulation(
+            scenario,
+            until_s=until_s,
+            sample_interval_s=sample_interval_s,
+            on_progress=on_progress,
+            can_buses=can_buses,
+            can_options=can_options,
+        )
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(
+                total=sim.horizon_s,
+                file=sys.stderr,
+                desc="simulating",
+                bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]",
+                leave=False,
+            )
+        try:
+            log.info(
+                "simulating %s: until %.0f s, samples every %g s",
+                scenario.source,
+                sim.horizon_s,
+                sim.sample_interval_s,
+            )
+            result = sim.run()
+        finally:
+            if bar is not None:
+                bar.close()
+    return result
+
+
+class _StopRequest:
+    """The first SIGINT/SIGTERM asks the run to stop at its next sample tick; a second raises at once."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def handler(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def check(self) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+
+
+def _raise_keyboard_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _handle_signals(handlers: Mapping[int, Any]) -> Iterator[None]:
+    """Install signal handlers for the block and restore the old ones after.
+
+    Only in the main thread (Python's rule), and not over a signal the parent
+    process ignores (``SIG_IGN``, as for a background job).
+    """
+    old: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum, handler in handlers.items():
+            previous = signal.getsignal(signum)
+            if previous is signal.SIG_IGN:
+                continue
+            old[signum] = previous
+            signal.signal(signum, handler)
+    try:
+        yield
+    finally:
+        for signum, previous in old.items():
+            signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+
+
+def format_summary(
+    summary: Mapping[str, Any], files: Mapping[str, Path] | None = None, *, message: str | None = None
+) -> str:
+    """The human summary of ``pulsectl simulate``: the run, its Ψ, its mass balance and the files.
+
+    ``message`` replaces the summary's (the result's adds advice to some statuses).
+    """
+    s = summary
+    design = s.get("design", {})
+    duration = float(s["duration_s"])
+    rows = [f"{s['scenario']}  ({s['source']})", ""]
+    rows.append(f"status           {s['status']}: {message or s['message']}")
+    line = f"duration         {_time(duration)}"
+    if design.get("silo_discharge_time_s") is not None:
+        line += f"; closed form empties in {_time(design['silo_discharge_time_s'])} (Eq. 23)"
+    rows.append(line)
+    empty = s.get("silo_empty_time_s")
+    rows.append(f"silo empty at    {'not empty' if empty is None else _time(empty)}")
+    rows.append(f"discharged       {s['discharged_kg']:.1f} of {s['initial_mass_kg']:.1f} kg")
+    mean = float(s["mean_throughput_kg_s"])
+    line = f"mean throughput  {mean:.3f} kg/s ({mean * 3.6:.2f} t/h)"
+    design_mean = design.get("mean_throughput_kg_s")
+    if design_mean is not None:
+        line += f"; design ṁ {design_mean:.3f} kg/s (closed form)"
+        if design_mean > 0.0:
+            line += f", {100.0 * (mean / design_mean - 1.0):+.1f} %"
+    rows.append(line)
+    line = f"cycles           {s['cycles']} ({s['mode']}"
+    if s.get("t_op_s") is not None:
+        idle = s.get("t_idle_s")
+        line += f": t_op {s['t_op_s']:.1f} s, t_idle {'inf' if idle is None else f'{idle:.1f} s'}"
+    rows.append(line + ")")
+    over = "ABOVE" if s["max_psi"] > s["psi_max"] + 1e-9 else "within"
+    digits = 4 if over == "ABOVE" else 3
+    rows.append(f"max Ψ            {s['max_psi']:.{digits}f} ({over} Ψ_max {s['psi_max']:g})")
+    rows.append(f"peak Ψ per cycle {_peaks(s.get('cycle_peak_psi') or [])}")
+
+    def share(x: float) -> str:
+        return f", {100.0 * x / duration:.0f} % of the run" if duration > 0.0 and x > 0.0 else ""
+
+    above = float(s["time_above_psi_max_vibrating_s"])
+    full = float(s["time_full_vibrating_s"])
+    bridged = float(s["gap_bridged_time_s"])
+    rows.append(f"time above Ψ_max {above:.1f} s while vibrating{share(above)}")
+    rows.append(f"time full        {full:.1f} s while vibrating{share(full)}")
+    rows.append(f"gap bridged      {bridged:.0f} s{share(bridged)} (drive off or too slow to open it)")
+    error = float(s["mass_balance_error_kg"])
+    initial = float(s["initial_mass_kg"])
+    relative = f" ({abs(error) / initial:.1e} relative)" if initial > 0.0 else ""
+    rows.append(f"mass balance     error {error:.2e} kg{relative}")
+    can_stats = s.get("can")
+    if can_stats:
+        for side in ("plant", "controller"):
+            st = can_stats[side]
+            bad = {k: v for k, v in st["rejected"].items() if v}
+            rows.append(
+                f"CAN {side:10}   sent {sum(st['sent'].values())}, accepted {sum(st['accepted'].values())}, "
+                f"rejected {sum(bad.values())}{' ' + str(bad) if bad else ''}"
+            )
+        for fault in can_stats.get("drive_faults", []):
+            rows.append(
+                f"drive fault      code {fault['code']} at {fault['t_s']:.3f} s (safe state, latched)"
+            )
+    if files:
+        for i, (_kind, path) in enumerate(files.items()):
+            rows.append(f"{'files' if i == 0 else '':17}{path}")
+    return "\n".join(rows) + "\n"
+
+
+def _time(seconds: float) -> str:
+    if seconds >= 7200.0:
+        return f"{seconds:.0f} s ({seconds / 3600.0:.2f} h)"
+    if seconds >= 120.0:
+        return f"{seconds:.0f} s ({seconds / 60.0:.1f} min)"
+    return f"{seconds:.1f} s"
+
+
+def _peaks(peaks: Sequence[float]) -> str:
+    """First three and the last peak; whether the complete cycles' peaks creep up.
+
+    The last cycle is cut short by the end of the run, so it takes no part in the judgement.
+
+    >>> _peaks([0.8, 0.8, 0.8, 0.8, 0.05])
+    '0.800 0.800 0.800 ... 0.050 (last); steady: complete cycles 0.800-0.800'
+    >>> _peaks([0.70, 0.72, 0.75, 0.79, 0.83, 0.5])
+    '0.700 0.720 0.750 ... 0.500 (last); CREEPS UP: 0.700 -> 0.830 over 5 complete cycles'
+    """
+    if not peaks:
+        return "none"
+    shown = " ".join(f"{p:.3f}" for p in peaks[:3])
+    if len(peaks) > 3:
+        shown += f" ... {peaks[-1]:.3f} (last)"
+    complete = list(peaks[:-1])
+    if len(complete) < 2:
+        return shown
+    head, tail = max(complete[:3]), max(complete[-3:])
+    if tail - head > 1e-3:
+        n = len(complete)
+        return f"{shown}; CREEPS UP: {complete[0]:.3f} -> {max(complete):.3f} over {n} complete cycles"
+    return f"{shown}; steady: complete cycles {min(complete):.3f}-{max(complete):.3f}"
+
+
+__all__ = ["add_parser", "format_summary", "run", "run_simulation", "time_option"]

@@ -1,0 +1,179 @@
+"""The pulse controller: a pure decision step that toggles the unbalanced-motor drive.
+
+:class:`PulseController` has no clock, no sleep and no bus: the caller passes the
+time and what the sensors report, ``update(now_s, observation)``, and gets back a
+:class:`DriveCommand` when the command changes (None otherwise). The same object
+drives the plant in-process (``pulsectl simulate``) and over CAN.
+
+Modes (``[control] mode``):
+
+- ``schedule``: run for t_op, idle for t_idle, from Eqs. 33-34 at Ψ_max unless
+  the scenario gives both. Phase ends are laid on an absolute grid (start +
+  k·period), so the schedule does not drift however late the caller is.
+- ``level``: stop when the level measurement reaches ``psi_high``, start when it
+  falls to ``psi_low`` (hysteresis).
+- ``continuous``: always on; the baseline that shows why pulsing matters.
+
+A drive that reports a fault stops the pulsing: the controller commands stop,
+enters the phase ``stopped`` and gives the reason in :attr:`PulseController.reason`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+#: Controller modes.
+MODES = ("schedule", "level", "continuous")
+#: Phases the controller reports.
+PHASES = ("operation", "idle", "stopped")
+#: A phase end within this many seconds counts as reached (guards float round-off of the caller's clock).
+TIME_TOL_S = 1e-9
+
+
+class Observed(Protocol):
+    """What the controller reads of an observation (:class:`plant_model.plant.Observation` has it)."""
+
+    level_psi: float
+    drive_state: str
+    drive_fault: int
+
+
+@dataclass(frozen=True)
+class DriveCommand:
+    """A command to the drive: run at ``frequency_hz`` or stop; ``fault_reset`` clears a latched fault."""
+
+    run: bool
+    frequency_hz: float
+    fault_reset: bool = False
+
+
+class PulseController:
+    """Toggle the drive between operation and idle.
+
+    Parameters
+    ----------
+    mode : str
+        One of :data:`MODES`.
+    frequency_hz : float
+        The running frequency to command, in Hz.
+    t_op_s, t_idle_s : float or None
+        Schedule mode: operation and idle times, in s. ``t_op_s=None`` runs
+        continuously (ṁ_I <= ṁ_II: the gap cannot overfill the volume);
+        ``t_idle_s=math.inf`` idles for good after the first operation.
+    psi_high, psi_low : float
+        Level mode: stop at Ψ >= psi_high, start again at Ψ <= psi_low.
+
+    Examples
+    --------
+    >>> c = PulseController("schedule", frequency_hz=25.0, t_op_s=20.0, t_idle_s=60.0)
+    >>> c.update(0.0, None)
+    DriveCommand(run=True, frequency_hz=25.0, fault_reset=False)
+    >>> c.update(10.0, None) is None, c.next_deadline_s
+    (True, 20.0)
+    >>> c.update(20.0, None).run, c.phase, c.cycles
+    (False, 'idle', 1)
+    """
+
+    def __init__(
+        self,
+        mode: str = "schedule",
+        *,
+        frequency_hz: float,
+        t_op_s: float | None = None,
+        t_idle_s: float | None = None,
+        psi_high: float = 0.8,
+        psi_low: float = 0.1,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode == "schedule" and t_op_s is not None:
+            if not (t_op_s > 0.0 and t_idle_s is not None and t_idle_s >= 0.0):
+                raise ValueError(f"schedule needs t_op_s > 0 and t_idle_s >= 0, got {t_op_s!r}, {t_idle_s!r}")
+        if mode == "level" and not 0.0 <= psi_low < psi_high <= 1.0:
+            raise ValueError(f"level mode needs 0 <= psi_low < psi_high <= 1, got {psi_low!r}, {psi_high!r}")
+        self.mode = mode
+        self.frequency_hz = float(frequency_hz)
+        self.t_op_s = t_op_s
+        self.t_idle_s = t_idle_s
+        self.psi_high = psi_high
+        self.psi_low = psi_low
+        self.phase = "stopped"
+        self.cycles = 0
+        self.reason = "not started"
+        self.command: DriveCommand = DriveCommand(False, self.frequency_hz)
+        self._started = False
+        self._phase_end_s = math.inf
+        self._last_now_s = -math.inf
+
+    @property
+    def next_deadline_s(self) -> float | None:
+        """When the controller next wants to be called, whatever it observes (None: only on news)."""
+        return self._phase_end_s if math.isfinite(self._phase_end_s) else None
+
+    def time_to_switch_s(self, now_s: float) -> float | None:
+        """Seconds to the next scheduled switch, None where none is scheduled."""
+        deadline = self.next_deadline_s
+        return None if deadline is None else max(deadline - now_s, 0.0)
+
+    def update(self, now_s: float, observation: Observed | None) -> DriveCommand | None:
+        """Decide at ``now_s`` from ``observation``; the new command where it changed, else None."""
+        if now_s < self._last_now_s:
+            raise ValueError(f"time must not run backwards: {now_s!r} after {self._last_now_s!r}")
+        self._last_now_s = now_s
+        before = self.command
+        if observation is not None and observation.drive_fault:
+            if self.phase != "stopped" or not self._started:
+                self._stop(f"drive fault {observation.drive_fault}: pulsing stopped")
+        elif not self._started:
+            self._started = True
+            self._operate(now_s, now_s)
+        elif self.mode == "schedule":
+            self._schedule_step(now_s)
+        elif self.mode == "level" and observation is not None:
+            level = observation.level_psi
+            if self.phase == "operation" and level >= self.psi_high:
+                self._idle(math.inf, f"level {level:.3f} >= psi_high {self.psi_high:g}")
+            elif self.phase == "idle" and level <= self.psi_low:
+                self._operate(now_s, math.inf, f"level {level:.3f} <= psi_low {self.psi_low:g}")
+        return self.command if self.command != before else None
+
+    def stop(self, reason: str) -> DriveCommand:
+        """Stop pulsing for good (a silent or faulted drive, an operator's stop)."""
+        self._stop(reason)
+        return self.command
+
+    # -- phases ---------------------------------------------------------------
+
+    def _schedule_step(self, now_s: float) -> None:
+        # Catch up over every phase end already passed, on the absolute grid.
+        while self.phase in ("operation", "idle") and now_s >= self._phase_end_s - TIME_TOL_S:
+            end = self._phase_end_s
+            if self.phase == "operation":
+                self._idle(end + self.t_idle_s, "t_op elapsed")  # type: ignore[operator]
+            else:
+                self._operate(end, end, "t_idle elapsed")
+
+    def _operate(self, now_s: float, start_s: float, reason: str = "start") -> None:
+        self.phase = "operation"
+        self.cycles += 1
+        self.reason = reason
+        self.command = DriveCommand(True, self.frequency_hz)
+        if self.mode == "schedule" and self.t_op_s is not None:
+            self._phase_end_s = start_s + self.t_op_s
+        else:
+            self._phase_end_s = math.inf
+
+    def _idle(self, end_s: float, reason: str) -> None:
+        self.phase = "idle"
+        self.reason = reason
+        self.command = DriveCommand(False, self.frequency_hz)
+        self._phase_end_s = end_s
+
+    def _stop(self, reason: str) -> None:
+        self.phase = "stopped"
+        self.reason = reason
+        self.command = DriveCommand(False, self.frequency_hz)
+        self._phase_end_s = math.inf
+        self._started = True

@@ -1,0 +1,156 @@
+"""The plant or the controller as a real-time CAN node (``pulsectl plant``, ``pulsectl controller``).
+
+Each runs the same SimPy plant or controller code as ``pulsectl simulate``, in a
+:class:`simpy.rt.RealtimeEnvironment` (wall-clock seconds, not strict: a node
+that falls behind keeps going, says so, and counts it).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+import can
+import simpy.rt
+
+from plant_model.plant import HopperPlant
+from pulsectl.design import design_scenario
+from pulsectl.faults import Fault, FaultInjector, parse_fault
+from pulsectl.nodes import ControllerNode, PlantNode
+from pulsectl.scenario import Scenario
+from pulsectl.simulation import make_controller, plant_config
+
+log = logging.getLogger(__name__)
+
+
+def _injector(scenario: Scenario, extra: list[Fault]) -> FaultInjector:
+    faults = [parse_fault(f, where=f"{scenario.source}: [can] faults") for f in scenario.can.faults]
+    return FaultInjector([*faults, *extra], seed=scenario.can.fault_seed)
+
+
+def _run(
+    env: simpy.rt.RealtimeEnvironment,
+    duration_s: float | None,
+    report: Callable[[], None],
+    report_every_s: float,
+) -> str:
+    def reporter():
+        while True:
+            yield env.timeout(report_every_s)
+            report()
+
+    if report_every_s > 0:
+        env.process(reporter())
+    env.sync()
+    try:
+        env.run(until=duration_s)
+        return "until"
+    except KeyboardInterrupt:
+        return "interrupted"
+
+
+def run_plant_node(
+    scenario: Scenario,
+    bus: can.BusABC,
+    *,
+    duration_s: float | None = None,
+    faults: list[Fault] | None = None,
+    on_frame: Callable[[can.Message], None] | None = None,
+    report_every_s: float = 5.0,
+) -> dict[str, Any]:
+    """Run the simulated drive and hopper in real time on ``bus``; returns its statistics."""
+    env = simpy.rt.RealtimeEnvironment(factor=1.0, strict=False)
+    plant = HopperPlant(env, plant_config(scenario), record=False)
+    node = PlantNode(
+        env,
+        plant,
+        bus,
+        realtime=True,
+        command_timeout_s=scenario.can.command_timeout_s,
+        faults=_injector(scenario, faults or []),
+        on_frame=on_frame,
+    )
+
+    def report() -> None:
+        log.info(
+            "plant t=%.1f s psi=%.3f f=%.2f Hz drive=%s silo=%.1f kg discharged=%.1f kg",
+            env.now,
+            plant.psi,
+            plant.frequency_hz,
+            plant.drive_state,
+            plant.silo_kg,
+            plant.discharged_kg,
+        )
+
+    t0 = time.monotonic()
+    try:
+        status = _run(env, duration_s, report, report_every_s)
+    finally:
+        node.close()
+    return {
+        "node": "plant",
+        "status": status,
+        "duration_s": env.now,
+        "wall_s": time.monotonic() - t0,
+        "psi": plant.psi,
+        "frequency_hz": plant.frequency_hz,
+        "drive_state": plant.drive_state,
+        "drive_fault": plant.fault,
+        "discharged_kg": plant.discharged_kg,
+        "drive_faults": [{"t_s": t, "code": c} for t, c in node.fault_log],
+        **node.stats(),
+    }
+
+
+def run_controller_node(
+    scenario: Scenario,
+    bus: can.BusABC,
+    *,
+    duration_s: float | None = None,
+    faults: list[Fault] | None = None,
+    on_frame: Callable[[can.Message], None] | None = None,
+    report_every_s: float = 5.0,
+) -> dict[str, Any]:
+    """Run the pulse controller in real time on ``bus``; returns its statistics and decisions."""
+    env = simpy.rt.RealtimeEnvironment(factor=1.0, strict=False)
+    controller = make_controller(scenario, design_scenario(scenario))
+    node = ControllerNode(
+        env,
+        controller,
+        bus,
+        realtime=True,
+        status_timeout_s=scenario.can.status_timeout_s,
+        faults=_injector(scenario, faults or []),
+        on_frame=on_frame,
+    )
+
+    def report() -> None:
+        obs = node.observation()
+        log.info(
+            "controller t=%.1f s phase=%s cycles=%d level=%s drive=%s (%s)",
+            env.now,
+            controller.phase,
+            controller.cycles,
+            "?" if obs is None else f"{obs.level_psi:.3f}",
+            "?" if obs is None else obs.drive_state,
+            controller.reason,
+        )
+
+    t0 = time.monotonic()
+    try:
+        status = _run(env, duration_s, report, report_every_s)
+    finally:
+        node.close()
+    return {
+        "node": "controller",
+        "status": status,
+        "duration_s": env.now,
+        "wall_s": time.monotonic() - t0,
+        "phase": controller.phase,
+        "cycles": controller.cycles,
+        "reason": controller.reason,
+        "decisions": [{"t_s": t, "run": r} for t, r in node.decisions],
+        **node.stats(),
+    }

@@ -1,0 +1,340 @@
+"""``pulsectl simulate``'s engine: a scenario's plant and controller in one SimPy environment.
+
+:class:`Simulation` builds the plant (:class:`plant_model.plant.HopperPlant`), the
+controller (:class:`pulsectl.controller.PulseController`) and the link between
+them, runs the silo from full to empty (or to ``until``) and returns a
+:class:`SimulationResult`: the trace (samples plus every event instant), the
+events, and the summary.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import simpy
+
+from plant_model.design import HopperDesign
+from plant_model.plant import TRACE_COLUMNS, HopperPlant, PlantConfig
+from pulsectl.controller import PulseController
+from pulsectl.design import design_scenario
+from pulsectl.link import InProcessLink, Link
+from pulsectl.scenario import Scenario
+
+#: Why a run ended.
+STATUSES = {
+    "empty": "silo and the volume below the gap are empty",
+    "until": "reached the requested end time",
+    "horizon": "reached the default horizon without emptying",
+    "interrupted": "interrupted (Ctrl-C or SIGTERM); the results run to the moment of interruption",
+}
+#: Without --until, a run stops at this many times the closed-form discharge time (at least 1 h).
+HORIZON_FACTOR = 3.0
+MIN_HORIZON_S = 3600.0
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """The outcome of a run: ``status`` and ``message`` say why it ended."""
+
+    scenario: Scenario
+    design: HopperDesign
+    status: str
+    message: str
+    trace: dict[str, np.ndarray]
+    events: list[dict[str, Any]]
+    summary: dict[str, Any]
+    columns: tuple[str, ...] = field(default=TRACE_COLUMNS)
+
+
+def plant_config(scenario: Scenario, *, watch_levels: tuple[float, ...] = ()) -> PlantConfig:
+    """The plant of a scenario."""
+    return PlantConfig(
+        hopper=scenario.hopper,
+        powder=scenario.powder,
+        drive=scenario.drive,
+        fill_mass_kg=scenario.initial_mass_kg,
+        air=scenario.air,
+        vibration=scenario.vibration,
+        outlet_when_idle=scenario.outlet_when_idle,
+        sensors=scenario.sensors,
+        consolidation=scenario.consolidation,
+        psi_max=scenario.control.psi_max,
+        watch_levels=watch_levels,
+    )
+
+
+def schedule_times(scenario: Scenario, design: HopperDesign) -> tuple[float | None, float | None]:
+    """(t_op, t_idle) of schedule mode: the scenario's, or Eqs. 33-34 at psi_max."""
+    c = scenario.control
+    if c.t_op_s is not None:
+        return c.t_op_s, c.t_idle_s
+    t_idle = design.t_idle_s if design.t_idle_s is not None else math.inf
+    return design.t_op_s, (t_idle if design.t_op_s is not None else None)
+
+
+def make_controller(scenario: Scenario, design: HopperDesign) -> PulseController:
+    """The controller a scenario's ``[control]`` asks for."""
+    c = scenario.control
+    t_op, t_idle = schedule_times(scenario, design)
+    return PulseController(
+        c.mode,
+        frequency_hz=scenario.drive.frequency_hz,
+        t_op_s=t_op,
+        t_idle_s=t_idle,
+        psi_high=c.psi_high if c.psi_high is not None else c.psi_max,
+        psi_low=c.psi_low,
+    )
+
+
+def default_horizon_s(design: HopperDesign) -> float:
+    """Where a run without ``until`` stops if the silo never empties."""
+    if design.silo_discharge_time_s is None:
+        return MIN_HORIZON_S
+    return max(HORIZON_FACTOR * design.silo_discharge_time_s, MIN_HORIZON_S)
+
+
+class Simulation:
+    """One run of a scenario: plant, controller and link in a SimPy environment.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    until_s : float, optional
+        End time; default ``[simulation] until``, else until empty (within
+        :func:`default_horizon_s`).
+    sample_interval_s : float, optional
+        Trace sampling; default ``[simulation] sample_interval``. Event instants
+        are always in the trace too.
+    on_progress : callable, optional
+        ``on_progress(now_s, horizon_s)`` at every sample tick.
+    env : simpy.Environment, optional
+        The environment (default a new, simulated-time one).
+    link : callable, optional
+        ``link(env, plant) -> Link`` between controller and plant; default the
+        in-process link.
+    can_buses : (can.BusABC, can.BusABC), optional
+        Run the loop over CAN instead: the plant node on the first bus, the
+        controller node on the second (two ends of one channel, e.g. two
+        ``virtual`` buses). The buses are the caller's to open and shut.
+    can_options : dict, optional
+        ``on_frame`` (called with every frame sent), ``faults`` (a list of
+        :class:`pulsectl.faults.Fault` besides the scenario's), ``command_timeout_s``,
+        ``status_timeout_s`` (default the scenario's ``[can]``).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        until_s: float | None = None,
+        sample_interval_s: float | None = None,
+        on_progress: Callable[[float, float], None] | None = None,
+        env: simpy.Environment | None = None,
+        link: Callable[[simpy.Environment, HopperPlant], Link] | None = None,
+        can_buses: tuple[Any, Any] | None = None,
+        can_options: dict[str, Any] | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.design = design_scenario(scenario)
+        sim = scenario.simulation
+        self.until_s = until_s if until_s is not None else sim.until_s
+        self.horizon_s = self.until_s if self.until_s is not None else default_horizon_s(self.design)
+        self.sample_interval_s = sample_interval_s if sample_interval_s is not None else sim.sample_interval_s
+        if not self.sample_interval_s > 0.0:
+            raise ValueError(f"sample interval must be > 0, got {self.sample_interval_s!r}")
+        self.on_progress = on_progress
+        self.env = env or simpy.Environment()
+        self.controller = make_controller(scenario, self.design)
+        watch = (
+            (self.controller.psi_high, self.controller.psi_low) if scenario.control.mode == "level" else ()
+        )
+        watch = tuple(x for x in watch if 0.0 < x < 1.0)
+        self.plant = HopperPlant(self.env, plant_config(scenario, watch_levels=watch))
+        self.cycle_starts_s: list[float] = []
+        self.status = ""
+        self.plant_node = self.controller_node = None
+        if can_buses is None:
+            self.link = link(self.env, self.plant) if link else InProcessLink(self.plant)
+            self.env.process(self._control())
+        else:
+            self._start_can_nodes(can_buses, dict(can_options or {}))
+        self.env.process(self._sample())
+
+    def _start_can_nodes(self, buses: tuple[Any, Any], options: dict[str, Any]) -> None:
+        from pulsectl.faults import FaultInjector, parse_fault
+        from pulsectl.nodes import ControllerNode, PlantNode  # CAN only where asked for
+
+        can_cfg = self.scenario.can
+        faults = [parse_fault(f, where=f"{self.scenario.source}: [can] faults") for f in can_cfg.faults]
+        faults += list(options.pop("faults", ()))
+        # One injector for both: each node applies the faults of the messages it sends.
+        common = {
+            "on_frame": options.pop("on_frame", None),
+            "faults": FaultInjector(faults, seed=can_cfg.fault_seed),
+        }
+        self.plant_node = PlantNode(
+            self.env,
+            self.plant,
+            buses[0],
+            command_timeout_s=options.pop("command_timeout_s", can_cfg.command_timeout_s),
+            **common,
+        )
+        self.controller_node = ControllerNode(
+            self.env,
+            self.controller,
+            buses[1],
+            status_timeout_s=options.pop("status_timeout_s", can_cfg.status_timeout_s),
+            **common,
+        )
+        if options:
+            raise TypeError(f"unknown CAN options: {sorted(options)}")
+        self.cycle_starts_s = self.controller_node.cycle_starts_s
+
+    def _control(self):
+        env, controller, plant = self.env, self.controller, self.plant
+        while True:
+            cycles = controller.cycles
+            command = controller.update(env.now, self.link.observe())
+            if controller.cycles != cycles:
+                self.cycle_starts_s.append(env.now)
+            if command is not None:
+                self.link.send(command)
+            waits = [plant.changed]
+            deadline = controller.next_deadline_s
+            if deadline is not None:
+                waits.append(env.timeout(max(deadline - env.now, 0.0)))
+            yield env.any_of(waits)
+
+    def _sample(self):
+        k = 0
+        while True:
+            k += 1
+            # Sample times on an absolute grid k·Δt, so they do not drift.
+            yield self.env.timeout(max(k * self.sample_interval_s - self.env.now, 0.0))
+            self.plant.sample()
+            if self.on_progress is not None:
+                self.on_progress(self.env.now, self.horizon_s)
+
+    def run(self) -> SimulationResult:
+        """Run to empty, ``until`` or the horizon; Ctrl-C ends it with status ``interrupted``."""
+        end = self.env.timeout(max(self.horizon_s - self.env.now, 0.0))
+        try:
+            self.env.run(until=self.env.any_of([self.plant.done, end]))
+            if self.plant.done.triggered:
+                self.status = "empty"
+            else:
+                self.status = "until" if self.until_s is not None else "horizon"
+        except KeyboardInterrupt:
+            self.status = "interrupted"
+        self.plant.sample()
+        return self.result()
+
+    def result(self) -> SimulationResult:
+        """The result so far (also after an interruption)."""
+        plant = self.plant
+        rows = plant.rows
+        trace = {name: np.array([row[i] for row in rows]) for i, name in enumerate(TRACE_COLUMNS)}
+        status = self.status or "interrupted"
+        message = self._message(status)
+        return SimulationResult(
+            scenario=self.scenario,
+            design=self.design,
+            status=status,
+            message=message,
+            trace=trace,
+            events=[e.to_dict() for e in plant.events],
+            summary=self.summary(status, trace),
+        )
+
+    def _message(self, status: str) -> str:
+        message = STATUSES[status]
+        if status == "horizon":
+            message += f" ({self.horizon_s:.0f} s; give --until to run longer)"
+        return message
+
+    def summary(self, status: str, trace: dict[str, np.ndarray]) -> dict[str, Any]:
+        """The summary JSON (SI units)."""
+        plant, design = self.plant, self.design
+        duration = plant.t_s
+        total = plant.silo_kg + plant.hopper_kg + plant.discharged_kg
+        peaks = cycle_peaks(trace["t_s"], trace["psi"], self.cycle_starts_s)
+        t_op, t_idle = schedule_times(self.scenario, design)
+        return {
+            "scenario": self.scenario.name,
+            "source": self.scenario.source,
+            "status": status,
+            "message": self._message(status),
+            "mode": self.scenario.control.mode,
+            "initial_mass_kg": plant.initial_mass_kg,
+            "discharged_kg": plant.discharged_kg,
+            "silo_mass_kg": plant.silo_kg,
+            "hopper_mass_kg": plant.hopper_kg,
+            "mass_balance_error_kg": total - plant.initial_mass_kg,
+            "duration_s": duration,
+            "silo_empty_time_s": plant.silo_empty_time_s,
+            "mean_throughput_kg_s": plant.discharged_kg / duration if duration > 0.0 else 0.0,
+            "cycles": self.controller.cycles,
+            "max_psi": plant.max_psi,
+            "psi_max": self.scenario.control.psi_max,
+            "time_above_psi_max_vibrating_s": plant.time_above_psi_max_vibrating_s,
+            "time_full_vibrating_s": plant.time_full_vibrating_s,
+            "gap_bridged_time_s": plant.gap_bridged_time_s,
+            "cycle_peak_psi": peaks,
+            "t_op_s": t_op if self.scenario.control.mode == "schedule" else None,
+            "t_idle_s": t_idle if self.scenario.control.mode == "schedule" else None,
+            "until_s": self.until_s,
+            "horizon_s": self.horizon_s,
+            "sample_interval_s": self.sample_interval_s,
+            "bus": "inprocess" if self.plant_node is None else "virtual",
+            "ramp_up_s": self.scenario.drive.ramp_up_s,
+            "ramp_down_s": self.scenario.drive.ramp_down_s,
+            "design": {
+                "t_op_s": design.t_op_s,
+                "t_idle_s": design.t_idle_s,
+                "mean_throughput_kg_s": design.mean_throughput_kg_s,
+                "silo_discharge_time_s": design.silo_discharge_time_s,
+            },
+            "events": len(plant.events),
+            **self._can_summary(),
+        }
+
+    def _can_summary(self) -> dict[str, Any]:
+        if self.plant_node is None or self.controller_node is None:
+            return {}
+        return {
+            "can": {
+                "plant": self.plant_node.stats(),
+                "controller": self.controller_node.stats(),
+                "drive_faults": [{"t_s": t, "code": c} for t, c in self.plant_node.fault_log],
+                "controller_reason": self.controller.reason,
+            }
+        }
+
+
+def cycle_peaks(t_s: np.ndarray, psi: np.ndarray, starts_s: list[float]) -> list[float]:
+    """Peak Ψ of each cycle (operation start to the next), from the trace.
+
+    Ψ is monotone between trace rows (every turning point is an event), so the
+    largest row of a cycle is its exact peak.
+    """
+    if not starts_s or t_s.size == 0:
+        return []
+    edges = np.searchsorted(t_s, np.asarray(starts_s), side="left")
+    bounds = [*edges.tolist(), t_s.size]
+    peaks = []
+    for a, b in itertools.pairwise(bounds):
+        # The row at the next start belongs to both cycles (Ψ is continuous there).
+        stop = min(b + 1, t_s.size)
+        if stop > a:
+            peaks.append(float(np.max(psi[a:stop])))
+    return peaks
+
+
+def simulate(scenario: Scenario, **kwargs: Any) -> SimulationResult:
+    """Run a scenario; see :class:`Simulation` for the keyword arguments."""
+    return Simulation(scenario, **kwargs).run()

@@ -1,0 +1,118 @@
+"""The wire contract (DBC) and the E2E protection of every cyclic frame."""
+
+from __future__ import annotations
+
+import cantools
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pulsectl.can_codec import REJECTIONS, CodecError, MessageCodec, dbc_text
+from pulsectl.e2e import E2EReceiver, crc8_sae_j1850, frame_crc, protect
+
+MESSAGES = ("DriveCommand", "DriveStatus", "HopperSensors", "ControllerStatus")
+
+
+def db():
+    return cantools.database.load_string(dbc_text(), database_format="dbc")
+
+
+def test_crc8_sae_j1850_check_value():
+    """SAE J1850 CRC-8: the check value over "123456789" is 0x4B; the empty message gives 0x00."""
+    assert crc8_sae_j1850(b"123456789") == 0x4B
+    assert crc8_sae_j1850(b"") == 0x00
+
+
+@settings(max_examples=500, deadline=None)
+@given(data=st.binary(max_size=64))
+def test_crc8_agrees_with_crccheck(data):
+    """The table-driven CRC against crccheck's implementation of the same standard."""
+    from crccheck.crc import Crc8SaeJ1850
+
+    assert crc8_sae_j1850(data) == Crc8SaeJ1850.calc(data)
+
+
+def test_dbc_lays_crc_and_counter_alike_in_every_message():
+    d = db()
+    assert sorted(m.name for m in d.messages) == sorted(MESSAGES)
+    names = [s.name for m in d.messages for s in m.signals]
+    assert len(names) == len(set(names)), "signal names must be globally unique"
+    for m in d.messages:
+        crc, counter = m.signals[0], m.signals[1]
+        assert (crc.name.endswith("_CRC"), crc.start, crc.length) == (True, 0, 8)
+        assert (counter.name.endswith("_AliveCounter"), counter.start, counter.length) == (True, 8, 4)
+        assert m.cycle_time in (20, 100), f"{m.name} has its own cycle time"
+        assert not m.is_extended_frame
+
+
+def test_every_signal_has_a_range_and_physical_ones_a_unit():
+    units = {
+        "DC_TargetFrequency": "Hz",
+        "DS_ActualFrequency": "Hz",
+        "HS_LoadCellMass": "kg",
+        "CS_TimeToSwitch": "s",
+    }
+    for m in db().messages:
+        for s in m.signals:
+            assert s.minimum is not None and s.maximum is not None
+            assert (s.unit or None) == units.get(s.name)
+
+
+@pytest.mark.parametrize("name", MESSAGES)
+def test_round_trip_and_counter_steps(name):
+    tx, rx = MessageCodec(), MessageCodec()
+    msg = tx.message(name)
+    values = {s.name: (s.maximum if s.scale == 1 else s.maximum / 2) for s in msg.signals[2:]}
+    for k in range(20):
+        frame_id, data = tx.encode(name, **values)
+        assert data[1] & 0x0F == k % 16
+        decoded = rx.receive(frame_id, data, timestamp=float(k))
+        assert decoded is not None and decoded.name == name
+        for key, value in values.items():
+            assert decoded.signals[key] == pytest.approx(value, abs=msg.get_signal_by_name(key).scale)
+    assert rx.counts()["accepted"] == {name: 20}
+    assert sum(rx.counts()["rejected"].values()) == 0
+
+
+@settings(max_examples=300, deadline=None)
+@given(payload=st.binary(min_size=4, max_size=4), counter=st.integers(0, 15), bit=st.integers(0, 31))
+def test_every_single_bit_flip_is_caught_by_the_crc(payload, counter, bit):
+    """A CRC-8 detects every single-bit error (Hamming distance >= 2)."""
+    frame = protect(0x101, payload, counter)
+    flipped = bytearray(frame)
+    flipped[bit // 8] ^= 1 << (bit % 8)
+    assert frame[0] == frame_crc(0x101, frame)
+    assert flipped[0] != frame_crc(0x101, bytes(flipped))
+
+
+def test_receiver_counter_rules():
+    rx = E2EReceiver(0x101)
+    frames = [protect(0x101, bytes(4), c) for c in (0, 1, 1, 3, 9, 10)]
+    assert [rx.check(f) for f in frames] == [None, None, "counter_repeated", None, "counter_jump", None]
+    assert rx.lost == 1  # the step from 1 to 3 lost one frame
+
+
+def test_out_of_range_values_refuse_to_encode_with_a_sentence():
+    with pytest.raises(CodecError, match="DriveCommand"):
+        MessageCodec().encode("DriveCommand", DC_RunRequest=1, DC_FaultReset=0, DC_TargetFrequency=250.0)
+    with pytest.raises(CodecError, match="no message 'Bogus'"):
+        MessageCodec().encode("Bogus")
+
+
+def test_rejections_are_named_and_counted():
+    tx, rx = MessageCodec(), MessageCodec()
+    fid, data = tx.encode("DriveCommand", DC_RunRequest=1, DC_FaultReset=0, DC_TargetFrequency=25.0)
+    bad_crc = bytes((data[0] ^ 1,)) + data[1:]
+    out_of_range = protect(fid, bytes((0, 0, 0xFF, 0xFF)), 5)  # 655.35 Hz > 100 Hz
+    cases = [
+        ((fid, data), {"is_remote": True}, "not_data"),
+        ((0x7FF, data), {}, "unknown_id"),
+        ((fid, data[:3]), {}, "wrong_length"),
+        ((fid, bad_crc), {}, "bad_crc"),
+        ((fid, out_of_range), {}, "out_of_range"),
+    ]
+    for (frame_id, payload), flags, reason in cases:
+        assert rx.receive(frame_id, payload, timestamp=0.0, **flags) is None
+        assert rx.last_rejection == reason
+    assert set(rx.counts()["rejected"]) == set(REJECTIONS)
+    assert all(rx.counts()["rejected"][r] == 1 for _, _, r in cases)

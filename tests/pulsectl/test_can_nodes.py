@@ -1,0 +1,249 @@
+"""The plant and controller as CAN nodes on ``virtual`` buses, in simulated time.
+
+The closed loop over CAN against the in-process link, the drive's safe state under
+every kind of bad command traffic, fuzzing of the plant node, and the BLF log.
+"""
+
+from __future__ import annotations
+
+import math
+
+import can
+import numpy as np
+import pytest
+import simpy
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from plant_model.plant import HopperPlant
+from pulsectl.can_codec import REJECTIONS, MessageCodec, dbc_text
+from pulsectl.faults import parse_fault
+from pulsectl.nodes import (
+    FAULT_COMMAND_COUNTER,
+    FAULT_COMMAND_CRC,
+    FAULT_COMMAND_INVALID,
+    FAULT_COMMAND_TIMEOUT,
+    PlantNode,
+)
+from pulsectl.simulation import Simulation, plant_config, simulate
+
+T_CMD = 0.020  # DriveCommand cycle of the DBC
+POLL = 0.005  # the plant node's receive tick
+
+
+def can_run(scenario, buses, until_s, **options):
+    sim = Simulation(scenario, until_s=until_s, can_buses=buses, can_options=options)
+    return sim, sim.run()
+
+
+def replay(scenario, commands, until_s):
+    """A bare in-process plant driven by the given (t, run, frequency) edges."""
+    env = simpy.Environment()
+    plant = HopperPlant(env, plant_config(scenario))
+
+    def driver():
+        for t, run_flag, f in commands:
+            yield env.timeout(max(t - env.now, 0.0))
+            plant.command(run_flag, f)
+
+    env.process(driver())
+    env.run(until=until_s)
+    plant.sample()
+    return plant
+
+
+def test_closed_loop_over_can_matches_the_in_process_run(rig_a_160, virtual_pair):
+    """Same run, within what the command cycle and the signal scaling explain.
+
+    Over CAN each drive edge reaches the plant late by the node offset (1 ms) up
+    to one receive tick (5 ms) more: every edge of the CAN run lies within
+    [0, 6 ms] after the in-process edge. Everything else is the same model: a
+    plant replaying the CAN run's edges in-process gives the CAN run's state to
+    1e-9. The frequency goes over the wire in 0.01 Hz steps (25 Hz is exact) and
+    Ψ in 1e-4 steps, which the schedule does not read. How far Ψ's peak moves is
+    then the physics of late edges: (ṁ_I − ṁ_II)·6 ms/(ρ_b·V) per cycle at most,
+    adding up where an idle ends before the volume is empty (the knife edge).
+    """
+    until = 400.0
+    ref = simulate(rig_a_160, until_s=until)
+    _sim, run = can_run(rig_a_160, virtual_pair, until)
+    lag = POLL + 0.001
+    edges_ref = [(e["t_s"], e["run"]) for e in ref.events if e["event"] == "command"]
+    edges_can = [(e["t_s"], e["run"], e["frequency_hz"]) for e in run.events if e["event"] == "command"]
+    assert [r for _, r in edges_ref] == [r for _, r, _ in edges_can]
+    late = np.array([c[0] for c in edges_can]) - np.array([r[0] for r in edges_ref])
+    assert late.min() >= 0.0 and late.max() <= lag + 1e-9
+    assert all(f == 25.0 for _, _, f in edges_can)
+    twin = replay(rig_a_160, edges_can, until)
+    assert twin.discharged_kg == pytest.approx(run.summary["discharged_kg"], rel=1e-9)
+    assert twin.max_psi == pytest.approx(run.summary["max_psi"], rel=1e-9)
+    assert twin.hopper_kg == pytest.approx(run.summary["hopper_mass_kg"], rel=1e-9, abs=1e-9)
+    d = ref.design
+    rho_v = d.hopper_volume_m3 * rig_a_160.powder.bulk_density_kg_m3
+    per_cycle = d.gap.mass_flow_kg_s * lag / rho_v
+    assert abs(run.summary["max_psi"] - ref.summary["max_psi"]) <= ref.summary["cycles"] * per_cycle
+    assert run.summary["cycles"] == ref.summary["cycles"]
+    stats = run.summary["can"]
+    assert (
+        sum(stats["plant"]["rejected"].values()) == 0 and sum(stats["controller"]["rejected"].values()) == 0
+    )
+    assert stats["plant"]["accepted"]["DriveCommand"] >= until / T_CMD - 2
+    assert abs(run.summary["mass_balance_error_kg"]) < 1e-9 * run.summary["initial_mass_kg"]
+
+
+def first_fault(run):
+    faults = run.summary["can"]["drive_faults"]
+    return (faults[0]["t_s"], faults[0]["code"]) if faults else (None, None)
+
+
+def frequency_at(run, t):
+    tr = run.trace
+    return float(np.interp(t, tr["t_s"], tr["frequency_hz"]))
+
+
+@pytest.mark.parametrize(
+    ("fault", "code"),
+    [
+        ("DriveCommand:drop@5", FAULT_COMMAND_TIMEOUT),
+        ("DriveCommand:freeze_counter@5", FAULT_COMMAND_COUNTER),
+        ("DriveCommand:corrupt_crc@5", FAULT_COMMAND_CRC),
+        ("DriveCommand:wrong_length@5", FAULT_COMMAND_INVALID),
+    ],
+)
+def test_bad_command_traffic_puts_the_drive_in_its_safe_state(rig_a_160, virtual_pair, fault, code):
+    """From 5 s on the controller's commands go bad: the drive trips in time and ramps to stop."""
+    sim, run = can_run(rig_a_160, virtual_pair, 12.0, faults=[parse_fault(fault)])
+    t_trip, got = first_fault(run)
+    assert got == code
+    limit = (
+        sim.scenario.can.command_timeout_s + POLL + T_CMD if code == FAULT_COMMAND_TIMEOUT else T_CMD + POLL
+    )
+    assert 5.0 <= t_trip <= 5.0 + limit + 1e-9
+    # Latched: the drive stays stopped although the controller still asks it to run.
+    ramp = sim.scenario.drive.ramp_down_s
+    assert frequency_at(run, t_trip + ramp + 0.5) == 0.0
+    assert frequency_at(run, 11.9) == 0.0
+    assert sim.plant.fault == code
+    # The controller noticed and stopped pulsing, with the reason in its status.
+    assert sim.controller.phase == "stopped" and "drive fault" in sim.controller.reason
+
+
+def test_the_drive_never_starts_on_invalid_frames(rig_a_160, virtual_pair):
+    _sim, run = can_run(rig_a_160, virtual_pair, 3.0, faults=[parse_fault("DriveCommand:corrupt_crc")])
+    assert run.trace["frequency_hz"].max() == 0.0
+    assert run.summary["can"]["plant"]["rejected"]["bad_crc"] >= 3.0 / T_CMD - 2
+    assert run.summary["discharged_kg"] == 0.0
+
+
+def test_a_silent_drive_stops_the_controller(rig_a_160, virtual_pair):
+    sim, run = can_run(rig_a_160, virtual_pair, 5.0, faults=[parse_fault("DriveStatus:drop@2")])
+    assert sim.controller.phase == "stopped" and "drive silent" in sim.controller.reason
+    stop_times = [t for t, run_flag in sim.controller_node.decisions if not run_flag]
+    assert stop_times and 2.0 < stop_times[0] <= 2.0 + sim.scenario.can.status_timeout_s + 2 * T_CMD
+    # Then the drive gets stop commands: it ramps down.
+    assert frequency_at(run, 4.9) == 0.0
+
+
+def test_fault_reset_clears_the_latched_fault(rig_a_160, virtual_pair):
+    env = simpy.Environment()
+    plant = HopperPlant(env, plant_config(rig_a_160))
+    node = PlantNode(env, plant, virtual_pair[0])
+    codec = MessageCodec()
+
+    def send(run, reset=0, counter=None):
+        fid, data = codec.encode(
+            "DriveCommand", counter=counter, DC_RunRequest=run, DC_FaultReset=reset, DC_TargetFrequency=25.0
+        )
+        virtual_pair[1].send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+
+    send(1)
+    env.run(until=0.01)
+    assert plant.run_requested and not plant.fault
+    send(1, counter=0)  # the same counter again: a frozen sender
+    env.run(until=0.02)
+    assert plant.fault == FAULT_COMMAND_COUNTER
+    send(1)  # valid, but without a reset: stays latched
+    env.run(until=0.03)
+    assert plant.fault == FAULT_COMMAND_COUNTER and plant.target_hz == 0.0
+    send(1, reset=1)
+    env.run(until=0.04)
+    assert plant.fault == 0 and plant.run_requested and plant.target_hz == 25.0
+    # Polled at 1 ms + k·5 ms: the frame sent at 10 ms is seen at 11 ms.
+    assert node.fault_log == [(pytest.approx(0.011), FAULT_COMMAND_COUNTER)]
+
+
+frames = st.builds(
+    lambda fid, data, remote, err, ext: (fid, data, remote, err, ext),
+    st.one_of(st.sampled_from([0x101, 0x181, 0x201, 0x301]), st.integers(0, 0x7FF)),
+    st.binary(min_size=0, max_size=8),
+    st.booleans(),
+    st.booleans(),
+    st.booleans(),
+)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(batch=st.lists(frames, min_size=500, max_size=500))
+def test_fuzzed_frames_are_accepted_or_rejected_with_a_counted_reason(rig_a_160, batch):
+    """10^4 random frames (20 batches of 500) into the plant node: no crash, every frame counted."""
+    import uuid
+
+    channel = uuid.uuid4().hex
+    rx = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    tx = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    try:
+        env = simpy.Environment()
+        plant = HopperPlant(env, plant_config(rig_a_160))
+        node = PlantNode(env, plant, rx)
+        for fid, data, remote, err, ext in batch:
+            msg = can.Message(
+                arbitration_id=fid,
+                data=b"" if remote else data,
+                is_remote_frame=remote,
+                dlc=len(data),
+                is_error_frame=err,
+                is_extended_id=ext,
+            )
+            tx.send(msg)
+        env.run(until=0.01)
+        counts = node.codec.counts()
+        assert sum(counts["accepted"].values()) + sum(counts["rejected"].values()) == len(batch)
+        assert set(counts["rejected"]) == set(REJECTIONS)
+        if plant.fault == 0:
+            # Without a trip, only valid commands can have moved the drive.
+            assert plant.run_requested == bool(node.applied and node.applied[0])
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+
+
+def test_blf_log_reads_back_and_every_frame_verifies(rig_a_160, virtual_pair, tmp_path):
+    import cantools
+
+    from pulsectl.e2e import frame_crc
+
+    path = tmp_path / "loop.blf"
+    logger = can.Logger(str(path))
+    try:
+        _sim, run = can_run(rig_a_160, virtual_pair, 2.0, on_frame=logger)
+    finally:
+        logger.stop()
+    db = cantools.database.load_string(dbc_text(), database_format="dbc")
+    last: dict[int, int] = {}
+    n = 0
+    prev_t = -math.inf
+    for msg in can.LogReader(str(path)):
+        n += 1
+        assert msg.timestamp >= prev_t - 1e-9
+        prev_t = msg.timestamp
+        db.decode_message(msg.arbitration_id, msg.data)
+        assert msg.data[0] == frame_crc(msg.arbitration_id, bytes(msg.data))
+        c = msg.data[1] & 0x0F
+        if msg.arbitration_id in last:
+            assert c == (last[msg.arbitration_id] + 1) % 16
+        last[msg.arbitration_id] = c
+    sent = sum(run.summary["can"]["plant"]["sent"].values()) + sum(
+        run.summary["can"]["controller"]["sent"].values()
+    )
+    assert n == sent and n > 200
+    assert prev_t <= 2.0 + 1e-9
