@@ -1,0 +1,335 @@
+"""Figures and tables of ``pulsectl tune``, ``pulsectl sweep`` and the validation report.
+
+PNG and CSV files are written whole or not at all (:func:`pulsectl.outputs.atomic_write`).
+Matplotlib's object-oriented API on the Agg canvas: no pyplot, no global backend.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from pulsectl.outputs import atomic_write
+
+__all__ = ["plot_fig6", "plot_sweep", "plot_tune_heatmap", "write_csv"]
+
+#: Fig. 6 region colours: bridging, region I (gap-limited), region II (outlet-limited).
+REGION_COLOURS = {"bridging": "0.85", "I": "#cfe3f5", "II": "#fbe0c3"}
+
+
+def write_csv(path: str | os.PathLike[str], columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
+    """A CSV with a header; floats at full precision, None as empty, booleans as 0/1."""
+
+    def cell(x: Any) -> Any:
+        if x is None:
+            return ""
+        if isinstance(x, bool | np.bool_):
+            return int(bool(x))
+        if isinstance(x, float | np.floating):
+            return repr(float(x)) if math.isfinite(x) else ""
+        return x
+
+    with atomic_write(path) as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(columns)
+        for row in rows:
+            w.writerow([cell(x) for x in row])
+
+
+def _figure(size: tuple[float, float]):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path: str | os.PathLike[str]) -> None:
+    with atomic_write(path, binary=True) as f:
+        fig.savefig(f, format="png")
+
+
+def _edges(x: np.ndarray) -> np.ndarray:
+    mid = 0.5 * (x[1:] + x[:-1])
+    return np.concatenate([[x[0] - (mid[0] - x[0])], mid, [x[-1] + (x[-1] - mid[-1])]])
+
+
+def plot_tune_heatmap(path, result) -> None:
+    """Max Ψ and mean throughput over the (t_op, t_idle) grid of a :class:`pulsectl.tuning.TuneResult`.
+
+    The feasible region is bounded by the contour at psi_max (with
+    ``[uncertainty]``: of the share quantile of max Ψ over the samples); the
+    infeasible cells are hatched, and left out of the throughput map. The
+    recommended schedule is a star, the Eqs. 33-34 schedule a red circle.
+    """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    g = result.grid
+    if g is None:
+        return
+    robust = result.samples > 0
+    psi = np.where(g.done, g.max_psi_quantile if robust else g.max_psi, np.nan)
+    thr = np.where(g.done, g.throughput_mean_kg_s if robust else g.mean_throughput_kg_s, np.nan)
+    feasible = g.feasible
+    panels = 3 if robust else 2
+    fig = _figure((6.2 * panels, 5.6))
+    axes = fig.subplots(1, panels)
+    x_e, y_e = _edges(g.t_op_s), _edges(g.t_idle_s)
+    psi_label = (
+        f"max Ψ, {g.share:.0%} quantile of {result.samples} samples" if robust else "max Ψ over all cycles"
+    )
+    thr_label = (
+        f"mean throughput of {result.samples} samples (kg/s)" if robust else "steady mean throughput (kg/s)"
+    )
+    thr_feasible = np.where(feasible, thr, np.nan)
+    fields = [(psi, psi_label, "viridis", 0.0, 1.0), (thr_feasible, thr_label, "cividis", None, None)]
+    if robust:
+        share = np.where(g.done, g.feasible_share, np.nan)
+        fields.append((share, "share of samples with Ψ <= psi_max", "Greens", 0.0, 1.0))
+    level = result.psi_max
+    for ax, (z, label, cmap, vmin, vmax) in zip(axes, fields, strict=True):
+        ax.set_facecolor("0.93")
+        mesh = ax.pcolormesh(x_e, y_e, z, cmap=cmap, vmin=vmin, vmax=vmax, shading="flat")
+        fig.colorbar(mesh, ax=ax, label=label, shrink=0.92)
+        if (~feasible & g.done).any():
+            ax.contourf(
+                g.t_op_s,
+                g.t_idle_s,
+                (~feasible).astype(float),
+                levels=[0.5, 1.5],
+                colors="none",
+                hatches=["//"],
+            )
+        if np.isfinite(psi).sum() >= 4:
+            ax.contour(g.t_op_s, g.t_idle_s, psi, levels=[level], colors="white", linewidths=2.6)
+            ax.contour(
+                g.t_op_s, g.t_idle_s, psi, levels=[level], colors="black", linewidths=1.0, linestyles="--"
+            )
+        if result.baseline is not None and result.baseline.t_op_s is not None:
+            ax.plot(
+                result.baseline.t_op_s, result.baseline.t_idle_s, "o", ms=11, mfc="none", mec="red", mew=2.2
+            )
+        if result.recommended is not None and result.recommended.t_op_s is not None:
+            ax.plot(
+                result.recommended.t_op_s,
+                result.recommended.t_idle_s,
+                "*",
+                ms=19,
+                mfc="white",
+                mec="black",
+                mew=1.3,
+            )
+        ax.set_xlabel("operation time t_op (s)")
+        ax.set_ylabel("idle time t_idle (s)")
+        ax.set_xlim(x_e[0], x_e[-1])
+        ax.set_ylim(y_e[0], y_e[-1])
+    handles = [
+        Line2D([], [], color="black", ls="--", lw=1.2, label=f"max Ψ = psi_max = {level:g}"),
+        Patch(
+            facecolor="0.93",
+            edgecolor="0.3",
+            hatch="//",
+            label=(
+                f"infeasible: Ψ > psi_max in a cycle for more than {1 - g.share:.0%} of the samples"
+                if robust
+                else "infeasible: Ψ > psi_max in a cycle"
+            ),
+        ),
+    ]
+    if result.baseline is not None and result.baseline.t_op_s is not None:
+        b = result.baseline
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="o",
+                ls="",
+                ms=9,
+                mfc="none",
+                mec="red",
+                mew=2.0,
+                label=f"Eqs. 33-34: {b.t_op_s:.1f} s / {b.t_idle_s:.1f} s, {b.throughput_mean_kg_s:.3f} kg/s",
+            )
+        )
+    if result.recommended is not None and result.recommended.t_op_s is not None:
+        r = result.recommended
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="*",
+                ls="",
+                ms=14,
+                mfc="white",
+                mec="black",
+                label=f"recommended: {r.t_op_s:.1f} s / {r.t_idle_s:.1f} s, "
+                f"{r.throughput_mean_kg_s:.3f} kg/s",
+            )
+        )
+    fig.legend(
+        handles=handles,
+        loc="outside lower center",
+        ncols=min(4, len(handles)),
+        fontsize="small",
+        frameon=False,
+    )
+    axes[0].set_title("max Ψ of all cycles from start-up", fontsize="medium")
+    axes[1].set_title("throughput where every cycle keeps psi_max", fontsize="medium")
+    method = {
+        "instant": "closed form, instant switching",
+        "ramp-map": "ramp cycle map",
+        "plant": "event-driven plant",
+    }.get(result.method, result.method)
+    fig.suptitle(f"{result.scenario_name}: pulse timing ({method})", fontsize="large")
+    _save(fig, path)
+
+
+def _fig6_axes(ax, rows: list[dict[str, Any]], label: str, colour: str, threshold_m2: float | None = None):
+    area = np.array([r["gap_area_m2"] for r in rows])
+    v_real = np.array([r["realised_gap_velocity_m_s"] for r in rows]) * 1e3
+    v_st = np.array([r["gap_velocity_m_s"] for r in rows]) * 1e3
+    region = np.array([r["region"] for r in rows])
+    ax.plot(area, v_real, "-", color=colour, lw=2.2, label="realised v_gap (ṁ_II/(ρ_b·A_gap) in region II)")
+    second = region == "II"
+    if second.any():
+        ax.plot(area, v_st, "--", color=colour, lw=1.0, label="v_st,gap of the gap alone (Eq. 14)")
+    if threshold_m2 is not None:
+        ax.axvline(
+            threshold_m2,
+            color=colour,
+            ls=":",
+            lw=1.5,
+            label=f"paper (Fig. 6): bridging below {threshold_m2:g} m²",
+        )
+    return area, region
+
+
+def _shade_regions(ax, area: np.ndarray, region: np.ndarray) -> None:
+    """Bands of bridging, region I and region II along A_gap (boundaries halfway between points)."""
+    edges = _edges(area) if area.size > 1 else np.array([area[0] - 0.01, area[0] + 0.01])
+    start = 0
+    names = {"bridging": "bridging (v = 0)", "I": "region I: gap-limited", "II": "region II: outlet-limited"}
+    shown = set()
+    for i in range(1, area.size + 1):
+        if i == area.size or region[i] != region[start]:
+            name = str(region[start])
+            ax.axvspan(
+                edges[start],
+                edges[i],
+                color=REGION_COLOURS[name],
+                alpha=0.8,
+                lw=0,
+                label=names[name] if name not in shown else None,
+                zorder=0,
+            )
+            shown.add(name)
+            start = i
+
+
+def plot_fig6(
+    path,
+    curves: Sequence[tuple[str, list[dict[str, Any]]]],
+    *,
+    title: str,
+    thresholds_m2: Sequence[float | None] | None = None,
+) -> None:
+    """The Fig. 6 picture: steady gap velocity against A_gap, bridging, region I and II marked.
+
+    ``curves`` are (label, sweep rows over hopper.gap_width) pairs; each gets its
+    own panel with its regions shaded.
+    """
+    fig = _figure((5.4 * len(curves) if len(curves) > 1 else 7.5, 5.4))
+    axes = np.atleast_1d(fig.subplots(1, len(curves), squeeze=False)[0])
+    for k, (ax, (label, rows)) in enumerate(zip(axes, curves, strict=True)):
+        rows = sorted(rows, key=lambda r: r["gap_area_m2"])
+        thr = None if thresholds_m2 is None else thresholds_m2[k]
+        area, region = _fig6_axes(ax, rows, label, "black", thr)
+        _shade_regions(ax, area, region)
+        ax.set_xlabel("annular gap area A_gap (m²)")
+        ax.set_ylabel("steady gap velocity (mm/s)")
+        ax.set_xlim(0.0, float(area.max()) * 1.06)
+        top = max(float(np.nanmax([r["gap_velocity_m_s"] for r in rows])) * 1e3 * 1.12, 1.0)
+        ax.set_ylim(0.0, top)
+        ax.grid(True, alpha=0.3)
+        ax.set_title(label, fontsize="medium")
+    # One legend for all panels, below them, so that it covers no curve.
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="outside lower center", ncols=3, fontsize="small", frameon=False)
+    fig.suptitle(title, fontsize="large")
+    _save(fig, path)
+
+
+def plot_sweep(path, result) -> bool:
+    """A plot of a :class:`pulsectl.sweep.SweepResult`; False where there is none to draw.
+
+    One varied key: throughput, t_op/t_idle and the schedule's max Ψ against it
+    (the Fig. 6 picture instead for ``hopper.gap_width``); two keys: a map of the
+    throughput; more: none.
+    """
+    v = result.variations
+    rows = [r for r in result.rows if r is not None]
+    if not rows:
+        return False
+    if len(v) == 1 and v[0].key == "hopper.gap_width":
+        plot_fig6(path, [(result.scenario.name, rows)], title="Fig. 6: steady gap velocity against A_gap")
+        return True
+    done = [(idx, r) for idx, r in zip(result.points, result.rows, strict=True) if r is not None]
+    if len(v) == 1:
+        numeric = all(x is not None for x in v[0].si)
+        x = np.array([v[0].si[i[0]] if numeric else i[0] for i, _ in done], dtype=float)
+        fig = _figure((8.0, 8.0))
+        ax_q, ax_t, ax_p = fig.subplots(3, 1, sharex=True)
+
+        def col(name):
+            return np.array([np.nan if r[name] is None else r[name] for _, r in done], dtype=float)
+
+        ax_q.plot(x, col("mean_throughput_kg_s"), "o-", label="Eqs. 27-34, closed form")
+        ax_q.plot(x, col("schedule_throughput_kg_s"), "s--", label="schedule with the drive's ramps")
+        ax_q.set_ylabel("mean throughput (kg/s)")
+        ax_q.legend(fontsize="small")
+        ax_t.plot(x, col("t_op_s"), "o-", label="t_op (Eq. 33)")
+        ax_t.plot(x, col("t_idle_s"), "s-", label="t_idle (Eq. 34)")
+        ax_t.set_ylabel("time (s)")
+        ax_t.legend(fontsize="small")
+        ax_p.plot(x, col("schedule_max_psi"), "o-", color="tab:purple")
+        psi_max = result.scenario.control.psi_max
+        ax_p.axhline(psi_max, color="tab:red", ls="--", label=f"psi_max = {psi_max:g}")
+        ax_p.set_ylabel("max Ψ of the schedule")
+        ax_p.set_ylim(0.0, 1.05)
+        ax_p.legend(fontsize="small")
+        ax_p.set_xlabel(f"{v[0].key} ({v[0].unit})" if v[0].unit else v[0].key)
+        if not numeric:
+            ax_p.set_xticks(range(len(v[0].written)), [str(w) for w in v[0].written])
+        for ax in (ax_q, ax_t, ax_p):
+            ax.grid(True, alpha=0.3)
+        fig.suptitle(f"{result.scenario.name}: sweep of {v[0].key}")
+        _save(fig, path)
+        return True
+    if len(v) == 2 and all(x is not None for var in v for x in var.si):
+        z = np.full((len(v[1].si), len(v[0].si)), np.nan)
+        for (i, j), r in done:
+            z[j, i] = r["mean_throughput_kg_s"]
+        fig = _figure((8.0, 6.0))
+        ax = fig.subplots()
+        mesh = ax.pcolormesh(
+            _edges(np.array(v[0].si)), _edges(np.array(v[1].si)), z, cmap="cividis", shading="flat"
+        )
+        fig.colorbar(mesh, ax=ax, label="mean throughput (kg/s)")
+        ax.set_xlabel(f"{v[0].key} ({v[0].unit})" if v[0].unit else v[0].key)
+        ax.set_ylabel(f"{v[1].key} ({v[1].unit})" if v[1].unit else v[1].key)
+        fig.suptitle(f"{result.scenario.name}: sweep of {v[0].key} and {v[1].key}")
+        _save(fig, path)
+        return True
+    return False
