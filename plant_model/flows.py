@@ -242,7 +242,7 @@ class FlowModel:
             return 0.0
         table = self._antiderivative(which)
         if table is not None and hi <= table[1]:
-            antiderivative, f_top = table
+            antiderivative = table[0]
             return (antiderivative(hi) - antiderivative(lo)) * duration_s / abs(f_end - f_start)
         return self._quadrature(flow, f_open, lo, hi) * duration_s / abs(f_end - f_start)
 
@@ -273,7 +273,8 @@ class FlowModel:
 
             probes = [lo + span * x for x in (0.1, 0.37, 0.61, 0.83, 1.0)]
             ok = all(
-                abs(antiderivative(f) - self._quadrature(flow, f_open, lo, f)) <= 1e-12 * abs(antiderivative(f_top))
+                abs(antiderivative(f) - self._quadrature(flow, f_open, lo, f))
+                <= 1e-12 * abs(antiderivative(f_top))
                 for f in probes
             )
             table = (antiderivative, f_top) if ok else None

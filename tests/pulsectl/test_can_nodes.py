@@ -247,3 +247,16 @@ def test_blf_log_reads_back_and_every_frame_verifies(rig_a_160, virtual_pair, tm
     )
     assert n == sent and n > 200
     assert prev_t <= 2.0 + 1e-9
+
+
+def test_unknown_ids_are_counted_and_ignored(rig_a_160, virtual_pair):
+    """Foreign traffic on the bus (ids the DBC does not know) neither trips the drive nor moves it."""
+    env = simpy.Environment()
+    plant = HopperPlant(env, plant_config(rig_a_160))
+    node = PlantNode(env, plant, virtual_pair[0])
+    for k in range(50):
+        virtual_pair[1].send(can.Message(arbitration_id=0x7E0 + k % 8, data=bytes(8), is_extended_id=False))
+    env.run(until=0.5)
+    assert node.codec.counts()["rejected"]["unknown_id"] == 50
+    assert plant.fault == 0 and not plant.run_requested
+    assert node.fault_log == []
