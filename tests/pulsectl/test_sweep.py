@@ -44,13 +44,20 @@ def design_json_of(tmp_path: Path, capsys, gap_mm: int) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
+def close(expected):
+    """Floats to 1e-12 relative; strings, booleans and None exactly."""
+    if isinstance(expected, float):
+        return pytest.approx(expected, rel=1e-12)
+    return expected
+
+
 @pytest.mark.parametrize("k", range(len(WIDTHS_MM)))
 def test_sweep_equals_pulsectl_design_point_by_point(gap_sweep, tmp_path, capsys, k):
     row = gap_sweep.rows[k]
     d = design_json_of(tmp_path, capsys, WIDTHS_MM[k])
     for name in ("gap", "outlet"):
         for key in ("width_m", "b_min_m", "velocity_m_s", "mass_flow_kg_s", "area_m2", "bridges"):
-            assert row[f"{name}_{key}"] == pytest.approx(d[name][key], rel=1e-12), (name, key)
+            assert row[f"{name}_{key}"] == close(d[name][key]), (name, key)
     for key in (
         "limiting",
         "t_op_s",
@@ -59,7 +66,7 @@ def test_sweep_equals_pulsectl_design_point_by_point(gap_sweep, tmp_path, capsys
         "mean_throughput_kg_s",
         "silo_discharge_time_s",
     ):
-        assert row[key] == (pytest.approx(d[key], rel=1e-12) if d[key] is not None else None), key
+        assert row[key] == close(d[key]), key
 
 
 def test_validation_md_numbers_of_rig_a_gaps(gap_sweep):
