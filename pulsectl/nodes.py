@@ -66,7 +66,8 @@ class PollingSource:
     def __init__(self, bus: can.BusABC) -> None:
         self.bus = bus
 
-    def drain(self) -> list[can.Message]:
+    def drain(self) -> list[tuple[float | None, can.Message]]:
+        """Frames waiting now, each with None for its arrival (it arrived at the drain's time)."""
         out = []
         while True:
             try:
@@ -75,7 +76,7 @@ class PollingSource:
                 raise BusError(f"cannot receive from {self.bus.channel_info}: {exc}") from exc
             if msg is None:
                 return out
-            out.append(msg)
+            out.append((None, msg))
 
     def close(self) -> None:
         pass
@@ -86,18 +87,19 @@ class ThreadedSource(can.Listener):
 
     def __init__(self, bus: can.BusABC) -> None:
         self.bus = bus
-        self._queue: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[tuple[float, can.Message]] = queue.SimpleQueue()
         self._error: Exception | None = None
         self.notifier = can.Notifier(bus, [self], timeout=0.05)
 
     def on_message_received(self, msg: can.Message) -> None:
-        self._queue.put(msg)
+        # Stamped on arrival: freshness is judged on the wall clock, not on when the tick drains it.
+        self._queue.put((time.monotonic(), msg))
 
     def on_error(self, exc: Exception) -> None:
         # Keep the thread's error for the SimPy side to raise; a raising listener kills the thread.
         self._error = exc
 
-    def drain(self) -> list[can.Message]:
+    def drain(self) -> list[tuple[float, can.Message]]:
         if self._error is not None:
             raise BusError(f"the bus went away: {' '.join(str(self._error).split())}") from self._error
         out = []
@@ -193,14 +195,18 @@ class CanNode:
 
     # -- receiving --------------------------------------------------------------
 
+    def clock(self) -> float:
+        """The node's time for freshness: the wall clock in real time, ``env.now`` in simulation."""
+        return time.monotonic() if self.realtime else float(self.env.now)
+
     def receive_all(self) -> None:
-        for msg in self.source.drain():
+        for arrival, msg in self.source.drain():
             if self.realtime and self.on_frame is not None:
                 self.on_frame(msg)
             decoded = self.codec.receive(
                 msg.arbitration_id,
                 bytes(msg.data),
-                timestamp=float(self.env.now),
+                timestamp=self.clock() if arrival is None else arrival,
                 is_remote=msg.is_remote_frame,
                 is_error=msg.is_error_frame,
             )
@@ -220,7 +226,11 @@ class CanNode:
     def check_lateness(self) -> None:
         if not self.realtime:
             return
-        lag = (time.monotonic() - self._wall0) - (self.env.now - self._sim0)
+        # RealtimeEnvironment maps env time to the wall clock from env.sync() on.
+        real_start = getattr(self.env, "real_start", self._wall0)
+        env_start = getattr(self.env, "env_start", self._sim0)
+        factor = getattr(self.env, "factor", 1.0)
+        lag = time.monotonic() - (real_start + (self.env.now - env_start) * factor)
         self.max_lateness_s = max(self.max_lateness_s, lag)
         if lag > self.late_threshold_s:
             self.late_ticks += 1
@@ -292,7 +302,7 @@ class PlantNode(CanNode):
             if (
                 self.last_command_s is not None
                 and not self.plant.fault
-                and self.env.now - self.last_command_s > self.command_timeout_s
+                and self.clock() - self.last_command_s > self.command_timeout_s
             ):
                 self._trip(FAULT_COMMAND_TIMEOUT, "no valid DriveCommand within the command timeout")
             yield self.env.timeout(self.poll_s)
@@ -323,7 +333,7 @@ class PlantNode(CanNode):
         if frame.name != "DriveCommand":
             return
         s = frame.signals
-        self.last_command_s = self.env.now
+        self.last_command_s = frame.timestamp
         if s["DC_FaultReset"] and self.plant.fault:
             self.plant.reset()
             self.applied = None
@@ -357,7 +367,10 @@ class ControllerNode(CanNode):
     controller : PulseController
     status_timeout_s : float
         Longest silence of valid ``DriveStatus`` frames before the drive counts as
-        silent and the controller stops pulsing.
+        silent and the controller stops pulsing; armed by the first valid one.
+    startup_timeout_s : float
+        How long the drive may take to send its first valid ``DriveStatus`` (the
+        nodes may be started in either order).
     reset_faults_on_start_s : float
         Send ``DC_FaultReset = 1`` during this first stretch (a latched fault of
         an earlier run is cleared on start-up).
@@ -372,12 +385,14 @@ class ControllerNode(CanNode):
         bus: can.BusABC,
         *,
         status_timeout_s: float = 0.1,
+        startup_timeout_s: float = 10.0,
         reset_faults_on_start_s: float = 0.1,
         **kwargs: Any,
     ) -> None:
         super().__init__(env, bus, **kwargs)
         self.controller = controller
         self.status_timeout_s = status_timeout_s
+        self.startup_timeout_s = startup_timeout_s
         self.reset_until_s = env.now + reset_faults_on_start_s
         self.start_s = float(env.now)
         self.status: dict[str, float] | None = None
@@ -392,7 +407,7 @@ class ControllerNode(CanNode):
 
     def on_decoded(self, frame: Decoded) -> None:
         if frame.name == "DriveStatus":
-            self.status, self.status_time_s = frame.signals, self.env.now
+            self.status, self.status_time_s = frame.signals, frame.timestamp
         elif frame.name == "HopperSensors":
             self.sensors = frame.signals
 
@@ -415,11 +430,19 @@ class ControllerNode(CanNode):
     def _decide(self) -> None:
         now = self.env.now
         c = self.controller
-        silent_since = self.status_time_s if self.status_time_s is not None else self.start_s
+        # Armed by the first valid DriveStatus; before it, the drive has startup_timeout_s to appear.
+        if self.status_time_s is None:
+            silent, limit, why = now - self.start_s, self.startup_timeout_s, "since start"
+        else:
+            silent, limit, why = (
+                self.clock() - self.status_time_s,
+                self.status_timeout_s,
+                "within the status timeout",
+            )
         if c.phase != "stopped" or c.cycles == 0:
-            if now - silent_since > self.status_timeout_s and self.stop_reason == STOP_NONE:
+            if silent > limit and self.stop_reason == STOP_NONE:
                 self.stop_reason = STOP_DRIVE_SILENT
-                c.stop("drive silent: no valid DriveStatus within the status timeout")
+                c.stop(f"drive silent: no valid DriveStatus {why}")
                 self.decisions.append((now, False))
                 log.warning("controller: %s at %.3f s", c.reason, now)
                 return

@@ -122,6 +122,7 @@ def run_controller_node(
         bus,
         realtime=True,
         status_timeout_s=scenario.can.status_timeout_s,
+        startup_timeout_s=scenario.can.startup_timeout_s,
         faults=_injector(scenario, faults or []),
         on_frame=on_frame,
     )

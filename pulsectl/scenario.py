@@ -157,6 +157,7 @@ class CanSettings:
 
     command_timeout_s: float = 0.06
     status_timeout_s: float = 0.1
+    startup_timeout_s: float = 10.0
     faults: tuple[str, ...] = ()
     fault_seed: int = 0
 
@@ -737,6 +738,7 @@ SECTIONS: Mapping[str, Section] = {
         keys={
             "command_timeout": Key("time", default="60 ms", rule=POSITIVE),
             "status_timeout": Key("time", default="100 ms", rule=POSITIVE),
+            "startup_timeout": Key("time", default="10 s", rule=POSITIVE),
             "faults": Key(TEXT, many=True, default=[], example='"DriveCommand:drop@10-12"'),
             "fault_seed": Key(INTEGER, default=0),
         },
@@ -745,6 +747,7 @@ SECTIONS: Mapping[str, Section] = {
             "can": CanSettings(
                 command_timeout_s=v["command_timeout"],
                 status_timeout_s=v["status_timeout"],
+                startup_timeout_s=v["startup_timeout"],
                 faults=tuple(v["faults"]),
                 fault_seed=v["fault_seed"],
             )

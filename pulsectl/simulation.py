@@ -189,6 +189,7 @@ class Simulation:
             self.controller,
             buses[1],
             status_timeout_s=options.pop("status_timeout_s", can_cfg.status_timeout_s),
+            startup_timeout_s=options.pop("startup_timeout_s", can_cfg.startup_timeout_s),
             **common,
         )
         if options:

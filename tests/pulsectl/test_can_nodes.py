@@ -260,3 +260,39 @@ def test_unknown_ids_are_counted_and_ignored(rig_a_160, virtual_pair):
     assert node.codec.counts()["rejected"]["unknown_id"] == 50
     assert plant.fault == 0 and not plant.run_requested
     assert node.fault_log == []
+
+
+def test_controller_waits_for_a_drive_that_starts_later(rig_a_160, virtual_pair):
+    """Nodes may start in either order: the silence check is armed by the first valid DriveStatus."""
+    from pulsectl.design import design_scenario
+    from pulsectl.nodes import ControllerNode
+    from pulsectl.simulation import make_controller
+
+    env = simpy.Environment()
+    controller = make_controller(rig_a_160, design_scenario(rig_a_160))
+    node = ControllerNode(env, controller, virtual_pair[1], status_timeout_s=0.1, startup_timeout_s=2.0)
+    plant = HopperPlant(env, plant_config(rig_a_160))
+
+    def late_drive():
+        yield env.timeout(1.0)  # the plant comes up a second after the controller
+        PlantNode(env, plant, virtual_pair[0])
+
+    env.process(late_drive())
+    env.run(until=3.0)
+    assert controller.phase == "operation" and node.stop_reason == 0
+    assert plant.run_requested and plant.frequency_hz == 25.0
+
+
+def test_controller_stops_when_no_drive_ever_answers(rig_a_160, virtual_pair):
+    from pulsectl.design import design_scenario
+    from pulsectl.nodes import STOP_DRIVE_SILENT, ControllerNode
+    from pulsectl.simulation import make_controller
+
+    env = simpy.Environment()
+    controller = make_controller(rig_a_160, design_scenario(rig_a_160))
+    node = ControllerNode(env, controller, virtual_pair[1], startup_timeout_s=2.0)
+    env.run(until=1.9)
+    assert controller.phase == "operation"
+    env.run(until=2.1)
+    assert controller.phase == "stopped" and node.stop_reason == STOP_DRIVE_SILENT
+    assert "since start" in controller.reason
