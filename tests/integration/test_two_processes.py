@@ -1,0 +1,394 @@
+"""``pulsectl plant`` and ``pulsectl controller`` as two OS processes exchanging frames in real time.
+
+Over python-can-remote's server on loopback (this machine has no kernel CAN) and,
+where a ``vcan0`` exists (the QEMU guest of ``scripts/socketcan_qemu.sh``), over
+real SocketCAN. The scenario is rig A on a 2 s / 3 s schedule: the controller
+runs for 6 s, which shows a whole operation and idle and the next start; the
+plant outlives it and must then trip to its safe state on the command timeout.
+
+Order of the run: the plant starts first; once its first ``DriveStatus`` is seen
+on the bus (a third, short-lived bus client of the test), the controller starts
+(its status timeout would stop it at once without a drive). The plant's
+``--duration`` is fixed when it starts, so it covers the controller's start-up
+too: ``PULSECTL_TEST_STARTUP_S`` (default 7 s; a node took 4-5 s from launch to
+its first frame on this 2-core machine under load, 60-80 s in the QEMU guest).
+
+Timing tolerances (native, ``PULSECTL_TIMING`` unset), from reference/can.md:
+the remote bus delivers paced frames with p50 0.43 ms, p99 1.04 ms latency; a
+10 ms periodic send jitters p99 1.3-2.3 ms, max up to 6 ms (the interpreter's
+5 ms switch interval); a RealtimeEnvironment tick is p99 0.6 ms late. An
+inter-arrival time is the difference of two such delays, so on an idle machine
+|Δt − 20 ms| stays below about 2·(2.3 + 1.0) ≈ 7 ms; on this loaded 2-core
+machine (other jobs, two nodes, the server) node lateness reached 10-36 ms. The
+test therefore asks for p50 within 20 ± 1 ms (robust to outliers) and
+p99 ≤ 40 ms (20 ms plus about one late tick of a loaded machine), and it is
+strict where nothing depends on load: every frame the controller sent reaches
+the plant, once, in order, with its counter stepping by one, and the
+controller's decisions are exact on its own clock. Around every switch of the
+drive the plant's log gets 100 ms of slack plus the largest lateness each node
+reported: the command goes out at once (≤ 1 ms remote latency), the plant polls
+every 5 ms and reports every 20 ms, and a late node acts (or reports) late.
+
+``PULSECTL_TIMING=emulated`` (set by the QEMU script: under software emulation
+"timing inside the guest means nothing; behaviour does"; nodes there ran up to
+0.36 s late, and a 60 ms command timeout tripped the drive on a healthy link)
+runs the scenario with 2 s command and status timeouts, keeps every count,
+order, CRC, decision, drive-state and safe-state check, and does not check the
+inter-arrival percentiles.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from pulsectl.can_codec import dbc_text
+from pulsectl.e2e import COUNTER_MODULO, frame_crc
+
+ROOT = Path(__file__).resolve().parents[2]
+
+T_OP_S, T_IDLE_S = 2.0, 3.0
+#: run at 0, stop at 2 s, run at 5 s, and 1 s of the second operation.
+CONTROLLER_S = 6.0
+STARTUP_BUDGET_S = float(os.environ.get("PULSECTL_TEST_STARTUP_S", "7"))
+
+DRIVE_COMMAND, DRIVE_STATUS, HOPPER_SENSORS, CONTROLLER_STATUS = 0x101, 0x181, 0x201, 0x301
+T_CMD_S = 0.020  # DriveCommand cycle of the DBC
+T_STATUS_S = 0.020  # DriveStatus cycle of the DBC
+PLANT_POLL_S = 0.005  # the plant node's receive tick
+RUN_HZ = 25.0
+STATE_OFF, STATE_RUNNING, STATE_FAULT = 0, 2, 4
+FAULT_COMMAND_TIMEOUT = 1
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Timeouts of the scenario and tolerances of the checks (the module docstring says why)."""
+
+    command_timeout_s: float  # [can] command_timeout
+    status_timeout_s: float  # [can] status_timeout
+    check_inter_arrival: bool
+    switch_slack_s: float = 0.1  # plus each node's largest lateness
+    p50_tolerance_s: float = 0.001
+    p99_max_s: float = 0.040
+
+
+NATIVE = Timing(command_timeout_s=0.06, status_timeout_s=0.1, check_inter_arrival=True)
+EMULATED = Timing(command_timeout_s=2.0, status_timeout_s=2.0, check_inter_arrival=False)
+TIMING = EMULATED if os.environ.get("PULSECTL_TIMING") == "emulated" else NATIVE
+PLANT_S = STARTUP_BUDGET_S + CONTROLLER_S + TIMING.command_timeout_s + 1.0
+
+
+@dataclass(frozen=True)
+class Frame:
+    t: float
+    id: int
+    data: bytes
+
+
+@dataclass
+class NodeRun:
+    returncode: int
+    stats: dict
+    stderr: str
+    frames: list[Frame]
+    launched_at: float  # time.time() when the process was started
+
+    def of(self, frame_id: int) -> list[Frame]:
+        return [f for f in self.frames if f.id == frame_id]
+
+
+def expected_decisions(until_s: float) -> list[tuple[float, bool]]:
+    out, t, run = [], 0.0, True
+    while t < until_s:
+        out.append((t, run))
+        t += T_OP_S if run else T_IDLE_S
+        run = not run
+    return out
+
+
+def read_blf(path: Path) -> list[Frame]:
+    return [Frame(m.timestamp, m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(path))]
+
+
+def node_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
+    return env
+
+
+def tail(text: str, n: int = 15) -> str:
+    return "\n".join(text.splitlines()[-n:])
+
+
+def wait_for_first(
+    bus: can.BusABC, frame_id: int, proc: subprocess.Popen, stderr: Path, timeout_s: float
+) -> None:
+    """Block until ``frame_id`` shows on ``bus`` (the plant is up), or fail naming why."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(
+                f"pulsectl plant exited with {proc.returncode} before sending:\n{tail(stderr.read_text())}"
+            )
+        msg = bus.recv(timeout=0.2)
+        if msg is not None and msg.arbitration_id == frame_id:
+            return
+    pytest.fail(f"pulsectl plant sent no DriveStatus within {timeout_s:.0f} s (PULSECTL_TEST_STARTUP_S)")
+
+
+def run_two_nodes(
+    spawn, scenario: Path, bus_args: list[str], open_monitor: Callable[[], can.BusABC], tmp_path: Path
+) -> tuple[NodeRun, NodeRun]:
+    """The plant, then (once it sends) the controller, as ``python -m pulsectl`` processes.
+
+    Their output goes to files (a full pipe would stall a node that logs while the test waits).
+    """
+    env = node_env()
+    files = {
+        name: {kind: tmp_path / f"{name}.{kind}" for kind in ("blf", "json", "stderr")}
+        for name in ("plant", "controller")
+    }
+
+    def start(name: str, duration_s: float) -> subprocess.Popen:
+        argv = [sys.executable, "-m", "pulsectl", name, str(scenario), *bus_args]
+        argv += ["--duration", f"{duration_s} s", "--json", "--can-log", str(files[name]["blf"])]
+        with files[name]["json"].open("wb") as out, files[name]["stderr"].open("wb") as err:
+            return spawn(argv, stdout=out, stderr=err, env=env)
+
+    launched = {"plant": time.time()}
+    procs = {"plant": start("plant", PLANT_S)}
+    monitor = open_monitor()
+    try:
+        wait_for_first(
+            monitor, DRIVE_STATUS, procs["plant"], files["plant"]["stderr"], max(30.0, 5 * STARTUP_BUDGET_S)
+        )
+    finally:
+        monitor.shutdown()
+    launched["controller"] = time.time()
+    procs["controller"] = start("controller", CONTROLLER_S)
+    print(f"plant start-up (launch to first DriveStatus): {launched['controller'] - launched['plant']:.1f} s")
+    runs = {}
+    for name, budget in (("controller", STARTUP_BUDGET_S + CONTROLLER_S), ("plant", PLANT_S)):
+        try:
+            code = procs[name].wait(timeout=budget + 60.0)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"pulsectl {name} did not end within {budget + 60.0:.0f} s")
+        err = files[name]["stderr"].read_text()
+        assert code == 0, f"pulsectl {name} exited with {code}:\n{tail(err)}"
+        stats = json.loads(files[name]["json"].read_text())
+        runs[name] = NodeRun(code, stats, err, read_blf(files[name]["blf"]), launched[name])
+    return runs["plant"], runs["controller"]
+
+
+def check_log(run: NodeRun, who: str) -> None:
+    """Every frame decodes with the shipped DBC, its CRC verifies, counters step by 1 per identifier."""
+    db = cantools.database.load_string(dbc_text(), database_format="dbc")
+    last: dict[int, tuple[int, float]] = {}
+    for i, f in enumerate(run.frames):
+        msg = db.get_message_by_frame_id(f.id)  # KeyError: a frame that is not in the DBC
+        assert len(f.data) == msg.length, f"{who} log frame {i}: {msg.name} of {len(f.data)} bytes"
+        db.decode_message(f.id, f.data)
+        assert f.data[0] == frame_crc(f.id, f.data), f"{who} log frame {i}: bad CRC of {msg.name}"
+        counter = f.data[1] & 0x0F
+        if f.id in last:
+            prev_counter, prev_t = last[f.id]
+            assert counter == (prev_counter + 1) % COUNTER_MODULO, (
+                f"{who} log frame {i}: {msg.name} counter {prev_counter} -> {counter}"
+            )
+            assert f.t >= prev_t, f"{who} log frame {i}: {msg.name} timestamp goes back"
+        last[f.id] = (counter, f.t)
+
+
+def is_contiguous_run(part: list[bytes], whole: list[bytes]) -> bool:
+    n = len(part)
+    return any(whole[k : k + n] == part for k in range(len(whole) - n + 1))
+
+
+def signals_of(frames: list[Frame]) -> list[tuple[float, dict]]:
+    db = cantools.database.load_string(dbc_text(), database_format="dbc")
+    return [(f.t, db.decode_message(f.id, f.data, decode_choices=False)) for f in frames]
+
+
+def check_two_process_run(plant: NodeRun, controller: NodeRun, timing: Timing) -> dict[str, float]:
+    """Everything the two-process run must show; returns the measured timing figures."""
+    ps, cs = plant.stats, controller.stats
+    assert ps["status"] == cs["status"] == "until"
+    sent_cmd, got_cmd = controller.of(DRIVE_COMMAND), plant.of(DRIVE_COMMAND)
+    assert sent_cmd, "the controller sent no DriveCommand"
+    left_s = plant.frames[-1].t - sent_cmd[-1].t
+    assert left_s > timing.command_timeout_s + 0.5, (
+        f"the plant ended {left_s:.2f} s after the controller's last command: the controller took "
+        f"{sent_cmd[0].t - controller.launched_at:.1f} s to start; raise PULSECTL_TEST_STARTUP_S "
+        f"(now {STARTUP_BUDGET_S:g} s)"
+    )
+    # No rejected frame on either side.
+    assert sum(ps["rejected"].values()) == 0, ps["rejected"]
+    assert sum(cs["rejected"].values()) == 0, cs["rejected"]
+
+    # The controller's decisions, exact on its own (simulated real-time) clock.
+    got = [(d["t_s"], d["run"]) for d in cs["decisions"]]
+    want = expected_decisions(CONTROLLER_S)
+    assert [r for _, r in got] == [r for _, r in want], (
+        f"decisions {got}; controller: {cs['reason']!r}, late ticks {cs['late_ticks']}, max lateness "
+        f"{cs['max_lateness_s']:.3f} s; plant: faults {ps['drive_faults']}, late ticks {ps['late_ticks']}, "
+        f"max lateness {ps['max_lateness_s']:.3f} s\ncontroller stderr:\n{tail(controller.stderr)}\n"
+        f"plant stderr:\n{tail(plant.stderr)}"
+    )
+    np.testing.assert_allclose([t for t, _ in got], [t for t, _ in want], atol=1e-6)
+    assert cs["cycles"] == 2 and cs["phase"] == "operation"
+
+    # Logs: decode, CRC, counters.
+    check_log(plant, "plant")
+    check_log(controller, "controller")
+
+    # Every DriveCommand the controller sent reached the plant: once, in order, none lost.
+    n_cycles = round(CONTROLLER_S / T_CMD_S)
+    assert cs["sent"]["DriveCommand"] == len(sent_cmd) == len(got_cmd) == ps["accepted"]["DriveCommand"]
+    # One frame per 20 ms cycle, plus at most one at once for each decision between cycles.
+    assert n_cycles <= len(sent_cmd) <= n_cycles + len(want), len(sent_cmd)
+    assert [f.data for f in got_cmd] == [f.data for f in sent_cmd]
+    # And what the controller accepted of the plant's frames is an unbroken stretch of what it sent.
+    for fid, name in ((DRIVE_STATUS, "DriveStatus"), (HOPPER_SENSORS, "HopperSensors")):
+        received = [f.data for f in controller.of(fid)]
+        assert len(received) == cs["accepted"][name] > 0
+        assert is_contiguous_run(received, [f.data for f in plant.of(fid)]), name
+    assert (
+        ps["accepted"]["ControllerStatus"]
+        == cs["sent"]["ControllerStatus"]
+        == len(plant.of(CONTROLLER_STATUS))
+    )
+
+    # Timing of DriveCommand as the plant's bus received it.
+    arrivals = np.array([f.t for f in got_cmd])
+    gaps = np.diff(arrivals)
+    latency = arrivals - np.array([f.t for f in sent_cmd])
+    figures = {
+        "inter_arrival_p50_ms": 1e3 * float(np.percentile(gaps, 50)),
+        "inter_arrival_p99_ms": 1e3 * float(np.percentile(gaps, 99)),
+        "inter_arrival_max_ms": 1e3 * float(gaps.max()),
+        "latency_p50_ms": 1e3 * float(np.percentile(latency, 50)),
+        "latency_p99_ms": 1e3 * float(np.percentile(latency, 99)),
+        "plant_max_lateness_ms": 1e3 * ps["max_lateness_s"],
+        "controller_max_lateness_ms": 1e3 * cs["max_lateness_s"],
+    }
+    if timing.check_inter_arrival:
+        assert abs(figures["inter_arrival_p50_ms"] / 1e3 - T_CMD_S) <= timing.p50_tolerance_s, figures
+        assert figures["inter_arrival_p99_ms"] / 1e3 <= timing.p99_max_s, figures
+    # The grid does not drift: n cycles span n·20 ms (to the jitter of the two end frames).
+    span = arrivals[-1] - arrivals[0]
+    assert abs(span - (n_cycles - 1) * T_CMD_S) <= timing.switch_slack_s + cs["max_lateness_s"], span
+
+    # The drive as the plant reported it, on the controller's clock (t0: its first command).
+    t0 = sent_cmd[0].t
+    t_end = sent_cmd[-1].t - t0  # the controller's last command
+    status = [(t - t0, s) for t, s in signals_of(plant.of(DRIVE_STATUS))]
+    slack = timing.switch_slack_s + ps["max_lateness_s"] + cs["max_lateness_s"]
+    assert slack < 0.5 * T_IDLE_S, f"the nodes ran too late ({slack:.2f} s) to check the drive's states"
+    ends = [t for t, _ in want[1:]] + [t_end]
+    checked = 0
+    for (start, run), end in zip(want, ends, strict=True):
+        lo, hi = start + slack, end - slack
+        if hi - lo < 0.1:
+            continue  # too short to tell, given the nodes' lateness
+        inside = [s for t, s in status if lo <= t <= hi]
+        assert len(inside) >= 0.8 * (hi - lo) / T_STATUS_S, (start, end, len(inside))
+        freq = {s["DS_ActualFrequency"] for s in inside}
+        states = {s["DS_State"] for s in inside}
+        assert freq == ({RUN_HZ} if run else {0.0}), (start, end, freq)
+        assert states == ({STATE_RUNNING} if run else {STATE_OFF}), (start, end, states)
+        checked += 1
+    assert checked >= 2  # at least the first operation and the idle
+    before = [s for t, s in status if t < -slack]
+    assert before and {s["DS_ActualFrequency"] for s in before} == {0.0}
+    assert {s["DS_FaultCode"] for t, s in status if t <= t_end} == {0}
+
+    # After the controller stopped, the drive tripped on the command timeout, and stays tripped:
+    # no earlier than the timeout (less the plant's lateness), no later than the timeout plus a
+    # poll tick, a status cycle and the slack.
+    tripped = [(t, s) for t, s in status if s["DS_FaultCode"] != 0]
+    assert tripped, "the plant never reported a fault after the controller stopped"
+    t_trip = tripped[0][0] - t_end
+    timeout = timing.command_timeout_s
+    low = timeout - ps["max_lateness_s"] - 0.01
+    assert low <= t_trip <= timeout + PLANT_POLL_S + T_STATUS_S + slack, t_trip
+    assert all(
+        s["DS_FaultCode"] == FAULT_COMMAND_TIMEOUT
+        and s["DS_State"] == STATE_FAULT
+        and s["DS_ActualFrequency"] == 0.0
+        for _, s in tripped
+    )
+    assert [d["code"] for d in ps["drive_faults"]] == [FAULT_COMMAND_TIMEOUT]
+    assert ps["drive_state"] == "fault" and ps["drive_fault"] == FAULT_COMMAND_TIMEOUT
+    figures["trip_after_last_command_ms"] = 1e3 * t_trip
+    # Start-up of each process (launch to its first frame) and what was left of the plant's budget.
+    figures["plant_startup_s"] = plant.frames[0].t - plant.launched_at
+    figures["controller_startup_s"] = t0 - controller.launched_at
+    figures["plant_time_left_s"] = left_s
+    return figures
+
+
+@pytest.mark.slow
+def test_plant_and_controller_processes_over_python_can_remote(
+    spawn, remote_server, short_schedule, tmp_path
+):
+    """A full operation/idle cycle and the next start over python-can-remote on loopback."""
+    pytest.importorskip("can_remote", reason="python-can-remote is not installed")
+    scenario = short_schedule(
+        t_op_s=T_OP_S,
+        t_idle_s=T_IDLE_S,
+        command_timeout_s=TIMING.command_timeout_s,
+        status_timeout_s=TIMING.status_timeout_s,
+    )
+
+    def monitor() -> can.BusABC:
+        return can.Bus(interface="remote", channel=remote_server, ignore_config=True)
+
+    plant, controller = run_two_nodes(
+        spawn, scenario, ["-i", "remote", "-c", remote_server], monitor, tmp_path
+    )
+    figures = check_two_process_run(plant, controller, TIMING)
+    print("two processes over python-can-remote:", json.dumps({k: round(v, 2) for k, v in figures.items()}))
+
+
+def vcan0_available() -> bool:
+    if not Path("/sys/class/net/vcan0").exists() or not hasattr(socket, "AF_CAN"):
+        return False
+    try:
+        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
+            s.bind(("vcan0",))
+    except OSError:
+        return False
+    return True
+
+
+@pytest.mark.slow
+@pytest.mark.socketcan
+@pytest.mark.skipif(not vcan0_available(), reason="no vcan0 SocketCAN interface here")
+def test_plant_and_controller_processes_over_socketcan(spawn, short_schedule, tmp_path):
+    """The same two-process run over real SocketCAN (``vcan0``), as in the QEMU guest."""
+    scenario = short_schedule(
+        t_op_s=T_OP_S,
+        t_idle_s=T_IDLE_S,
+        command_timeout_s=TIMING.command_timeout_s,
+        status_timeout_s=TIMING.status_timeout_s,
+    )
+
+    def monitor() -> can.BusABC:
+        return can.Bus(interface="socketcan", channel="vcan0", ignore_config=True)
+
+    plant, controller = run_two_nodes(spawn, scenario, ["-i", "socketcan", "-c", "vcan0"], monitor, tmp_path)
+    figures = check_two_process_run(plant, controller, TIMING)
+    print("two processes over SocketCAN vcan0:", json.dumps({k: round(v, 2) for k, v in figures.items()}))
