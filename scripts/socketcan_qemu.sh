@@ -19,7 +19,7 @@
 # Environment: QEMU_MEMORY (default 2G), QEMU_SMP (default 2), KERNEL_VERSION (default: the newest
 # /boot/vmlinuz-* with a vcan module), KEEP_WORKDIR=1 to keep the initramfs and console log,
 # PULSECTL_TEST_STARTUP_S (default 120: a node's Python start-up under emulation, measured 60-80 s).
-# The guest sets PULSECTL_TIMING=emulated, HOME=/tmp (a tmpfs) and PYTHONDONTWRITEBYTECODE=1: it
+# The guest sets PULSECTL_TIMING=emulated, HOME=TMPDIR=/dev/shm (a tmpfs) and PYTHONDONTWRITEBYTECODE=1: it
 # sees the host read-only, and the live tree (a file half-saved by an editor breaks the run).
 set -euo pipefail
 
