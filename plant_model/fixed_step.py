@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant_model.errors import ModelError
-from plant_model.flows import FlowModel
+from plant_model.flows import FlowModel, flow_model_of
 from plant_model.plant import PlantConfig
 
 #: Kinds of :class:`Crossing`, named as the plant names its events.
@@ -357,15 +357,7 @@ def simulate_fixed_step(
         raise ModelError(f"until_s must be a finite number >= 0, got {until_s!r}")
     if not (math.isfinite(record_every_s) and record_every_s > 0.0):
         raise ModelError(f"record_every_s must be a finite number > 0, got {record_every_s!r}")
-    flows = FlowModel(
-        config.hopper,
-        config.powder,
-        amplitude_m=config.drive.amplitude_m,
-        nominal_frequency_hz=config.drive.frequency_hz,
-        air=config.air,
-        vibration=config.vibration,
-        outlet_follows_vibration=config.outlet_when_idle == "bridges_below_b_min",
-    )
+    flows = flow_model_of(config)
     follows = config.outlet_when_idle == "bridges_below_b_min"
     gap_open_hz = opening_frequency(lambda f: float(flows.gap_flow(f)))
     outlet_open_hz = opening_frequency(lambda f: float(flows.outlet_flow(f))) if follows else -math.inf

@@ -296,3 +296,17 @@ class FlowModel:
             half, mid = 0.5 * (hi - lo), 0.5 * (hi + lo)
             integral_f = half * float(np.dot(_GL_W, flow(mid + half * _GL_X)))
         return integral_f
+
+
+def flow_model_of(config) -> FlowModel:
+    """The :class:`FlowModel` of anything with ``hopper``, ``powder``, ``air``, ``vibration``,
+    ``drive`` and ``outlet_when_idle`` (a :class:`plant_model.plant.PlantConfig`, say)."""
+    return FlowModel(
+        config.hopper,
+        config.powder,
+        amplitude_m=config.drive.amplitude_m,
+        nominal_frequency_hz=config.drive.frequency_hz,
+        air=config.air,
+        vibration=config.vibration,
+        outlet_follows_vibration=config.outlet_when_idle == "bridges_below_b_min",
+    )

@@ -32,7 +32,7 @@ import simpy
 from scipy.optimize import brentq
 
 from plant_model.errors import ModelError
-from plant_model.flows import FlowModel
+from plant_model.flows import flow_model_of
 from plant_model.hopper import HopperGeometry
 from plant_model.materials import AIR, Fluid, Powder
 from plant_model.settings import (
@@ -159,15 +159,7 @@ class HopperPlant:
     ) -> None:
         self.env = env
         self.config = config
-        self.flows = FlowModel(
-            config.hopper,
-            config.powder,
-            amplitude_m=config.drive.amplitude_m,
-            nominal_frequency_hz=config.drive.frequency_hz,
-            air=config.air,
-            vibration=config.vibration,
-            outlet_follows_vibration=config.outlet_when_idle == "bridges_below_b_min",
-        )
+        self.flows = flow_model_of(config)
         self.capacity_kg = self.flows.capacity_kg
         self.record = record
         self.on_event = on_event

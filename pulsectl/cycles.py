@@ -43,7 +43,7 @@ import simpy
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
-from plant_model.flows import FlowModel
+from plant_model.flows import FlowModel, flow_model_of
 from plant_model.hopper import HopperGeometry
 from plant_model.materials import Fluid, Powder
 from plant_model.plant import HopperPlant, PlantConfig
@@ -102,15 +102,7 @@ class PlantInputs:
 
     def flow_model(self) -> FlowModel:
         """ṁ_I(f) and ṁ_II(f) of these inputs (:class:`plant_model.flows.FlowModel`)."""
-        return FlowModel(
-            self.hopper,
-            self.powder,
-            amplitude_m=self.drive.amplitude_m,
-            nominal_frequency_hz=self.drive.frequency_hz,
-            air=self.air,
-            vibration=self.vibration,
-            outlet_follows_vibration=self.outlet_when_idle == "bridges_below_b_min",
-        )
+        return flow_model_of(self)
 
     @property
     def instant_switching(self) -> bool:
