@@ -1,0 +1,112 @@
+"""The CAN commands: ``pulsectl dbc``, the nodes' bus errors, ``simulate --bus virtual``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+
+from pulsectl.can_codec import dbc_text
+from pulsectl.cli import EXIT_ERROR, main
+from pulsectl.nodes import BusError, PollingSource
+
+ROOT = Path(__file__).resolve().parents[2]
+RIG_A_160 = str(ROOT / "scenarios" / "rig_a_gap160.toml")
+
+
+def one_error_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("pulsectl: error: "), err
+    return err
+
+
+def test_dbc_prints_the_shipped_wire_contract(capsys):
+    assert main(["dbc"]) == 0
+    out = capsys.readouterr().out
+    assert out == dbc_text()
+    db = cantools.database.load_string(out, database_format="dbc")
+    assert {m.name for m in db.messages} == {
+        "DriveCommand",
+        "DriveStatus",
+        "HopperSensors",
+        "ControllerStatus",
+    }
+
+
+@pytest.mark.parametrize("node", ["plant", "controller"])
+def test_an_interface_that_cannot_be_opened_is_one_line(capsys, node):
+    """No kernel CAN here (and on machines without vcan0): socketcan cannot open."""
+    if Path("/sys/class/net/vcan0").exists():
+        pytest.skip("vcan0 exists here")
+    assert main([node, RIG_A_160, "-i", "socketcan", "-c", "vcan0", "--duration", "1 s"]) == EXIT_ERROR
+    err = one_error_line(capsys)
+    assert "cannot open the CAN bus" in err and "socketcan" in err and "vcan0" in err
+
+
+def test_a_log_of_unknown_format_is_refused_before_the_bus_opens(capsys, tmp_path):
+    assert (
+        main(["plant", RIG_A_160, "--can-log", str(tmp_path / "frames.txt"), "--duration", "1 s"])
+        == EXIT_ERROR
+    )
+    assert "--can-log must end in .blf or .asc" in one_error_line(capsys)
+
+
+def test_faults_need_the_virtual_bus(capsys):
+    assert main(["simulate", RIG_A_160, "--until", "5 s", "--fault", "DriveCommand:drop"]) == EXIT_ERROR
+    assert "need --bus virtual" in one_error_line(capsys)
+
+
+def test_a_bad_fault_spec_is_one_line(capsys):
+    assert main(["simulate", RIG_A_160, "--bus", "virtual", "--fault", "DriveCommand:explode"]) == EXIT_ERROR
+    assert "fault kind must be one of" in one_error_line(capsys)
+
+
+def test_simulate_over_the_virtual_bus_with_a_fault_and_a_log(capsys, tmp_path):
+    log = tmp_path / "loop.asc"
+    code = main(
+        [
+            "simulate",
+            RIG_A_160,
+            "--bus",
+            "virtual",
+            "--until",
+            "3 s",
+            "--no-progress",
+            "--json",
+            "--can-log",
+            str(log),
+            "--fault",
+            "DriveCommand:drop@1",
+        ]
+    )
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["bus"] == "virtual"
+    assert summary["can"]["drive_faults"][0]["code"] == 1  # the command timeout
+    frames = list(can.LogReader(str(log)))
+    assert len(frames) > 100 and all(f.arbitration_id in (0x101, 0x181, 0x201, 0x301) for f in frames)
+
+
+class VanishingBus(can.BusABC):
+    """A bus whose device went away: every receive raises, as python-can's interfaces do."""
+
+    def __init__(self):
+        super().__init__(channel="gone")
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError("device disconnected")
+
+    def _recv_internal(self, timeout):
+        raise can.CanOperationError("device disconnected")
+
+
+def test_a_bus_that_goes_away_is_a_bus_error():
+    bus = VanishingBus()
+    try:
+        with pytest.raises(BusError, match="device disconnected"):
+            PollingSource(bus).drain()
+    finally:
+        bus.shutdown()
