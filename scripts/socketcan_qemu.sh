@@ -112,6 +112,7 @@ done
     printf 'PY=%q\n' "$py"
     printf 'PYTEST_ARGS=%q\n' "$(printf '%q ' "${pytest_args[@]}")"
     printf 'STARTUP_S=%q\n' "${PULSECTL_TEST_STARTUP_S:-120}"
+    printf 'HOST_TMP=%q\n' /tmp
 } >"$root/config"
 
 cp "$here/qemu/init" "$root/init"

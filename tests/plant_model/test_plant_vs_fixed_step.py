@@ -15,25 +15,14 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from plant_model.fixed_step import simulate_fixed_step
+from plant_model.fixed_step import CROSSING_KINDS, simulate_fixed_step
 from plant_model.plant import TRACE_COLUMNS, PlantConfig
 from plant_model.settings import ConsolidationSettings, SensorSettings
 from plant_model.vibration import Drive
 
 COL = {name: i for i, name in enumerate(TRACE_COLUMNS)}
 #: Kinds the two share (the reference has no "balance" or "command" events).
-SHARED_KINDS = (
-    "gap_opens",
-    "gap_closes",
-    "outlet_opens",
-    "outlet_closes",
-    "level",
-    "full",
-    "hopper_empty",
-    "silo_empty",
-    "consolidated",
-    "consolidation_recovered",
-)
+SHARED_KINDS = tuple(k for k in CROSSING_KINDS if k != "empty")
 
 
 def timer_edges(t_op_s, t_idle_s, cycles):
