@@ -22,6 +22,7 @@ ramps to stop and latches a fault (``DS_FaultCode``) until a valid command with
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -448,6 +449,9 @@ class ControllerNode(CanNode):
                 return
         cycles = c.cycles
         obs = self.observation()
+        if obs is not None and obs.drive_fault and now < self.reset_until_s + self.status_timeout_s:
+            # A fault latched before this start is being reset: give the drive time to report it cleared.
+            obs = dataclasses.replace(obs, drive_fault=0, drive_state="off")
         command = c.update(now, obs)
         if c.cycles != cycles:
             self.cycle_starts_s.append(now)

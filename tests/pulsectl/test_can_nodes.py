@@ -296,3 +296,26 @@ def test_controller_stops_when_no_drive_ever_answers(rig_a_160, virtual_pair):
     env.run(until=2.1)
     assert controller.phase == "stopped" and node.stop_reason == STOP_DRIVE_SILENT
     assert "since start" in controller.reason
+
+
+def test_a_fault_latched_before_start_is_reset_and_pulsing_begins(rig_a_160, virtual_pair):
+    """The drive kept a fault from an earlier run: the starting controller resets it and pulses."""
+    from pulsectl.design import design_scenario
+    from pulsectl.nodes import ControllerNode
+    from pulsectl.simulation import make_controller
+
+    env = simpy.Environment()
+    plant = HopperPlant(env, plant_config(rig_a_160))
+    plant.trip(FAULT_COMMAND_TIMEOUT)
+    PlantNode(env, plant, virtual_pair[0])
+    controller = make_controller(rig_a_160, design_scenario(rig_a_160))
+    nodes = []
+
+    def start_controller_later():
+        yield env.timeout(0.5)  # the drive has been reporting its stale fault meanwhile
+        nodes.append(ControllerNode(env, controller, virtual_pair[1]))
+
+    env.process(start_controller_later())
+    env.run(until=1.5)
+    assert plant.fault == 0 and plant.frequency_hz == 25.0
+    assert controller.phase == "operation" and nodes[0].stop_reason == 0
