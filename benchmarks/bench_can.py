@@ -53,7 +53,7 @@ if importlib.util.find_spec("pulsectl") is None:  # run from a checkout without 
 from plant_model.plant import HopperPlant
 from pulsectl.can_codec import CodecError, Decoded, MessageCodec
 from pulsectl.design import design_scenario
-from pulsectl.e2e import COUNTER_MODULO, MAX_DELTA_COUNTER, E2EReceiver, crc8_sae_j1850, frame_crc, protect
+from pulsectl.e2e import crc8_sae_j1850, frame_crc, protect
 from pulsectl.nodes import ControllerNode, PlantNode
 from pulsectl.scenario import load_scenario
 from pulsectl.simulation import Simulation, make_controller, plant_config
@@ -321,7 +321,7 @@ class CandidateCodec(MessageCodec):
             v = signals[sig]
             if (lo is not None and v < lo) or (hi is not None and v > hi):
                 return "out_of_range"
-        reason = counter_step(self._receivers[frame_id], data)
+        reason = self._receivers[frame_id].check(data, crc_checked=True)
         if reason is not None:
             return reason
         return Decoded(msg.name, {k: float(v) for k, v in signals.items()}, 0.0)
@@ -362,21 +362,6 @@ class CompiledCandidateCodec(CandidateCodec):
             name: conversion.raw_to_scaled((raw >> start) & mask, False)
             for name, start, mask, conversion in layout
         }
-
-
-def counter_step(receiver: E2EReceiver, payload: bytes) -> str | None:
-    """E2EReceiver.check without its second CRC computation (the codec has just checked it)."""
-    counter = payload[1] & 0x0F
-    last, receiver.last_counter = receiver.last_counter, counter
-    if last is None:
-        return None
-    delta = (counter - last) % COUNTER_MODULO
-    if delta == 0:
-        return "counter_repeated"
-    if delta > MAX_DELTA_COUNTER:
-        return "counter_jump"
-    receiver.lost += delta - 1
-    return None
 
 
 def check_candidate(codec_cls: type[MessageCodec], n: int = 20_000, seed: int = 1) -> None:

@@ -525,7 +525,7 @@ class HopperPlant:
         # The silo emptying.
         r_in = self._realised(regime, q_in, q_out)[0]
         if self.silo_kg > 0.0 and (r_in > 0.0 or math.isfinite(ramp)):
-            tau = self._time_to_silo_empty(regime, r_in, ramp)
+            tau = self._time_to_silo_empty(r_in, ramp)
             if tau is not None:
                 best.append((now + tau, "silo_empty", None))
         # Consolidation setting in.
@@ -587,7 +587,7 @@ class HopperPlant:
             brentq(lambda t: float(gap_minus_outlet(t)), taus[i], taus[i + 1], xtol=1e-12, rtol=1e-15)
         )
 
-    def _time_to_silo_empty(self, regime: str, r_in: float, ramp: float) -> float | None:
+    def _time_to_silo_empty(self, r_in: float, ramp: float) -> float | None:
         if not math.isfinite(ramp):
             return self.silo_kg / r_in if r_in > 0.0 else None
         # ṁ_I(f) grows with f: its largest value on the ramp bounds what can leave the silo.

@@ -15,12 +15,8 @@ from collections.abc import Sequence
 
 from pulsectl import __version__
 from pulsectl.commands import COMMANDS
+from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED
 from pulsectl.errors import PulsectlError
-
-#: Exit status of an expected error (bad input, missing file).
-EXIT_ERROR = 2
-#: Exit status after Ctrl-C, as a shell reports SIGINT.
-EXIT_INTERRUPTED = 130
 
 log = logging.getLogger("pulsectl")
 

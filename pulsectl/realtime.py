@@ -18,7 +18,7 @@ import simpy.rt
 from plant_model.plant import HopperPlant
 from pulsectl.design import design_scenario
 from pulsectl.faults import Fault, FaultInjector, parse_fault
-from pulsectl.nodes import ControllerNode, PlantNode
+from pulsectl.nodes import CanNode, ControllerNode, PlantNode
 from pulsectl.scenario import Scenario
 from pulsectl.simulation import make_controller, plant_config
 
@@ -32,10 +32,13 @@ def _injector(scenario: Scenario, extra: list[Fault]) -> FaultInjector:
 
 def _run(
     env: simpy.rt.RealtimeEnvironment,
+    node: CanNode,
     duration_s: float | None,
     report: Callable[[], None],
     report_every_s: float,
-) -> str:
+) -> dict[str, Any]:
+    """Run a node until ``duration_s`` or Ctrl-C/SIGTERM, close it; its common statistics."""
+
     def reporter():
         while True:
             yield env.timeout(report_every_s)
@@ -43,12 +46,22 @@ def _run(
 
     if report_every_s > 0:
         env.process(reporter())
+    t0 = time.monotonic()
     env.sync()
     try:
         env.run(until=duration_s)
-        return "until"
+        status = "until"
     except KeyboardInterrupt:
-        return "interrupted"
+        status = "interrupted"
+    finally:
+        node.close()
+    return {
+        "node": node.name,
+        "status": status,
+        "duration_s": env.now,
+        "wall_s": time.monotonic() - t0,
+        **node.stats(),
+    }
 
 
 def run_plant_node(
@@ -84,23 +97,13 @@ def run_plant_node(
             plant.discharged_kg,
         )
 
-    t0 = time.monotonic()
-    try:
-        status = _run(env, duration_s, report, report_every_s)
-    finally:
-        node.close()
-    return {
-        "node": "plant",
-        "status": status,
-        "duration_s": env.now,
-        "wall_s": time.monotonic() - t0,
+    return _run(env, node, duration_s, report, report_every_s) | {
         "psi": plant.psi,
         "frequency_hz": plant.frequency_hz,
         "drive_state": plant.drive_state,
         "drive_fault": plant.fault,
         "discharged_kg": plant.discharged_kg,
         "drive_faults": [{"t_s": t, "code": c} for t, c in node.fault_log],
-        **node.stats(),
     }
 
 
@@ -139,19 +142,9 @@ def run_controller_node(
             controller.reason,
         )
 
-    t0 = time.monotonic()
-    try:
-        status = _run(env, duration_s, report, report_every_s)
-    finally:
-        node.close()
-    return {
-        "node": "controller",
-        "status": status,
-        "duration_s": env.now,
-        "wall_s": time.monotonic() - t0,
+    return _run(env, node, duration_s, report, report_every_s) | {
         "phase": controller.phase,
         "cycles": controller.cycles,
         "reason": controller.reason,
         "decisions": [{"t_s": t, "run": r} for t, r in node.decisions],
-        **node.stats(),
     }

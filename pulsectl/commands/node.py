@@ -6,9 +6,8 @@ import argparse
 import json
 import sys
 
-from pulsectl import units
 from pulsectl.bus import add_bus_arguments, open_bus, open_log, sigterm_as_interrupt
-from pulsectl.errors import OptionError
+from pulsectl.commands.options import EXIT_INTERRUPTED, time_option
 from pulsectl.faults import parse_fault
 from pulsectl.realtime import run_controller_node, run_plant_node
 from pulsectl.scenario import load_scenario
@@ -37,22 +36,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         p.set_defaults(run=run, node=name)
 
 
-def _time(text: str | None, flag: str) -> float | None:
-    if text is None:
-        return None
-    try:
-        value = units.parse_quantity(text, "time")
-    except ValueError as exc:
-        raise OptionError(f'{flag} must be a time such as "10 min", got {text!r} ({exc})') from exc
-    if not value > 0.0:
-        raise OptionError(f"{flag} must be > 0 s, got {text!r}")
-    return value
-
-
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    duration = _time(args.duration, "--duration")
-    report_every = _time(args.report_every, "--report-every")
+    duration = time_option("--duration", args.duration)
+    report_every = time_option("--report-every", args.report_every)
     faults = [parse_fault(f) for f in args.fault]
     runner = NODES[args.node][0]
     logger = open_log(args.can_log)
@@ -81,4 +68,4 @@ def run(args: argparse.Namespace) -> int:
             f"sent {sum(stats['sent'].values())} frames, accepted {sum(stats['accepted'].values())}, "
             f"rejected {rejected}, late ticks {stats['late_ticks']}"
         )
-    return 130 if stats["status"] == "interrupted" else 0
+    return EXIT_INTERRUPTED if stats["status"] == "interrupted" else 0

@@ -24,12 +24,12 @@ from pathlib import Path
 from typing import Any
 
 from pulsectl.bus import open_log, virtual_bus_pair
-from pulsectl.errors import OptionError, QuantityError
+from pulsectl.commands.options import EXIT_INTERRUPTED, time_option
+from pulsectl.errors import OptionError
 from pulsectl.faults import parse_fault
 from pulsectl.outputs import dumps_json, write_outputs
 from pulsectl.scenario import Scenario, load_scenario
 from pulsectl.simulation import STATUSES, Simulation, SimulationResult
-from pulsectl.units import parse_quantity
 
 log = logging.getLogger(__name__)
 
@@ -85,8 +85,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pulsectl.cli import EXIT_INTERRUPTED  # here: pulsectl.cli imports the commands
-
     until_s = time_option("--until", args.until)
     sample_interval_s = time_option("--sample-interval", args.sample_interval)
     scenario = load_scenario(args.scenario)
@@ -125,27 +123,6 @@ def run(args: argparse.Namespace) -> int:
         print("pulsectl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0
-
-
-def time_option(flag: str, text: str | None) -> float | None:
-    """The seconds of a time option such as ``--until 2h``; a one-line :class:`OptionError` naming the flag.
-
-    >>> time_option("--until", "10min")
-    600.0
-    >>> time_option("--until", "0 s")
-    Traceback (most recent call last):
-    ...
-    pulsectl.errors.OptionError: --until must be > 0 s, got "0 s"
-    """
-    if text is None:
-        return None
-    try:
-        seconds = parse_quantity(text, "time")
-    except QuantityError as exc:
-        raise OptionError(f"{flag} {exc.reason}") from exc
-    if not seconds > 0.0:
-        raise OptionError(f'{flag} must be > 0 s, got "{text}"')
-    return seconds
 
 
 def run_simulation(

@@ -7,6 +7,7 @@ import os
 import sys
 from pathlib import Path
 
+from pulsectl.commands.options import EXIT_INTERRUPTED
 from pulsectl.errors import OptionError
 from pulsectl.figures import plot_sweep, write_csv
 from pulsectl.outputs import atomic_write, dumps_json
@@ -20,7 +21,6 @@ FILE_NAMES = {"table": "sweep.csv", "plot": "sweep.png", "result": "sweep.json"}
 SMALL_POINTS = 400
 #: Longest table printed; larger sweeps print a summary.
 MAX_PRINTED_ROWS = 60
-EXIT_INTERRUPTED = 130
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

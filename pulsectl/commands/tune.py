@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from pulsectl import units
+from pulsectl.commands.options import EXIT_INTERRUPTED
 from pulsectl.errors import OptionError, QuantityError
 from pulsectl.figures import plot_tune_heatmap, write_csv
 from pulsectl.outputs import atomic_write, dumps_json
@@ -22,7 +23,6 @@ FILE_NAMES = {"grid": "tune_grid.csv", "heatmap": "tune_heatmap.png", "result": 
 #: Below this many schedule x sample evaluations on the grid, the default runs in this process
 #: (a pool's start-up would cost more than it saves); --workers N always uses N processes.
 SMALL_WORK = 200_000
-EXIT_INTERRUPTED = 130
 EXIT_INFEASIBLE = 1
 
 
