@@ -26,8 +26,13 @@ from typing import Protocol
 
 from pulsectl.errors import ControllerError
 
-#: Controller modes.
-MODES = ("schedule", "level", "continuous")
+#: Controller modes: PulseController's three and the adaptive controller's
+#: (:class:`pulsectl.control.adaptive.AdaptiveController`).
+MODES = ("schedule", "level", "continuous", "adaptive")
+#: Modes PulseController runs.
+PULSE_MODES = MODES[:3]
+#: Modes that decide on the sensors: blind, they stop (the CAN controller node holds the drive).
+SENSOR_MODES = ("level", "adaptive")
 #: Phases the controller reports.
 PHASES = ("operation", "idle", "stopped")
 #: A phase end within this many seconds counts as reached (guards float round-off of the caller's clock).
@@ -88,8 +93,8 @@ class PulseController:
         psi_high: float = 0.8,
         psi_low: float = 0.1,
     ) -> None:
-        if mode not in MODES:
-            raise ControllerError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode not in PULSE_MODES:
+            raise ControllerError(f"mode must be one of {PULSE_MODES}, got {mode!r}")
         if mode == "schedule" and t_op_s is not None:
             if not (t_op_s > 0.0 and t_idle_s is not None and t_idle_s >= 0.0):
                 raise ControllerError(
@@ -108,6 +113,8 @@ class PulseController:
         self.phase = "stopped"
         self.cycles = 0
         self.reason = "not started"
+        #: What the controller detected (the adaptive controller's alarms); always "none" here.
+        self.alarm = "none"
         self.command: DriveCommand = DriveCommand(False, self.frequency_hz)
         self._started = False
         self._phase_end_s = math.inf

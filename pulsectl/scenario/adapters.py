@@ -11,9 +11,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from plant_model.design import HopperDesign, design_hopper
 from plant_model.plant import PlantConfig, PlantInputs
+from pulsectl.control.adaptive import AdaptiveController, AdaptiveSettings, NominalModel
 from pulsectl.control.controller import PulseController
+from pulsectl.errors import ControllerError, ScenarioError
 from pulsectl.scenario.budget import HORIZON_FACTOR, MIN_HORIZON_S
 from pulsectl.scenario.settings import Scenario
 
@@ -62,9 +66,11 @@ def schedule_times(scenario: Scenario, design: HopperDesign) -> tuple[float | No
     return t_op, ((t_idle if t_idle is not None else math.inf) if t_op is not None else None)
 
 
-def make_controller(scenario: Scenario, design: HopperDesign) -> PulseController:
-    """The controller a scenario's ``[control]`` asks for."""
+def make_controller(scenario: Scenario, design: HopperDesign) -> PulseController | AdaptiveController:
+    """The controller a scenario's ``[control]`` asks for (from the nominal scenario, never a truth)."""
     c = scenario.control
+    if c.mode == "adaptive":
+        return make_adaptive_controller(scenario)
     t_op, t_idle = schedule_times(scenario, design)
     return PulseController(
         c.mode,
@@ -74,6 +80,38 @@ def make_controller(scenario: Scenario, design: HopperDesign) -> PulseController
         psi_high=c.psi_high if c.psi_high is not None else c.psi_max,
         psi_low=c.psi_low,
     )
+
+
+def nominal_model(scenario: Scenario) -> NominalModel:
+    """What the adaptive controller believes of the plant: drive, volume, ṁ_I(f), ṁ_II and sensors."""
+    flows = plant_inputs(scenario).flow_model()
+    drive, sensors = scenario.drive, scenario.sensors
+    f = np.linspace(0.0, drive.frequency_hz, 801)
+    return NominalModel(
+        frequency_hz=drive.frequency_hz,
+        ramp_up_s=drive.ramp_up_s,
+        ramp_down_s=drive.ramp_down_s,
+        capacity_kg=flows.capacity_kg,
+        outlet_flow_kg_s=float(flows.outlet_flow(drive.frequency_hz)),
+        frequency_table_hz=f,
+        gap_flow_table_kg_s=np.asarray(flows.gap_flow(f), dtype=float),
+        level_switches=tuple(sensors.level_switches),
+        mass_noise_kg=sensors.mass_noise_kg,
+        mass_resolution_kg=sensors.mass_resolution_kg,
+    )
+
+
+def make_adaptive_controller(scenario: Scenario) -> AdaptiveController:
+    """``[control] mode = "adaptive"`` on the nominal model; a one-line ScenarioError if it cannot run."""
+    c = scenario.control
+    settings = c.adaptive or AdaptiveSettings(psi_max=c.psi_max, psi_low=c.psi_low)
+    try:
+        return AdaptiveController(nominal_model(scenario), settings)
+    except ControllerError as exc:
+        raise ScenarioError(
+            f'{scenario.source}: [control] mode = "adaptive" with [sensors] level_switches = '
+            f"{list(scenario.sensors.level_switches)}: {exc}"
+        ) from exc
 
 
 def default_horizon_s(design: HopperDesign) -> float:

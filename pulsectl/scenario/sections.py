@@ -40,6 +40,7 @@ from plant_model.settings import (
 from plant_model.shear import YieldLocusFit, check_yield_loci, fit_yield_loci
 from plant_model.vibration import Drive, VibrationCurve, unbalance_amplitude
 from pulsectl import units
+from pulsectl.control.adaptive import AdaptiveSettings
 from pulsectl.errors import QuantityError, ScenarioError, describe_value, show_value
 from pulsectl.scenario.schema import (
     ACUTE_ANGLE,
@@ -142,6 +143,28 @@ def _check_control(v: SectionValues) -> None:
         high, bound = v["psi_max"], f"psi_high (default psi_max) = {v.shown('psi_max')}"
     if not v["psi_low"] < high:
         raise v.error("psi_low", f"must be < {bound}, got {v.shown('psi_low')}")
+
+
+def _adaptive_settings(v: SectionValues) -> AdaptiveSettings:
+    if not v["margin"] < v["psi_max"]:
+        raise v.error("margin", f"must be < psi_max = {v.shown('psi_max')}, got {v.shown('margin')}")
+    if not v["flat_window"] > v["load_cell_period"]:
+        raise v.error(
+            "flat_window",
+            f"must be > load_cell_period = {v.shown('load_cell_period')}, got {v.shown('flat_window')}",
+        )
+    return AdaptiveSettings(
+        psi_max=v["psi_max"],
+        psi_low=v["psi_low"],
+        margin=v["margin"],
+        margin_sigmas=v["margin_sigmas"],
+        learning_cycles=v["learning_cycles"],
+        initial_uncertainty=v["initial_uncertainty"],
+        rate_noise_kg_s=v["rate_noise"],
+        falling_threshold=v["falling_threshold"],
+        sample_period_s=v["load_cell_period"],
+        flat_window_s=v["flat_window"],
+    )
 
 
 def _build_drive(v: SectionValues) -> dict[str, object]:
@@ -443,6 +466,17 @@ SECTIONS: Mapping[str, Section] = {
             "psi_low": Key(
                 NUMBER, default=0.1, rule=Rule(lambda x: 0 <= x < 1, "must be in [0, 1)"), example="0.1"
             ),
+            # mode = "adaptive" (pulsectl.control.adaptive.AdaptiveSettings)
+            "margin": Key(NUMBER, default=0.05, rule=Rule(lambda x: 0 <= x < 0.5, "must be in [0, 0.5)")),
+            "margin_sigmas": Key(NUMBER, default=3.0, rule=NON_NEGATIVE, example="3"),
+            "learning_cycles": Key(
+                INTEGER, default=2, rule=Rule(lambda x: 1 <= x <= 100, "must be in [1, 100]")
+            ),
+            "initial_uncertainty": Key(NUMBER, default=0.3, rule=OPEN_FRACTION, example="0.3"),
+            "rate_noise": Key(NUMBER, default=1e-3, rule=POSITIVE, example="0.001"),
+            "falling_threshold": Key(NUMBER, default=0.2, rule=OPEN_FRACTION, example="0.2"),
+            "load_cell_period": Key("time", default="1 s", rule=POSITIVE),
+            "flat_window": Key("time", default="20 s", rule=POSITIVE),
         },
         required=False,
         checks=(_check_control,),
@@ -454,6 +488,7 @@ SECTIONS: Mapping[str, Section] = {
                 t_idle_s=v["t_idle"],
                 psi_high=v["psi_high"],
                 psi_low=v["psi_low"],
+                adaptive=_adaptive_settings(v),
             )
         },
     ),

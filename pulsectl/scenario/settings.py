@@ -22,12 +22,14 @@ from plant_model.settings import (
 )
 from plant_model.shear import YieldLocusFit
 from plant_model.vibration import Drive, VibrationCurve
+from pulsectl.control.adaptive import AdaptiveSettings
 from pulsectl.control.controller import MODES
 from pulsectl.errors import ScenarioError
 
 #: How the controller runs the drive: a timed schedule (t_op, t_idle, Eqs. 33-34
-#: where not given), on the level Ψ between psi_low and psi_high, or continuously;
-#: the controller's own :data:`pulsectl.control.controller.MODES`.
+#: where not given), on the level Ψ between psi_low and psi_high, continuously, or
+#: adaptive (learned from the load cells and a level switch); the controller's own
+#: :data:`pulsectl.control.controller.MODES`.
 CONTROL_MODES = MODES
 
 
@@ -49,7 +51,10 @@ class ControlSettings:
         or neither. None: the schedule takes Eqs. 33-34.
     psi_high, psi_low : float
         Level mode: the drive stops at Ψ >= psi_high (default ``psi_max``) and
-        starts at Ψ <= psi_low; 0 <= psi_low < psi_high <= 1.
+        starts at Ψ <= psi_low; 0 <= psi_low < psi_high <= 1. Adaptive mode keeps
+        Ψ above psi_low.
+    adaptive : AdaptiveSettings or None
+        Adaptive mode's settings (margin, learning cycles, filter); None: the defaults.
     """
 
     psi_max: float = 0.8
@@ -58,6 +63,7 @@ class ControlSettings:
     t_idle_s: float | None = None
     psi_high: float | None = None
     psi_low: float = 0.1
+    adaptive: AdaptiveSettings | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 < self.psi_max <= 1.0:
