@@ -33,11 +33,12 @@ Replayed frames of a faulty node with ``DC_RunRequest = 1`` therefore cannot
 start the drive; a replay of a whole valid sequence can (that needs
 authentication, out of scope: see the README).
 
-Blind controller: in level mode the controller decides on ``HopperSensors``;
+Blind controller: in level and adaptive mode the controller decides on ``HopperSensors``;
 without a valid one within ``sensor_timeout_s`` it commands stop, reports
-``CS_StopReason = sensors_stale`` and phase ``stopped``, and starts again only on
-fresh data. Schedule and continuous modes run on time alone and only report the
-stale sensors (``CS_SensorsStale``).
+``CS_StopReason = sensors_stale``, ``CS_Alarm = sensors_stale`` and phase ``stopped``,
+and starts again only on fresh data. Schedule and continuous modes run on time alone
+and only report the stale sensors (``CS_SensorsStale``). ``CS_Alarm`` carries the
+adaptive controller's detections (:data:`pulsectl.control.adaptive.ALARMS`).
 """
 
 from __future__ import annotations
@@ -57,7 +58,8 @@ import simpy
 from plant_model.plant import DRIVE_STATES, HopperPlant, Observation
 from pulsectl.canbus.codec import Decoded, MessageCodec, Received
 from pulsectl.canbus.faults import FaultInjector
-from pulsectl.control.controller import MODES, PHASES, PulseController
+from pulsectl.control.adaptive import ALARMS
+from pulsectl.control.controller import MODES, PHASES, SENSOR_MODES, PulseController
 from pulsectl.errors import PulsectlError
 
 log = logging.getLogger(__name__)
@@ -613,6 +615,7 @@ class ControllerNode(CanNode):
         self._state_fault = codec.value_of("DriveStatus", "DS_State", "fault")
         self._mode_code = {m: codec.value_of("ControllerStatus", "CS_Mode", m) for m in MODES}
         self._phase_code = {p: codec.value_of("ControllerStatus", "CS_Phase", p) for p in PHASES}
+        self._alarm_code = {a: codec.value_of("ControllerStatus", "CS_Alarm", a) for a in ALARMS}
         self._tts_digits = wire_digits("ControllerStatus", "CS_TimeToSwitch")
         self._tts_step = codec.signal("ControllerStatus", "CS_TimeToSwitch").scale
         self._cycles_max = int(codec.signal("ControllerStatus", "CS_CycleCount").maximum)
@@ -629,6 +632,13 @@ class ControllerNode(CanNode):
     def reason(self) -> str:
         """Why the controller does what it does: the hold's reason while it holds, else the controller's."""
         return self.hold_reason or self.controller.reason
+
+    @property
+    def alarm(self) -> str:
+        """What the node reports in CS_Alarm: sensors_stale while it holds on stale sensors, else the controller's."""
+        if self.hold_reason is not None and self.stop_reason == STOP_SENSORS_STALE:
+            return "sensors_stale"
+        return self.controller.alarm
 
     def observation(self) -> Observation | None:
         if self.status is None:
@@ -659,7 +669,7 @@ class ControllerNode(CanNode):
                 self.env.now,
                 " since start" if self.sensors_time_s is None else "",
                 self.sensor_timeout_s,
-                "; the schedule keeps running on time" if self.controller.mode != "level" else "",
+                "; the schedule keeps running on time" if self.controller.mode not in SENSOR_MODES else "",
             )
         elif fresh and self.sensors_stale:
             log.info("controller: sensors fresh again at %.3f s", self.env.now)
@@ -691,7 +701,7 @@ class ControllerNode(CanNode):
         if obs is not None and obs.drive_fault and now < self.reset_until_s + self.status_timeout_s:
             # A fault latched before this start is being reset: give the drive time to report it cleared.
             obs = dataclasses.replace(obs, drive_fault=0, drive_state="off")
-        if c.mode == "level" and not fresh and not (obs is not None and obs.drive_fault):
+        if c.mode in SENSOR_MODES and not fresh and not (obs is not None and obs.drive_fault):
             self._hold(now)  # blind: it cannot see what it decides on
             return
         resumed = self._end_hold()
@@ -815,6 +825,7 @@ class ControllerNode(CanNode):
                 CS_CycleCount=min(c.cycles, self._cycles_max),
                 CS_StopReason=self.stop_reason,
                 CS_SensorsStale=int(self.sensors_stale),
+                CS_Alarm=self._alarm_code[self.alarm],
             )
             yield self.env.timeout(self.faults.cycle_s("ControllerStatus", self.env.now, cycle))
 
@@ -824,5 +835,6 @@ class ControllerNode(CanNode):
             "start_sequence_s": self.first_run_s - self.start_s,
             "sensors_stale": self.sensors_stale,
             "sensors_stale_at_s": list(self.stale_log),
+            "alarm": self.alarm,
             "start_sequences_again": self.restarts,
         }

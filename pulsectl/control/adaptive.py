@@ -180,8 +180,9 @@ class NominalModel:
 class _MassFilter:
     """Kalman filter of the load cells: state (mass M in kg, rate dM/dt in kg/s), white-noise acceleration.
 
-    A run of large innovations (a regime change: the volume emptied, the gap opened) re-opens
-    the rate's variance, so the filter follows the new rate within a few samples.
+    Innovations that drift (their sum over the last five samples beyond 3σ: a regime change, the
+    volume emptied, the outflow started) re-open the rate's variance, so the filter follows the
+    new rate within a few samples.
     """
 
     def __init__(self, measurement_var: float, rate_noise: float, rate_var0: float) -> None:
@@ -191,7 +192,7 @@ class _MassFilter:
         self.x: np.ndarray | None = None
         self.p = np.zeros((2, 2))
         self.t_s = 0.0
-        self._outliers = 0
+        self._recent: deque[float] = deque(maxlen=5)  # the last normalised innovations
 
     def update(self, t_s: float, mass_kg: float) -> None:
         if self.x is None:
@@ -204,12 +205,14 @@ class _MassFilter:
         x, p = f @ self.x, f @ self.p @ f.T + q
         s = p[0, 0] + self.r
         innovation = mass_kg - x[0]
-        self._outliers = self._outliers + 1 if innovation * innovation > 9.0 * s else 0
-        if self._outliers >= 3:
-            p[1, 1] += self.rate_var0  # a new regime: let the rate move
+        self._recent.append(innovation / math.sqrt(s))
+        if len(self._recent) == self._recent.maxlen and abs(sum(self._recent)) > 3.0 * math.sqrt(
+            len(self._recent)
+        ):
+            p[1, 1] += self.rate_var0  # the innovations drift: a new regime, let the rate move
             p[0, 0] += self.r
             s = p[0, 0] + self.r
-            self._outliers = 0
+            self._recent.clear()
         k = p[:, 0] / s
         self.x = x + k * innovation
         self.p = p - np.outer(k, p[0, :])
@@ -290,19 +293,22 @@ class AdaptiveController:
         self.outlet_flow_kg_s = nominal.outlet_flow_kg_s
         self._outlet_ref_kg_s: float | None = None
         self._falls_q2: list[float] = []
+        self._low_samples = 0  # consecutive samples with ṁ_II below the falling threshold
         self.alpha = 1.0
         self._alphas: list[float] = []
         self.switch_mass_kg = self.switch_psi * nominal.capacity_kg
         self._anchors: list[float] = []
         # The cycle in progress.
         self._switch = False
+        self._last_on_s: float | None = None
         self._switch_on_since_s: float | None = None
         self._rise: tuple[float, float] | None = None  # (t, G) of this cycle's rise
         self._fall: tuple[float, float, float] | None = None  # (t, G, M̂) of the last fall
         self._switched_on: tuple[float, float, float] | None = None  # (t_rise, t_fall, G gained) of the last
         self._learning = True
         self._waiting_empty = False
-        self._drain: list[tuple[float, float]] = []  # load-cell samples since the fall, while learning
+        self._drain: list[tuple[float, float]] = []  # load-cell samples since the rise, while learning
+        self._rise_s: float | None = None  # the learning cycle's first rise
         self._cycle: dict[str, Any] = {}
 
     # -- the contract -----------------------------------------------------------
@@ -365,6 +371,10 @@ class AdaptiveController:
         switch = bool(obs.switches[self._switch_index]) if self._switch_index < len(obs.switches) else False
         rise, fall = switch and not self._switch, self._switch and not switch
         self._switch = switch
+        # The switch reads on at its level (Ψ >= Ψ_s), so it fell just after it last read on.
+        t_fall = self._last_on_s if fall and self._last_on_s is not None else now
+        if switch:
+            self._last_on_s = now
         if rise:
             self._switch_on_since_s = now
         elif fall:
@@ -374,7 +384,7 @@ class AdaptiveController:
             self._operate(now, "start: learning cycle 1 (the volume is taken as empty)")
             return
         if fall:
-            self._on_fall(now)
+            self._on_fall(t_fall)
         if self.phase == "operation":
             if rise:
                 self._on_rise(now)
@@ -409,7 +419,7 @@ class AdaptiveController:
             return False
         self._filter.update(now, mass)
         self._window.append((now, mass))
-        if self._waiting_empty:
+        if self._learning and self._rise_s is not None:
             self._drain.append((now, mass))
         while self._window and self._window[0][0] < now - s.flat_window_s - TIME_TOL_S:
             self._window.popleft()
@@ -437,6 +447,8 @@ class AdaptiveController:
 
     def _on_rise(self, now: float) -> None:
         self._rise = (now, self._gap_mass)
+        if self._rise_s is None:
+            self._rise_s, self._drain = now, []
         s = self.settings
         target, sigma = self._target_psi()
         capacity = self.switch_mass_kg / self.switch_psi
@@ -466,7 +478,6 @@ class AdaptiveController:
             # α waits for the drain's ṁ_II (the filter has not settled since the volume was empty).
             if self.phase == "idle":
                 self._waiting_empty = True
-                self._drain = [(now, m_hat)]
                 self._phase_end_s = math.inf
                 self.reason = "switch fallen: draining to empty to weigh the volume (learning)"
             return
@@ -493,12 +504,13 @@ class AdaptiveController:
     def _weigh(self, now: float) -> None:
         """The volume has drained to empty after the fall: its drop is the switch's mass.
 
-        A hinge, M(t) = a − ṁ_II·min(t − t_e, 0), fitted to the samples since the fall gives the
-        drain's ṁ_II, the empty time t_e and the drop ṁ_II·(t_e − t_fall).
+        A hinge, M(t) = a − ṁ_II·min(t − t_e, 0), fitted to the samples since the rise (the volume
+        holds powder from then until t_e, and the load cells fall at ṁ_II whatever the gap does)
+        gives ṁ_II, the empty time t_e and the drop ṁ_II·(t_e − t_fall).
         """
         t_fall, g_fall, _ = self._fall  # type: ignore[misc]
-        t = np.array([p[0] for p in self._drain[1:]])
-        m = np.array([p[1] for p in self._drain[1:]])
+        t = np.array([p[0] for p in self._drain])
+        m = np.array([p[1] for p in self._drain])
         q2, t_empty = _hinge(t, m)
         if q2 is not None:
             self.outlet_flow_kg_s = q2
@@ -509,7 +521,7 @@ class AdaptiveController:
             self._falls_q2.append(q2)
             self._outlet_ref_kg_s = float(np.median(self._falls_q2))
         self._learn_alpha(self.outlet_flow_kg_s)
-        self._drain = []
+        self._drain, self._rise_s = [], None
         drop_text = f"{self.switch_mass_kg:.2f} kg" if q2 is not None else "not measured"
         self._filter.reopen(0.0)
         self._waiting_empty = False
@@ -614,13 +626,15 @@ class AdaptiveController:
             )
             return
         ref = self._outlet_ref_kg_s
-        if (
+        low = (
             ref is not None
+            and not self._learning
             and self._switch
-            and self.alarm == "none"
             and self._filter.rate_std_kg_s < 0.05 * ref
             and self.outlet_flow_kg_s < (1.0 - s.falling_threshold) * ref
-        ):
+        )
+        self._low_samples = self._low_samples + 1 if low else 0
+        if self._low_samples >= 5 and self.alarm == "none":
             self.alarm = "discharge_falling"
             self.reason = (
                 f"discharge falling: ṁ_II {self.outlet_flow_kg_s:.3f} kg/s against {ref:.3f} kg/s learned "

@@ -146,6 +146,10 @@ def _check_control(v: SectionValues) -> None:
 
 
 def _adaptive_settings(v: SectionValues) -> AdaptiveSettings:
+    if not v["psi_low"] < v["psi_max"]:
+        raise v.error(
+            "psi_low", f"must be < psi_max = {v.shown('psi_max')} in adaptive mode, got {v.shown('psi_low')}"
+        )
     if not v["margin"] < v["psi_max"]:
         raise v.error("margin", f"must be < psi_max = {v.shown('psi_max')}, got {v.shown('margin')}")
     if not v["flat_window"] > v["load_cell_period"]:
@@ -488,7 +492,7 @@ SECTIONS: Mapping[str, Section] = {
                 t_idle_s=v["t_idle"],
                 psi_high=v["psi_high"],
                 psi_low=v["psi_low"],
-                adaptive=_adaptive_settings(v),
+                adaptive=_adaptive_settings(v) if v["mode"] == "adaptive" else None,
             )
         },
     ),

@@ -54,7 +54,8 @@ class ControlSettings:
         starts at Ψ <= psi_low; 0 <= psi_low < psi_high <= 1. Adaptive mode keeps
         Ψ above psi_low.
     adaptive : AdaptiveSettings or None
-        Adaptive mode's settings (margin, learning cycles, filter); None: the defaults.
+        Adaptive mode's settings (margin, learning cycles, filter); None outside adaptive mode
+        (in adaptive mode, None becomes the defaults at psi_max and psi_low).
     """
 
     psi_max: float = 0.8
@@ -85,6 +86,8 @@ class ControlSettings:
                 "0 <= psi_low < psi_high <= 1 must hold, "
                 f"got psi_low {self.psi_low!r}, psi_high {self.psi_high!r}"
             )
+        if self.mode == "adaptive" and self.adaptive is None:
+            object.__setattr__(self, "adaptive", AdaptiveSettings(psi_max=self.psi_max, psi_low=self.psi_low))
 
 
 @dataclass(frozen=True)
