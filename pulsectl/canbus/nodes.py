@@ -635,7 +635,7 @@ class ControllerNode(CanNode):
 
     @property
     def alarm(self) -> str:
-        """What the node reports in CS_Alarm: sensors_stale while it holds on stale sensors, else the controller's."""
+        """CS_Alarm: sensors_stale while the node holds on stale sensors, else the controller's alarm."""
         if self.hold_reason is not None and self.stop_reason == STOP_SENSORS_STALE:
             return "sensors_stale"
         return self.controller.alarm
@@ -806,7 +806,8 @@ class ControllerNode(CanNode):
                 self._send_command()  # a decision between cycles goes out at once
             wait = self.env.timeout(max(next_tick - now, 0.0))
             deadline = self.controller.next_deadline_s
-            if deadline is not None and deadline < next_tick:
+            # A deadline not after now was just decided on (or the node holds the controller): no spin.
+            if deadline is not None and now < deadline < next_tick:
                 wait = self.env.any_of([wait, self.env.timeout(max(deadline - now, 0.0))])
             yield wait
 

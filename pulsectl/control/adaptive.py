@@ -307,6 +307,8 @@ class AdaptiveController:
         self._switched_on: tuple[float, float, float] | None = None  # (t_rise, t_fall, G gained) of the last
         self._learning = True
         self._waiting_empty = False
+        self._weighed = ""  # the reason of a start planned after weighing
+        self._from_empty = True  # the volume was empty since the last rise
         self._drain: list[tuple[float, float]] = []  # load-cell samples since the rise, while learning
         self._rise_s: float | None = None  # the learning cycle's first rise
         self._cycle: dict[str, Any] = {}
@@ -394,7 +396,9 @@ class AdaptiveController:
             if self._waiting_empty and sampled and self._fall is not None and self._flat(self._fall[0]):
                 self._weigh(now)
             elif now >= self._phase_end_s - TIME_TOL_S:
-                self._operate(now, "predicted Ψ at psi_low at the next ramp-up's deepest point")
+                why = self._weighed or "predicted Ψ at psi_low at the next ramp-up's deepest point"
+                self._operate(now, why)
+                self._weighed = ""
         if sampled and not self._halted:
             self._detect(now, obs)
 
@@ -413,8 +417,8 @@ class AdaptiveController:
 
     def _sample(self, now: float, mass: float) -> bool:
         s = self.settings
-        if self._next_sample_s is None:
-            self._next_sample_s = now
+        if self._next_sample_s is None:  # on the absolute grid k·period, whoever calls when
+            self._next_sample_s = math.ceil(now / s.sample_period_s - TIME_TOL_S) * s.sample_period_s
         if now < self._next_sample_s - TIME_TOL_S:
             return False
         self._filter.update(now, mass)
@@ -426,7 +430,8 @@ class AdaptiveController:
         k = math.floor((now - self._next_sample_s) / s.sample_period_s + TIME_TOL_S) + 1
         self._next_sample_s += k * s.sample_period_s
         steady_flow = self._switch or not (self._learning or self._waiting_empty)
-        if steady_flow and self._filter.rate_std_kg_s < 0.05 * self.outlet_flow_kg_s and not self._flat():
+        settled = self._filter.rate_std_kg_s < 0.1 * max(self.outlet_flow_kg_s, self._outlet_ref_kg_s or 0.0)
+        if steady_flow and settled and not self._flat():
             self.outlet_flow_kg_s = max(-self._filter.rate_kg_s, 1e-6)
         return True
 
@@ -449,6 +454,10 @@ class AdaptiveController:
         self._rise = (now, self._gap_mass)
         if self._rise_s is None:
             self._rise_s, self._drain = now, []
+        if self._from_empty:
+            # Filled from empty: the outlet flows from here on at ṁ_II, whatever the filter settled on.
+            self._filter.reopen(-self.outlet_flow_kg_s)
+            self._from_empty = False
         s = self.settings
         target, sigma = self._target_psi()
         capacity = self.switch_mass_kg / self.switch_psi
@@ -524,10 +533,18 @@ class AdaptiveController:
         self._drain, self._rise_s = [], None
         drop_text = f"{self.switch_mass_kg:.2f} kg" if q2 is not None else "not measured"
         self._filter.reopen(0.0)
+        self._from_empty = True
         self._waiting_empty = False
         if self.cycles >= self.settings.learning_cycles:
             self._learning = False
-        self._operate(now, f"volume empty: weighed, switch mass {drop_text}")
+        # Start a flat window after the empty time: a time the data give, not the sample that saw it.
+        start = t_empty + self.settings.flat_window_s if q2 is not None else now
+        self._weighed = f"volume empty at {t_empty:.1f} s: weighed, switch mass {drop_text}"
+        if start <= now + TIME_TOL_S:
+            self._operate(now, self._weighed)
+        else:
+            self._phase_end_s = start
+            self.reason = self._weighed + f"; start at {start:.1f} s"
 
     # -- phases ---------------------------------------------------------------------------------
 
@@ -575,6 +592,9 @@ class AdaptiveController:
 
     def _blind(self, now: float) -> None:
         """No load-cell reading: the controller cannot see what it decides on, so the drive stops."""
+        if self._next_sample_s is not None and now >= self._next_sample_s:
+            period = self.settings.sample_period_s
+            self._next_sample_s += (math.floor((now - self._next_sample_s) / period) + 1) * period
         if self.alarm != "sensors_stale":
             self.alarm = "sensors_stale"
             self.reason = "sensors stale: no load-cell reading; drive stopped"
@@ -630,11 +650,11 @@ class AdaptiveController:
             ref is not None
             and not self._learning
             and self._switch
-            and self._filter.rate_std_kg_s < 0.05 * ref
-            and self.outlet_flow_kg_s < (1.0 - s.falling_threshold) * ref
+            and self._filter.rate_std_kg_s < 0.1 * ref
+            and -self._filter.rate_kg_s < (1.0 - s.falling_threshold) * ref
         )
         self._low_samples = self._low_samples + 1 if low else 0
-        if self._low_samples >= 5 and self.alarm == "none":
+        if self._low_samples >= 10 and self.alarm == "none":
             self.alarm = "discharge_falling"
             self.reason = (
                 f"discharge falling: ṁ_II {self.outlet_flow_kg_s:.3f} kg/s against {ref:.3f} kg/s learned "

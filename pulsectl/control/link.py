@@ -65,7 +65,7 @@ def control_loop(
             link.send(command)
         waits = [plant.changed]
         deadline = controller.next_deadline_s
-        if deadline is not None:
+        if deadline is not None and deadline > env.now:  # one not after now was just decided on
             waits.append(env.timeout(max(deadline - env.now, 0.0)))
         yield env.any_of(waits)
 

@@ -322,7 +322,10 @@ RULES = [
     ({"control.t_op": "30 s"}, "[control] t_idle must be given together with t_op, got only t_op = 30 s"),
     ({"control.t_idle": "60 s"}, "[control] t_op must be given together with t_idle, got only t_idle = 60 s"),
     ({"control.t_op": "0 s", "control.t_idle": "60 s"}, "[control] t_op must be > 0, got 0 s"),
-    ({"control.mode": "lvl"}, '[control] mode must be one of "schedule", "level", "continuous", got "lvl"'),
+    (
+        {"control.mode": "lvl"},
+        '[control] mode must be one of "schedule", "level", "continuous", "adaptive", got "lvl"',
+    ),
     (
         {"drive.static_moment": "0.05 kg*m", "drive.vibrating_mass": "50 kg"},
         "[drive] amplitude must not be given together with static_moment (give either amplitude, or "
