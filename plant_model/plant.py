@@ -132,11 +132,12 @@ class Observation:
 
     time_s: float
     mass_kg: float  # load cells: silo plus hopper contents
-    level_psi: float  # continuous level measurement of Ψ
+    level_psi: float | None  # continuous level measurement of Ψ; None without a level probe
     switches: tuple[bool, ...]  # point level switches, in the order of SensorSettings.level_switches
     drive_state: str
     frequency_hz: float
     drive_fault: int = 0
+    hopper_mass_kg: float | None = None  # a weighed vibrating hopper: powder in it; None without one
 
 
 @dataclass
@@ -167,6 +168,15 @@ TRACE_COLUMNS = (
     "consolidated",
     "event",
 )
+
+
+def _reading(value: float, noise: float, resolution: float, rng: np.random.Generator) -> float:
+    """A sensor's reading of ``value``: Gaussian noise of σ ``noise``, then rounded to ``resolution``."""
+    if noise > 0.0:
+        value += float(rng.normal(0.0, noise))
+    if resolution > 0.0:
+        value = round(value / resolution) * resolution
+    return value
 
 
 class HopperPlant:
@@ -222,6 +232,12 @@ class HopperPlant:
         self.record = record
         self.on_event = on_event
         self._rng = np.random.default_rng(config.sensors.seed)
+        #: Each point level switch as its last crossing left it: covered from a rising crossing on,
+        #: free from a falling one on. Away from its level a switch reads Ψ >= level; at the level
+        #: (the crossing instant, where Ψ equals it) it reads the side Ψ is heading to.
+        self._switches = [config.initial_psi >= x - PSI_TOL for x in config.sensors.level_switches]
+        # The hopper's load cells draw from a stream of their own: adding them leaves the others' draws.
+        self._hopper_rng = np.random.default_rng([config.sensors.seed, 1])
         levels = {config.psi_max, *config.sensors.level_switches, *config.watch_levels}
         self._levels = sorted(x for x in levels if 0.0 < x < 1.0)
         # Inventory and time of the state.
@@ -337,28 +353,36 @@ class HopperPlant:
         self._poke()
 
     def observe(self) -> Observation:
-        """The sensors now: load cells, level Ψ, switches, drive state and frequency."""
+        """The sensors now: load cells, level Ψ, switches, drive state and frequency, hopper mass.
+
+        Noise is drawn only where a sensor exists and is noisy: the silo's load cells and the
+        level probe from one stream (in that order), the hopper's load cells from their own,
+        so adding them leaves the other readings' draws as they were.
+        """
         self._advance(self.env.now)
         s = self.config.sensors
-        mass = self.silo_kg + self.hopper_kg
-        level = self.psi
-        if s.mass_noise_kg > 0.0:
-            mass += float(self._rng.normal(0.0, s.mass_noise_kg))
-        if s.level_noise > 0.0:
-            level += float(self._rng.normal(0.0, s.level_noise))
-        if s.mass_resolution_kg > 0.0:
-            mass = round(mass / s.mass_resolution_kg) * s.mass_resolution_kg
-        if s.level_resolution > 0.0:
-            level = round(level / s.level_resolution) * s.level_resolution
+        mass = _reading(self.silo_kg + self.hopper_kg, s.mass_noise_kg, s.mass_resolution_kg, self._rng)
+        level = None
+        if s.level_probe:
+            level = min(max(_reading(self.psi, s.level_noise, s.level_resolution, self._rng), 0.0), 1.0)
+        hopper = None
+        if s.hopper_load_cells:
+            hopper = _reading(
+                self.hopper_kg, s.hopper_mass_noise_kg, s.hopper_mass_resolution_kg, self._hopper_rng
+            )
         psi = self.psi
         return Observation(
             time_s=self.t_s,
             mass_kg=max(mass, 0.0),
-            level_psi=min(max(level, 0.0), 1.0),
-            switches=tuple(psi >= x - PSI_TOL for x in s.level_switches),
+            level_psi=level,
+            switches=tuple(
+                psi > x + PSI_TOL or (psi >= x - PSI_TOL and covered)
+                for x, covered in zip(s.level_switches, self._switches, strict=True)
+            ),
             drive_state=self.drive_state,
             frequency_hz=self.frequency_hz,
             drive_fault=self.fault,
+            hopper_mass_kg=None if hopper is None else max(hopper, 0.0),
         )
 
     def drive_status(self) -> tuple[str, float, int]:
@@ -724,6 +748,9 @@ class HopperPlant:
             )
         elif kind in ("full", "hopper_empty", "level"):
             level, rising = data
+            for i, x in enumerate(self.config.sensors.level_switches):
+                if abs(x - level) <= PSI_TOL:
+                    self._switches[i] = rising
             self._snap_hopper(level * self.capacity_kg, rising)
             self._note_psi(level)
             self._emit(kind, psi=level, rising=rising)

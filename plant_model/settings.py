@@ -20,7 +20,7 @@ CONSOLIDATION_MODELS = ("none", "step")
 
 @dataclass(frozen=True)
 class SensorSettings:
-    """Load cells, the continuous level measurement, and point level switches.
+    """The silo's load cells, the continuous level measurement, point level switches, a weighed hopper.
 
     Parameters
     ----------
@@ -33,6 +33,14 @@ class SensorSettings:
         Quantisation step of the load cells (kg) and of Ψ; 0 turns it off.
     seed : int
         Seed of the noise generator.
+    level_probe : bool
+        Whether a continuous measurement of Ψ exists; without one the observation's
+        ``level_psi`` is None (the switches, the load cells and the drive remain).
+    hopper_load_cells : bool
+        Whether the vibrating hopper is weighed: the observation's ``hopper_mass_kg``
+        is the powder in it (the volume below the gap, tared), else None.
+    hopper_mass_noise_kg, hopper_mass_resolution_kg : float
+        Noise (standard deviation) and quantisation step of the hopper's load cells, kg.
     """
 
     level_switches: tuple[float, ...] = ()
@@ -41,12 +49,23 @@ class SensorSettings:
     mass_resolution_kg: float = 0.0
     level_resolution: float = 0.0
     seed: int = 0
+    level_probe: bool = True
+    hopper_load_cells: bool = False
+    hopper_mass_noise_kg: float = 0.0
+    hopper_mass_resolution_kg: float = 0.0
 
     def __post_init__(self) -> None:
         for psi in self.level_switches:
             if not 0.0 < psi < 1.0:
                 raise ModelError(f"level switches must sit at Ψ in (0, 1), got {psi!r}")
-        for name in ("mass_noise_kg", "level_noise", "mass_resolution_kg", "level_resolution"):
+        for name in (
+            "mass_noise_kg",
+            "level_noise",
+            "mass_resolution_kg",
+            "level_resolution",
+            "hopper_mass_noise_kg",
+            "hopper_mass_resolution_kg",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ModelError(f"{name} must be a finite number >= 0, got {value!r}")

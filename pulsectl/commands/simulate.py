@@ -348,6 +348,7 @@ def format_summary(
         if design_mean > 0.0:
             line += f", {100.0 * (mean / design_mean - 1.0):+.1f} %"
     rows.append(line)
+    rows += _truth_rows(s)
     line = f"cycles           {s['cycles']} ({s['mode']}"
     if s.get("t_op_s") is not None:
         idle = s.get("t_idle_s")
@@ -391,6 +392,48 @@ def format_summary(
         for i, (_kind, path) in enumerate(files.items()):
             rows.append(f"{'files' if i == 0 else '':17}{path}")
     return "\n".join(rows) + "\n"
+
+
+def _truth_rows(s: Mapping[str, Any]) -> list[str]:
+    """The summary's lines on ``[truth]``: what it overrides, both designs, the run against the truth's ideal.
+
+    >>> flows = {"outlet_mass_flow_kg_s": 0.446, "mean_throughput_kg_s": 0.446}
+    >>> design = {"t_op_s": 19.6, "t_idle_s": 59.8, **flows}
+    >>> true = {"t_op_s": 26.5, "t_idle_s": 80.6, **flows}
+    >>> s = {"design": design, "mean_throughput_kg_s": 0.43, "max_psi": 0.6, "psi_max": 0.8,
+    ...      "truth": {"design": true, "overrides": {"hopper.volume_below_gap": "0.06 m^3"},
+    ...                "throughput_ratio": 0.43 / 0.446, "max_psi_margin": 0.2}}
+    >>> print("\\n".join(_truth_rows(s)))
+    truth            hopper.volume_below_gap = "0.06 m^3" (the plant's; design and controller nominal)
+    design nominal   t_op 19.6 s, t_idle 59.8 s, ṁ_II 0.446 kg/s, throughput 0.446 kg/s
+    design of truth  t_op 26.5 s, t_idle 80.6 s, ṁ_II 0.446 kg/s, throughput 0.446 kg/s
+    against truth    throughput 96.4 % of the true ṁ_II; max Ψ 0.600, margin +0.200 to Ψ_max 0.8
+    """
+    truth = s.get("truth")
+    if not truth:
+        return []
+    given = ", ".join(f"{k} = {dumps_json(v)}" for k, v in truth["overrides"].items())
+    rows = [f"truth            {given} (the plant's; design and controller nominal)"]
+    for label, d in (("design nominal  ", s["design"]), ("design of truth ", truth["design"])):
+        rows.append(
+            f"{label} t_op {_maybe_s(d['t_op_s'])}, t_idle {_maybe_s(d['t_idle_s'])}, "
+            f"ṁ_II {d['outlet_mass_flow_kg_s']:.3f} kg/s, throughput {_maybe_kg_s(d['mean_throughput_kg_s'])}"
+        )
+    ratio = truth["throughput_ratio"]
+    share = "no true ṁ_II" if ratio is None else f"{100.0 * ratio:.1f} % of the true ṁ_II"
+    rows.append(
+        f"against truth    throughput {share}; max Ψ {s['max_psi']:.3f}, "
+        f"margin {truth['max_psi_margin']:+.3f} to Ψ_max {s['psi_max']:g}"
+    )
+    return rows
+
+
+def _maybe_s(seconds: float | None) -> str:
+    return "none" if seconds is None else f"{seconds:.1f} s"
+
+
+def _maybe_kg_s(flow: float | None) -> str:
+    return "none" if flow is None else f"{flow:.3f} kg/s"
 
 
 def _time(seconds: float) -> str:

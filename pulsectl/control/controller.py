@@ -11,7 +11,9 @@ Modes (``[control] mode``):
   the scenario gives both. Phase ends are laid on an absolute grid (start +
   k·period), so the schedule does not drift however late the caller is.
 - ``level``: stop when the level measurement reaches ``psi_high``, start when it
-  falls to ``psi_low`` (hysteresis).
+  falls to ``psi_low`` (hysteresis). A plant without a level probe runs level mode
+  on its point level switches instead (``level_switches``): stop when the highest
+  switch is covered, start when the lowest is free; the level is then never read.
 - ``continuous``: always on; the baseline that shows why pulsing matters.
 
 A drive that reports a fault stops the pulsing: the controller commands stop,
@@ -37,7 +39,8 @@ TIME_TOL_S = 1e-9
 class Observed(Protocol):
     """What the controller reads of an observation (:class:`plant_model.plant.Observation` has it)."""
 
-    level_psi: float
+    level_psi: float | None
+    switches: tuple[bool, ...]
     drive_state: str
     drive_fault: int
 
@@ -66,6 +69,10 @@ class PulseController:
         ``t_idle_s=math.inf`` idles for good after the first operation.
     psi_high, psi_low : float
         Level mode: stop at Ψ >= psi_high, start again at Ψ <= psi_low.
+    level_switches : tuple of float, optional
+        Level mode without a level probe: Ψ of the point level switches, in the order
+        of the observation's ``switches``. The drive stops when the highest is covered
+        and starts when the lowest is free; ``psi_high`` and ``psi_low`` are not used.
 
     Examples
     --------
@@ -87,6 +94,7 @@ class PulseController:
         t_idle_s: float | None = None,
         psi_high: float = 0.8,
         psi_low: float = 0.1,
+        level_switches: tuple[float, ...] | None = None,
     ) -> None:
         if mode not in MODES:
             raise ControllerError(f"mode must be one of {MODES}, got {mode!r}")
@@ -105,6 +113,12 @@ class PulseController:
         self.t_idle_s = t_idle_s
         self.psi_high = psi_high
         self.psi_low = psi_low
+        self.level_switches = None if level_switches is None else tuple(level_switches)
+        if mode == "level" and self.level_switches is not None:
+            if not self.level_switches:
+                raise ControllerError("level mode on level switches needs at least one switch")
+            order = sorted(range(len(self.level_switches)), key=self.level_switches.__getitem__)
+            self._low_switch, self._high_switch = order[0], order[-1]
         self.phase = "stopped"
         self.cycles = 0
         self.reason = "not started"
@@ -137,6 +151,8 @@ class PulseController:
             self._operate(now_s, now_s)
         elif self.mode == "schedule":
             self._schedule_step(now_s)
+        elif self.mode == "level" and observation is not None and self.level_switches is not None:
+            self._switch_step(now_s, observation.switches)
         elif self.mode == "level" and observation is not None:
             level = observation.level_psi
             if self.phase == "operation" and level >= self.psi_high:
@@ -151,6 +167,15 @@ class PulseController:
         return self.command
 
     # -- phases ---------------------------------------------------------------
+
+    def _switch_step(self, now_s: float, switches: tuple[bool, ...]) -> None:
+        """Level mode on the point level switches: the highest covered stops, the lowest free starts."""
+        at = self.level_switches or ()
+        high, low = self._high_switch, self._low_switch
+        if self.phase == "operation" and switches[high]:
+            self._idle(math.inf, f"level switch at Ψ {at[high]:g} covered")
+        elif self.phase == "idle" and not switches[low]:
+            self._operate(now_s, math.inf, f"level switch at Ψ {at[low]:g} free")
 
     def _schedule_step(self, now_s: float) -> None:
         # Catch up over every phase end already passed, on the absolute grid.

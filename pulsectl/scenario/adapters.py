@@ -5,6 +5,12 @@ controller is written here once: :func:`design_scenario` (the closed form),
 :func:`plant_config` (the event-driven plant), :func:`plant_inputs` (what the cycle
 evaluators need, derived from the plant's configuration), :func:`schedule_times` and
 :func:`make_controller` (the pulse controller of ``[control]``), and :func:`default_horizon_s`.
+
+Model mismatch (``[truth]``) is decided here too, once: :func:`plant_scenario` is the
+scenario the simulated plant runs on (the truth where there is one), and only
+:func:`plant_config` and :func:`true_design` use it. The design, the controller and the
+cycle evaluators of tuning (:func:`plant_inputs`) take the nominal scenario, as a plant's
+engineer would: they know the lab sheet, not the powder.
 """
 
 from __future__ import annotations
@@ -32,19 +38,34 @@ def design_scenario(scenario: Scenario) -> HopperDesign:
     )
 
 
+def plant_scenario(scenario: Scenario) -> Scenario:
+    """The scenario the simulated plant runs on: its ``[truth]`` where it has one, else itself."""
+    return scenario.truth if scenario.truth is not None else scenario
+
+
+def true_design(scenario: Scenario) -> HopperDesign | None:
+    """The closed-form design of the plant's truth (what a controller that knew it would run); None
+    without a ``[truth]``."""
+    return None if scenario.truth is None else design_scenario(scenario.truth)
+
+
 def plant_config(scenario: Scenario, *, watch_levels: tuple[float, ...] = ()) -> PlantConfig:
-    """The plant of a scenario."""
+    """The simulated plant of a scenario: built from :func:`plant_scenario`, the truth where given."""
+    return _plant_config_of(plant_scenario(scenario), watch_levels)
+
+
+def _plant_config_of(s: Scenario, watch_levels: tuple[float, ...] = ()) -> PlantConfig:
     return PlantConfig(
-        hopper=scenario.hopper,
-        powder=scenario.powder,
-        drive=scenario.drive,
-        fill_mass_kg=scenario.initial_mass_kg,
-        air=scenario.air,
-        vibration=scenario.vibration,
-        outlet_when_idle=scenario.outlet_when_idle,
-        sensors=scenario.sensors,
-        consolidation=scenario.consolidation,
-        psi_max=scenario.control.psi_max,
+        hopper=s.hopper,
+        powder=s.powder,
+        drive=s.drive,
+        fill_mass_kg=s.initial_mass_kg,
+        air=s.air,
+        vibration=s.vibration,
+        outlet_when_idle=s.outlet_when_idle,
+        sensors=s.sensors,
+        consolidation=s.consolidation,
+        psi_max=s.control.psi_max,
         watch_levels=watch_levels,
     )
 
@@ -73,6 +94,7 @@ def make_controller(scenario: Scenario, design: HopperDesign) -> PulseController
         t_idle_s=t_idle,
         psi_high=c.psi_high if c.psi_high is not None else c.psi_max,
         psi_low=c.psi_low,
+        level_switches=None if scenario.sensors.level_probe else scenario.sensors.level_switches,
     )
 
 
@@ -84,5 +106,6 @@ def default_horizon_s(design: HopperDesign) -> float:
 
 
 def plant_inputs(scenario: Scenario) -> PlantInputs:
-    """What the cycle evaluators need of a scenario: the inputs of its :func:`plant_config`."""
-    return plant_config(scenario).inputs()
+    """What the cycle evaluators need of a scenario: the inputs of its plant, on the nominal values
+    (tuning searches with the model it has, never with the ``[truth]``)."""
+    return _plant_config_of(scenario).inputs()

@@ -27,6 +27,7 @@ from pulsectl import units
 from pulsectl.errors import QuantityError, ScenarioError, describe_value, show_value
 from pulsectl.scenario import budget
 from pulsectl.scenario.schema import (
+    BOOLEAN,
     CHOICE,
     INTEGER,
     NUMBER,
@@ -40,7 +41,7 @@ from pulsectl.scenario.schema import (
     _number,
     _shown,
 )
-from pulsectl.scenario.sections import ROOT_KEYS, SECTIONS
+from pulsectl.scenario.sections import ROOT_KEYS, SECTIONS, TRUTH_ALTERNATIVES, TRUTH_SECTIONS
 from pulsectl.scenario.settings import Scenario
 
 # --------------------------------------------------------------------------- loading
@@ -108,9 +109,65 @@ def parse_scenario(data: dict, source: str = "<string>") -> Scenario:
     ScenarioError
         As :func:`load_scenario`.
     """
-    root = SectionValues(source, "")
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: a scenario must be a table of sections, got {describe_value(data)}")
+    root, fields = _parse_tables(data, source)
+    truth = _truth_scenario(data, source, cast(Powder, fields["powder"]))
+    return Scenario(name=root["name"], source=source, raw=copy.deepcopy(data), truth=truth, **fields)
+
+
+#: How the sections of the truth's pass are named in messages: ``[truth.powder]``, ...
+_TRUTH_LABELS = {name: f"truth.{name}" for name in TRUTH_SECTIONS}
+
+
+def _truth_scenario(data: dict, source: str, nominal_powder: Powder) -> Scenario | None:
+    """The plant's scenario of ``[truth]``: the nominal table with the truth's keys put in, parsed
+    with every rule (its sections named ``[truth.NAME]`` in messages); None without truth keys.
+
+    A truth key that stands for others (:data:`TRUTH_ALTERNATIVES`: ``amplitude`` for
+    ``static_moment`` and ``vibrating_mass``, a friction angle for ``[powder.shear_test]``)
+    replaces the nominal file's alternatives; where it replaces a shear test, the angles and
+    σ0 the truth does not give keep the nominal fit's values.
+    """
+    truth = data.get("truth") or {}
+    given = {name: truth[name] for name in TRUTH_SECTIONS if truth.get(name)}
+    if not given:
+        return None
+    merged = copy.deepcopy({k: v for k, v in data.items() if k != "truth"})
+    for name, table in given.items():
+        section = merged.setdefault(name, {})
+        pair = TRUTH_ALTERNATIVES.get(name)
+        for group, others in () if pair is None else (pair, pair[::-1]):
+            if not any(key in table for key in group):
+                continue
+            if others == ("shear_test",) and "shear_test" in section:
+                section.update(_nominal_friction(nominal_powder, [k for k in group if k not in table]))
+            for key in others:
+                section.pop(key, None)
+        section.update(copy.deepcopy(table))
+    root, fields = _parse_tables(merged, source, labels=_TRUTH_LABELS)
+    return Scenario(name=root["name"], source=source, raw=merged, **fields)
+
+
+def _nominal_friction(p: Powder, keys: list[str]) -> dict[str, str]:
+    """The nominal powder's φ_i, φ_st or σ0 (fitted to its shear test), written as in a file."""
+    values = {
+        "internal_friction_angle": f"{math.degrees(p.internal_friction_angle_rad)!r} deg",
+        "stationary_friction_angle": f"{math.degrees(p.stationary_friction_angle_rad)!r} deg",
+        "tensile_strength": f"{p.tensile_strength_pa!r} Pa",
+    }
+    return {key: values[key] for key in keys}
+
+
+def _parse_tables(
+    data: dict, source: str, *, labels: Mapping[str, str] | None = None
+) -> tuple[SectionValues, dict[str, object]]:
+    """Every section of ``data`` checked and built: the root's values and the Scenario's fields.
+
+    ``labels`` names sections in messages where not by their own name (the truth's pass).
+    """
+    labels = labels or {}
+    root = SectionValues(source, "")
     for name, value in data.items():
         if name in ROOT_KEYS:
             continue
@@ -129,15 +186,16 @@ def parse_scenario(data: dict, source: str = "<string>") -> Scenario:
         if "." in name:
             continue  # a sub-table, parsed with its parent
         table = data.get(name)
-        values = parsed[name] = _parse_section(source, name, section, table)
+        label = labels.get(name, name)
+        values = parsed[name] = _parse_section(source, name, section, table, label)
         for child, sub in _subsections(name).items():
             child_table = table.get(child) if isinstance(table, dict) else None
             if child_table is not None and not isinstance(child_table, dict):
                 raise ScenarioError(
-                    f"{source}: [{name}.{child}] must be a table of keys, got {describe_value(child_table)}"
+                    f"{source}: [{label}.{child}] must be a table of keys, got {describe_value(child_table)}"
                 )
             sub_values = parsed[f"{name}.{child}"] = _parse_section(
-                source, f"{name}.{child}", sub, child_table
+                source, f"{name}.{child}", sub, child_table, f"{label}.{child}"
             )
             values._subsections[child] = sub_values
         try:
@@ -150,7 +208,8 @@ def parse_scenario(data: dict, source: str = "<string>") -> Scenario:
             raise ScenarioError(f"{values.where()} {exc}") from exc
     _check_arch_free(parsed["powder"], fields)
     _check_computable(parsed, fields)
-    return Scenario(name=root["name"], source=source, raw=copy.deepcopy(data), **fields)
+    _check_level_mode(parsed["control"], parsed["sensors"])
+    return root, fields
 
 
 def apply_overrides(data: dict, overrides: Mapping[str, object], *, source: str = "<overrides>") -> dict:
@@ -210,7 +269,10 @@ def _unknown(where: SectionValues, name: object, value: object) -> ScenarioError
     """The error for a key or section the schema does not know, with the closest known name."""
     name = str(name)
     if where.section:
-        known, what = list(SECTIONS[where.section].keys), f"a key of [{where.section}]"
+        children = list(_subsections(where.section))
+        known = [*SECTIONS[where.section].keys, *children]
+        table = isinstance(value, dict) and children
+        what = f"a {'sub-table' if table else 'key'} of [{where.label}]"
     elif isinstance(value, dict):
         known, what = list(SECTIONS), "a section"
     else:
@@ -243,8 +305,10 @@ def _subsections(name: str) -> dict[str, Section]:
     }
 
 
-def _parse_section(source: str, name: str, section: Section, table: object) -> SectionValues:
-    values = SectionValues(source, name)
+def _parse_section(
+    source: str, name: str, section: Section, table: object, label: str | None = None
+) -> SectionValues:
+    values = SectionValues(source, name, label)
     if table is None:
         if section.required:
             needed = ", ".join(k for k, spec in section.keys.items() if spec.required)
@@ -321,6 +385,10 @@ def _parse_item(values: SectionValues, label: str, spec: Key, written: object) -
     elif spec.kind == INTEGER:
         if isinstance(written, bool) or not isinstance(written, int):
             raise values.error(label, f"must be {_expected(spec)}, got {_describe_for_number(written)}")
+        si = written
+    elif spec.kind == BOOLEAN:
+        if not isinstance(written, bool):
+            raise values.error(label, f"must be {_expected(spec)}, got {describe_value(written)}")
         si = written
     elif spec.kind in (TEXT, CHOICE):
         if not isinstance(written, str):
@@ -442,6 +510,15 @@ def _check_resolutions(v: SectionValues, initial_mass_kg: float) -> None:
             f"must be 0 (none) or >= {level_floor:.3g} (2.2e-16 of the larger of Ψ's full scale 1 and "
             f"level_noise: a finer step cannot change a reading), got {v.shown('level_resolution')}",
         )
+    hopper_floor = _EPS * max(initial_mass_kg, v["hopper_mass_noise"] or 0.0)
+    hopper_step = v["hopper_mass_resolution"] or 0.0
+    if 0.0 < hopper_step < hopper_floor:
+        raise v.error(
+            "hopper_mass_resolution",
+            f"must be 0 (none) or >= {v.in_unit_of('hopper_mass_resolution', hopper_floor)} (2.2e-16 of the "
+            "larger of the fill's mass and hopper_mass_noise: a finer step cannot change a reading), "
+            f"got {v.shown('hopper_mass_resolution')}",
+        )
     mass_floor = _EPS * max(initial_mass_kg, v["mass_noise"])
     if 0.0 < v["mass_resolution"] < mass_floor:
         raise v.error(
@@ -450,6 +527,30 @@ def _check_resolutions(v: SectionValues, initial_mass_kg: float) -> None:
             f"of the fill's mass and mass_noise: a finer step cannot change a reading), "
             f"got {v.shown('mass_resolution')}",
         )
+
+
+def _check_level_mode(control: SectionValues, sensors: SectionValues) -> None:
+    """Level mode needs a level measurement: the probe, or without it the point level switches.
+
+    Without the probe it runs on the switches alone (stop when the highest is covered, start
+    when the lowest is free), so the probe's thresholds psi_high and psi_low have no use there.
+    """
+    if control["mode"] != "level" or sensors["level_probe"]:
+        return
+    if not sensors["level_switches"]:
+        raise control.error(
+            "mode",
+            '= "level" needs a level measurement: [sensors] level_probe = true, or level_switches to run '
+            "on, got level_probe = false and no level_switches",
+        )
+    for key in ("psi_high", "psi_low"):
+        if control.given(key):
+            raise control.error(
+                key,
+                "must not be given with [sensors] level_probe = false: level mode then runs on the level "
+                "switches (stops when the highest is covered, starts when the lowest is free), "
+                f"got {key} = {control.shown(key)}",
+            )
 
 
 def _check_run_size(control: SectionValues, simulation: SectionValues) -> None:

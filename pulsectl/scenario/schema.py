@@ -7,9 +7,9 @@ itself is :data:`pulsectl.scenario.sections.SECTIONS`; :mod:`pulsectl.scenario.l
 files against it.
 
 A quantity's kind is its dimension (a name of :data:`pulsectl.units.DIMENSIONS`); the other
-kinds are :data:`NUMBER` (a bare TOML number), :data:`INTEGER`, :data:`TEXT` and
-:data:`CHOICE`; ``many=True`` makes a list of them. A default is written as in a file
-("0 s") and parsed like the user's value.
+kinds are :data:`NUMBER` (a bare TOML number), :data:`INTEGER`, :data:`BOOLEAN` (a bare
+TOML ``true``/``false``), :data:`TEXT` and :data:`CHOICE`; ``many=True`` makes a list of
+them. A default is written as in a file ("0 s") and parsed like the user's value.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from pulsectl.errors import ScenarioError, describe_value, show_value
 #: Kinds of a :class:`Key` besides the dimensions of :data:`pulsectl.units.DIMENSIONS`.
 NUMBER = "number"
 INTEGER = "integer"
+BOOLEAN = "boolean"
 TEXT = "string"
 CHOICE = "choice"
 
@@ -56,7 +57,7 @@ class Key:
     ----------
     kind : str
         A dimension of :data:`pulsectl.units.DIMENSIONS` (the value is a string
-        with a unit), or :data:`NUMBER`, :data:`INTEGER`, :data:`TEXT`, :data:`CHOICE`.
+        with a unit), or :data:`NUMBER`, :data:`INTEGER`, :data:`BOOLEAN`, :data:`TEXT`, :data:`CHOICE`.
     required : bool
         A missing required key is an error.
     default : object
@@ -86,17 +87,24 @@ class Key:
 
 
 class SectionValues:
-    """The parsed keys of one section, and how to word an error about one of them."""
+    """The parsed keys of one section, and how to word an error about one of them.
 
-    def __init__(self, source: str, section: str) -> None:
+    ``label`` is the section's name in messages where it is not ``section`` itself: the
+    plant's truth (``[truth.powder]``) is parsed against the schema of ``[powder]``.
+    """
+
+    def __init__(self, source: str, section: str, label: str | None = None) -> None:
         self.source = source
         self.section = section
+        self.label = section if label is None else label
         self._items: dict[str, _Item] = {}
         self._subsections: dict[str, SectionValues] = {}
 
     def subsection(self, name: str) -> SectionValues:
         """The parsed values of the sub-table ``[section.name]`` (empty where the file has none)."""
-        return self._subsections.get(name) or SectionValues(self.source, f"{self.section}.{name}")
+        return self._subsections.get(name) or SectionValues(
+            self.source, f"{self.section}.{name}", f"{self.label}.{name}"
+        )
 
     def any_given(self) -> bool:
         """True where the file gives at least one key of this section."""
@@ -131,7 +139,7 @@ class SectionValues:
 
     def where(self, key: str = "") -> str:
         """``file: [section] key``, the start of every message."""
-        place = f"[{self.section}]" if self.section else ""
+        place = f"[{self.label}]" if self.label else ""
         return f"{self.source}: " + " ".join(p for p in (place, key) if p)
 
     def error(self, key: str, text: str) -> ScenarioError:
@@ -203,6 +211,8 @@ def _expected(spec: Key, *, plural: bool = False) -> str:
     if spec.kind == CHOICE:
         options = ", ".join(f'"{c}"' for c in spec.choices)
         return f"one of {options}" if not plural else f"strings out of {options}"
+    if spec.kind == BOOLEAN:
+        return "true or false (bare TOML booleans)" if plural else "true or false (a bare TOML boolean)"
     noun = {NUMBER: "bare number", INTEGER: "integer", TEXT: "string"}[spec.kind]
     thing = f"{noun}s" if plural else ("an " if noun[0] in "aeiou" else "a ") + noun
     return f"{thing} such as {spec.example}" if spec.example and not plural else thing

@@ -23,6 +23,7 @@ whose value is a list of lists (one list a yield locus) is ``Key(..., many=True,
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Mapping
@@ -43,6 +44,7 @@ from pulsectl import units
 from pulsectl.errors import QuantityError, ScenarioError, describe_value, show_value
 from pulsectl.scenario.schema import (
     ACUTE_ANGLE,
+    BOOLEAN,
     CHOICE,
     FRACTION,
     INTEGER,
@@ -142,6 +144,40 @@ def _check_control(v: SectionValues) -> None:
         high, bound = v["psi_max"], f"psi_high (default psi_max) = {v.shown('psi_max')}"
     if not v["psi_low"] < high:
         raise v.error("psi_low", f"must be < {bound}, got {v.shown('psi_low')}")
+
+
+def _check_sensors(v: SectionValues) -> None:
+    if v["hopper_load_cells"]:
+        return
+    for key in ("hopper_mass_noise", "hopper_mass_resolution"):
+        if v.given(key):
+            raise v.error(
+                key,
+                f"must not be given without hopper_load_cells = true (no weighed hopper), got {v.shown(key)}",
+            )
+
+
+def _build_sensors(v: SectionValues) -> dict[str, object]:
+    """[sensors]; the hopper's load cells have the silo's noise and resolution unless given their own."""
+    hopper_noise, hopper_resolution = v["hopper_mass_noise"], v["hopper_mass_resolution"]
+    if not v["hopper_load_cells"]:
+        hopper_noise = hopper_resolution = 0.0  # no weighed hopper: nothing to be noisy
+    return {
+        "sensors": SensorSettings(
+            level_switches=v["level_switches"],
+            mass_noise_kg=v["mass_noise"],
+            level_noise=v["level_noise"],
+            mass_resolution_kg=v["mass_resolution"],
+            level_resolution=v["level_resolution"],
+            seed=v["seed"],
+            level_probe=v["level_probe"],
+            hopper_load_cells=v["hopper_load_cells"],
+            hopper_mass_noise_kg=v["mass_noise"] if hopper_noise is None else hopper_noise,
+            hopper_mass_resolution_kg=v["mass_resolution"]
+            if hopper_resolution is None
+            else hopper_resolution,
+        )
+    }
 
 
 def _build_drive(v: SectionValues) -> dict[str, object]:
@@ -341,7 +377,7 @@ ROOT_KEYS: Mapping[str, Key] = {
 }
 
 #: The schema of a scenario file, one :class:`Section` per TOML table, checked in this order.
-SECTIONS: Mapping[str, Section] = {
+SECTIONS: dict[str, Section] = {
     "silo": Section(
         keys={"fill_volume": Key("volume", required=True, rule=POSITIVE)},
         build=lambda v: {"fill_volume_m3": v["fill_volume"]},
@@ -465,18 +501,14 @@ SECTIONS: Mapping[str, Section] = {
             "mass_resolution": Key("mass", default="0 kg", rule=NON_NEGATIVE),
             "level_resolution": Key(NUMBER, default=0.0, rule=NON_NEGATIVE, example="0.01"),
             "seed": Key(INTEGER, default=0, rule=NON_NEGATIVE, example="0"),
+            "level_probe": Key(BOOLEAN, default=True),
+            "hopper_load_cells": Key(BOOLEAN, default=False),
+            "hopper_mass_noise": Key("mass", rule=NON_NEGATIVE),  # default: mass_noise
+            "hopper_mass_resolution": Key("mass", rule=NON_NEGATIVE),  # default: mass_resolution
         },
         required=False,
-        build=lambda v: {
-            "sensors": SensorSettings(
-                level_switches=v["level_switches"],
-                mass_noise_kg=v["mass_noise"],
-                level_noise=v["level_noise"],
-                mass_resolution_kg=v["mass_resolution"],
-                level_resolution=v["level_resolution"],
-                seed=v["seed"],
-            )
-        },
+        checks=(_check_sensors,),
+        build=_build_sensors,
     ),
     "consolidation": Section(
         keys={
@@ -531,3 +563,33 @@ SECTIONS: Mapping[str, Section] = {
         build=_build_uncertainty,
     ),
 }
+
+
+# --------------------------------------------------------------------------- [truth]
+
+#: The sections whose keys ``[truth]`` overrides for the plant alone: ``[truth.powder]`` holds keys
+#: of ``[powder]``, with their units and rules, and so on. The loader parses each key there against
+#: its nominal section's table, then the nominal file with the truth's keys put in, with every rule.
+TRUTH_SECTIONS = ("powder", "vibration", "hopper", "drive")
+
+#: Keys that stand for one another (a rule of their section forbids giving both groups): a truth
+#: that gives a key of one group replaces the nominal file's keys of the other.
+TRUTH_ALTERNATIVES: Mapping[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "drive": (("amplitude",), ("static_moment", "vibrating_mass")),
+    "vibration": (("k_inf", "v_c"), ("table_peak_velocity", "table_wedge_b_min")),
+    "powder": (tuple(_DERIVED_BY_SHEAR_TEST), ("shear_test",)),
+}
+
+
+def _truth_section(name: str) -> Section:
+    """``[truth.NAME]``: the keys of ``[NAME]``, none required and none defaulted (an absent key is
+    the nominal one); the rules between keys are checked on the nominal file with the truth put in."""
+    keys = {
+        key: dataclasses.replace(spec, required=False, default=None)
+        for key, spec in SECTIONS[name].keys.items()
+    }
+    return Section(keys=keys, build=lambda v: {}, required=False)
+
+
+SECTIONS["truth"] = Section(keys={}, build=lambda v: {}, required=False)
+SECTIONS.update({f"truth.{name}": _truth_section(name) for name in TRUTH_SECTIONS})

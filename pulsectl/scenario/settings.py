@@ -145,6 +145,9 @@ class Scenario:
     can: CanSettings = field(default_factory=CanSettings)
     #: φ_i, φ_st and σ0 fitted to [powder.shear_test], which ``powder`` holds; None without one.
     shear_test: YieldLocusFit | None = None
+    #: The plant's own scenario where ``[truth]`` overrides keys for the plant alone (the simulated
+    #: plant runs on it; the design, the controller and tuning on this one); None without a truth.
+    truth: Scenario | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.fill_volume_m3) and self.fill_volume_m3 > 0.0):

@@ -38,6 +38,7 @@ from pulsectl.scenario.adapters import (
     make_controller,
     plant_config,
     schedule_times,
+    true_design,
 )
 from pulsectl.scenario.settings import Scenario
 from pulsectl.simulation.outputs import OutputSet
@@ -165,7 +166,9 @@ class Simulation:
         self.design = design_scenario(scenario)
         sim = scenario.simulation
         self.until_s = until_s if until_s is not None else sim.until_s
-        self.horizon_s = self.until_s if self.until_s is not None else default_horizon_s(self.design)
+        # The plant empties at its own pace: the horizon is the truth's where there is one.
+        plant_design = true_design(scenario) or self.design
+        self.horizon_s = self.until_s if self.until_s is not None else default_horizon_s(plant_design)
         self.sample_interval_s = sample_interval_s if sample_interval_s is not None else sim.sample_interval_s
         if not self.sample_interval_s > 0.0:
             raise SimulationError(f"sample interval must be > 0, got {self.sample_interval_s!r}")
@@ -174,9 +177,8 @@ class Simulation:
         self.controller = make_controller(scenario, self.design)
         self._check_size()
         self.budget_error: EventBudgetError | None = None
-        watch = (
-            (self.controller.psi_high, self.controller.psi_low) if scenario.control.mode == "level" else ()
-        )
+        on_probe = scenario.control.mode == "level" and scenario.sensors.level_probe
+        watch = (self.controller.psi_high, self.controller.psi_low) if on_probe else ()
         watch = tuple(x for x in watch if 0.0 < x < 1.0)
         self.recorder: Recorder = recorder if recorder is not None else MemoryRecorder()
         self.stop_requested = stop_requested
@@ -337,20 +339,57 @@ class Simulation:
             "bus": self.loop.name,
             "ramp_up_s": self.scenario.drive.ramp_up_s,
             "ramp_down_s": self.scenario.drive.ramp_down_s,
-            "design": {
-                "t_op_s": design.t_op_s,
-                "t_idle_s": design.t_idle_s,
-                "mean_throughput_kg_s": design.mean_throughput_kg_s,
-                "silo_discharge_time_s": design.silo_discharge_time_s,
-            },
+            "design": _design_summary(design),
             "events": self.events,
             "schedule_applies": design.schedule_applies,
             "warnings": list(design.warnings),
+            "truth": self._truth_summary(plant.discharged_kg / duration if duration > 0.0 else 0.0),
             **self.loop.summary(),
+        }
+
+    def _truth_summary(self, mean_throughput_kg_s: float) -> dict[str, Any] | None:
+        """The summary's ``truth``: the plant's own design and how far the run is from its ideal.
+
+        None without a ``[truth]``. ``throughput_ratio`` is the run's mean throughput over the
+        true ṁ_II (1 is the most a pulsed outlet-limited hopper gives), ``max_psi_margin`` is
+        psi_max − max Ψ (negative: the run overfilled the volume of the truth).
+        """
+        truth = true_design(self.scenario)
+        if truth is None:
+            return None
+        outlet = truth.outlet.mass_flow_kg_s
+        return {
+            "design": _design_summary(truth),
+            "overrides": _truth_overrides(self.scenario),
+            "throughput_ratio": mean_throughput_kg_s / outlet if outlet > 0.0 else None,
+            "max_psi_margin": self.scenario.control.psi_max - self.plant.max_psi,
         }
 
 
 _T, _PSI = TRACE_COLUMNS.index("t_s"), TRACE_COLUMNS.index("psi")
+
+
+def _design_summary(design: HopperDesign) -> dict[str, Any]:
+    """A design's part of the summary: the Ψ_max schedule, ṁ_II and the throughput it gives."""
+    return {
+        "t_op_s": design.t_op_s,
+        "t_idle_s": design.t_idle_s,
+        "mean_throughput_kg_s": design.mean_throughput_kg_s,
+        "silo_discharge_time_s": design.silo_discharge_time_s,
+        "outlet_mass_flow_kg_s": design.outlet.mass_flow_kg_s,
+        "gap_mass_flow_kg_s": design.gap.mass_flow_kg_s,
+    }
+
+
+def _truth_overrides(scenario: Scenario) -> dict[str, Any]:
+    """The keys ``[truth]`` gives, as written: ``{"hopper.volume_below_gap": "0.06 m^3"}``."""
+    truth = scenario.raw.get("truth") or {}
+    return {
+        f"{section}.{key}": value
+        for section, table in truth.items()
+        if isinstance(table, dict)
+        for key, value in table.items()
+    }
 
 
 class CyclePeaks:
