@@ -365,11 +365,7 @@ class HopperPlant:
         level = None
         if s.level_probe:
             level = min(max(_reading(self.psi, s.level_noise, s.level_resolution, self._rng), 0.0), 1.0)
-        hopper = None
-        if s.hopper_load_cells:
-            hopper = _reading(
-                self.hopper_kg, s.hopper_mass_noise_kg, s.hopper_mass_resolution_kg, self._hopper_rng
-            )
+        hopper = self.weigh_hopper()
         psi = self.psi
         return Observation(
             time_s=self.t_s,
@@ -382,8 +378,19 @@ class HopperPlant:
             drive_state=self.drive_state,
             frequency_hz=self.frequency_hz,
             drive_fault=self.fault,
-            hopper_mass_kg=None if hopper is None else max(hopper, 0.0),
+            hopper_mass_kg=hopper,
         )
+
+    def weigh_hopper(self) -> float | None:
+        """The reading of the vibrating hopper's load cells now, kg; None where it has none."""
+        s = self.config.sensors
+        if not s.hopper_load_cells:
+            return None
+        self._advance(self.env.now)
+        reading = _reading(
+            self.hopper_kg, s.hopper_mass_noise_kg, s.hopper_mass_resolution_kg, self._hopper_rng
+        )
+        return max(reading, 0.0)
 
     def drive_status(self) -> tuple[str, float, int]:
         """What the drive reports of itself now: (state, frequency in Hz, fault code).

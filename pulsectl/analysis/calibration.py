@@ -45,6 +45,7 @@ error exceeds :data:`MAX_LOG_STD_ERROR` (the data hardly depend on it: known to 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime
 import math
 import os
@@ -454,7 +455,12 @@ class ReplayLoop:
 
 
 def trace_model(scenario: Scenario, ds: DataSet) -> dict[str, np.ndarray]:
-    """The load cells (silo + volume below the gap, kg) and Ψ at the measured instants, by the plant."""
+    """The load cells (silo + volume below the gap, kg) and Ψ at the measured instants, by the plant.
+
+    The plant of the model is the nominal scenario, the one whose keys are fitted: a ``[truth]``
+    (the simulated plant's own values) takes no part in a fit.
+    """
+    scenario = dataclasses.replace(scenario, truth=None)
     t = ds.columns["t_s"]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else max(float(t[0]), 1.0)
     loop = ReplayLoop(t, ds.columns["drive_on"]) if "drive_on" in ds.columns else None

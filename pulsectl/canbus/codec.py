@@ -10,7 +10,10 @@ frames, naming the reason of every rejection.
 Every fact of the wire comes from the loaded database: signal layout (start
 bit, length, byte order, signedness), scale and offset (cantools' own
 conversion of each signal), ranges, value tables, the CRC and alive-counter
-signals (found by name). :class:`MessageLayout` packs and unpacks a message
+signals (found by name). A raw value the DBC's value table names is valid even outside the
+signal's range: that is how the DBC declares a special value such as ``HS_Level``'s
+``not_available`` (0xFFFF, as J1939 marks a signal "not available"); any other value outside
+the range is rejected. :class:`MessageLayout` packs and unpacks a message
 with plain integer arithmetic laid out once from cantools' ``Message.signals``
 (cantools' generic packing was a third of a simulated-time CAN run); a test
 checks it against cantools' ``encode_message``/``decode_message``.
@@ -167,6 +170,16 @@ class MessageLayout:
         #: (name, minimum, maximum) of every signal, and of the payload signals.
         self.ranges = tuple((s.name, s.minimum, s.maximum) for s in self.signals)
         self.payload_ranges = tuple((s.name, s.minimum, s.maximum) for s in self.payload_signals)
+        #: Physical values of the named raw values (VAL_) outside a signal's range, by signal: valid
+        #: special values ("not_available"), computed as unpack computes them.
+        self.named_outside = {
+            s.name: frozenset(
+                v for v in (float(raw * s.scale + s.offset) for raw in self.choices[s.name])
+                if not s.minimum <= v <= s.maximum
+            )
+            for s in self.signals
+            if s.name in self.choices
+        }
         # Flat tuples for the loops of pack and unpack (attribute access is their main cost).
         self._pack_little = tuple(
             (s.name, s.shift, s.mask, s.to_raw) for s in self.payload_signals if not s.big_endian
@@ -329,6 +342,11 @@ class MessageCodec:
             f"it has {sorted(table.values())}"
         )
 
+    def named_value(self, message: str, signal: str, choice: str) -> float:
+        """The physical value of the raw value the DBC names ``choice`` (``not_available``: 6.5535)."""
+        sig = self.signal(message, signal)
+        return float(self.value_of(message, signal, choice) * sig.scale + sig.offset)
+
     def frame_format(self, name: str) -> FrameFormat:
         """The frame format the DBC gives message ``name`` (for sending and for checking)."""
         return self.layout(name).format
@@ -374,7 +392,7 @@ class MessageCodec:
             raise CodecError(f"cannot encode {name}: missing signals {missing}, unknown signals {extra}")
         for key, low, high in layout.payload_ranges:
             value = signals[key]
-            if not low <= value <= high:  # NaN fails too
+            if not low <= value <= high and value not in layout.named_outside.get(key, ()):  # NaN fails too
                 raise CodecError(
                     f"cannot encode {name}: {key} must be in [{low:g}, {high:g}] "
                     f"(the DBC's range), got {value!r}"
@@ -447,7 +465,8 @@ class MessageCodec:
                 else:
                     signals = layout.unpack(data)
                     for key, low, high in layout.ranges:
-                        if not low <= signals[key] <= high:
+                        value = signals[key]
+                        if not low <= value <= high and value not in layout.named_outside.get(key, ()):
                             reason = "out_of_range"
                             break
                     else:

@@ -1,7 +1,9 @@
 """The plant and the controller as CAN nodes, on an injected python-can bus.
 
 :class:`PlantNode` plays the vibrator drive and the hopper sensors: it receives
-``DriveCommand``, sends ``DriveStatus`` and ``HopperSensors``. :class:`ControllerNode`
+``DriveCommand``, sends ``DriveStatus`` and ``HopperSensors`` (and ``HopperWeight`` where the
+hopper is weighed, ``[sensors] hopper_load_cells``). A plant without a level probe sends
+``HS_Level = not_available``; the controller node reads that as no level (None). :class:`ControllerNode`
 runs :class:`pulsectl.control.controller.PulseController` on what it receives and sends
 ``DriveCommand`` and ``ControllerStatus``. Both are SimPy processes that run the
 same plant and controller code as ``pulsectl simulate``; neither opens a bus.
@@ -85,6 +87,8 @@ STOP_NONE, STOP_DRIVE_FAULT, STOP_DRIVE_SILENT, STOP_SENSORS_STALE = (
 SENSOR_TIMEOUT_CYCLES = 3
 #: "No switch scheduled" on the wire (the largest CS_TimeToSwitch the DBC allows).
 NO_SWITCH_S = _DBC.signal("ControllerStatus", "CS_TimeToSwitch").maximum
+#: The name the DBC's value table of HS_Level gives the value of a hopper without a level probe.
+NOT_AVAILABLE = "not_available"
 #: Level switches HopperSensors carries (one bit each of HS_LevelSwitches).
 LEVEL_SWITCH_BITS = _DBC.signal("HopperSensors", "HS_LevelSwitches").length
 
@@ -369,9 +373,15 @@ class PlantNode(CanNode):
         self._mass_digits = wire_digits("HopperSensors", "HS_LoadCellMass")
         self._mass_max = self.codec.signal("HopperSensors", "HS_LoadCellMass").maximum
         self._level_digits = wire_digits("HopperSensors", "HS_Level")
+        self._no_level = self.codec.named_value("HopperSensors", "HS_Level", NOT_AVAILABLE)
+        self._hopper_digits = wire_digits("HopperWeight", "HW_Mass")
+        self._hopper_max = self.codec.signal("HopperWeight", "HW_Mass").maximum
         self._command_id = self.codec.message("DriveCommand").frame_id
         env.process(self._receive(offset_s))
-        for name in ("DriveStatus", "HopperSensors"):
+        sent = ("DriveStatus", "HopperSensors")
+        if plant.config.sensors.hopper_load_cells:
+            sent += ("HopperWeight",)
+        for name in sent:
             env.process(self._periodic(name, offset_s))
 
     @property
@@ -457,14 +467,18 @@ class PlantNode(CanNode):
                     DS_ActualFrequency=min(round(frequency_hz, self._frequency_digits), self._frequency_max),
                     DS_FaultCode=fault,
                 )
+            elif name == "HopperWeight":  # the hopper's own load cells, read alone
+                mass = self.plant.weigh_hopper() or 0.0
+                self.send(name, HW_Mass=min(round(mass, self._hopper_digits), self._hopper_max))
             else:
                 obs = self.plant.observe()
                 bits = sum(1 << i for i, on in enumerate(obs.switches) if on)
+                level = obs.level_psi
                 self.send(
                     name,
                     HS_LevelSwitches=bits,
                     HS_LoadCellMass=min(round(obs.mass_kg, self._mass_digits), self._mass_max),
-                    HS_Level=round(obs.level_psi, self._level_digits),
+                    HS_Level=self._no_level if level is None else round(level, self._level_digits),
                 )
             yield self.env.timeout(self.faults.cycle_s(name, self.env.now, cycle))
 
@@ -583,6 +597,9 @@ class ControllerNode(CanNode):
         self.status_time_s: float | None = None
         self.sensors: dict[str, float] | None = None
         self.sensors_time_s: float | None = None
+        #: The last valid HopperWeight's mass and receive time (a weighed hopper), None before one.
+        self.hopper_mass_kg: float | None = None
+        self.hopper_mass_time_s: float | None = None
         if sensor_timeout_s is None:
             sensor_timeout_s = SENSOR_TIMEOUT_CYCLES * self.codec.cycle_time_s("HopperSensors")
         self.sensor_timeout_s = sensor_timeout_s
@@ -611,6 +628,7 @@ class ControllerNode(CanNode):
         self._state_name = codec.choices("DriveStatus")["DS_State"]
         self._state_off = codec.value_of("DriveStatus", "DS_State", "off")
         self._state_fault = codec.value_of("DriveStatus", "DS_State", "fault")
+        self._no_level = codec.named_value("HopperSensors", "HS_Level", NOT_AVAILABLE)
         self._mode_code = {m: codec.value_of("ControllerStatus", "CS_Mode", m) for m in MODES}
         self._phase_code = {p: codec.value_of("ControllerStatus", "CS_Phase", p) for p in PHASES}
         self._tts_digits = wire_digits("ControllerStatus", "CS_TimeToSwitch")
@@ -624,6 +642,8 @@ class ControllerNode(CanNode):
             self.status, self.status_time_s = frame.signals, frame.timestamp
         elif frame.name == "HopperSensors":
             self.sensors, self.sensors_time_s = frame.signals, frame.timestamp
+        elif frame.name == "HopperWeight":
+            self.hopper_mass_kg, self.hopper_mass_time_s = frame.signals["HW_Mass"], frame.timestamp
 
     @property
     def reason(self) -> str:
@@ -636,15 +656,24 @@ class ControllerNode(CanNode):
         st, se = self.status, self.sensors or {}
         state = int(st["DS_State"])
         bits = int(se.get("HS_LevelSwitches", 0))
+        level = se.get("HS_Level", math.nan)
         return Observation(
             time_s=self.env.now,
             mass_kg=se.get("HS_LoadCellMass", math.nan),
-            level_psi=se.get("HS_Level", math.nan),
+            level_psi=None if level == self._no_level else level,
             switches=tuple(bool(bits >> i & 1) for i in range(LEVEL_SWITCH_BITS)),
             drive_state=self._state_name.get(state, "fault"),
             frequency_hz=st["DS_ActualFrequency"],
             drive_fault=int(st["DS_FaultCode"]) or (1 if state == self._state_fault else 0),
+            hopper_mass_kg=self._fresh_hopper_mass(),
         )
+
+    def _fresh_hopper_mass(self) -> float | None:
+        """The weighed hopper's mass, None where no valid HopperWeight came within the sensor timeout."""
+        t = self.hopper_mass_time_s
+        if t is None or self.clock() - t > self.sensor_timeout_s:
+            return None
+        return self.hopper_mass_kg
 
     def _check_sensors(self) -> bool:
         """Whether the sensors are fresh; logs and records each change to stale."""

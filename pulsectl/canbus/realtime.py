@@ -141,7 +141,7 @@ def run_controller_node(
             env.now,
             controller.phase,
             controller.cycles,
-            "?" if obs is None else f"{obs.level_psi:.3f}",
+            "?" if obs is None or obs.level_psi is None else f"{obs.level_psi:.3f}",
             "?" if obs is None else obs.drive_state,
             node.reason,
         )

@@ -13,7 +13,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "dbc",
         help="print the DBC of the CAN message set (pulsectl dbc > hopper.dbc)",
         description="Print the DBC file of the message set: ids, lengths, cycle times, signals with "
-        "scales, units and ranges. Every message is protected by a CRC-8 SAE J1850 and an alive counter.",
+        "scales, units, ranges and named values (HS_Level's not_available: a hopper without a level "
+        "probe), DriveCommand, DriveStatus, HopperSensors, HopperWeight (a weighed hopper only) and "
+        "ControllerStatus. Every message is protected by a CRC-8 SAE J1850 and an alive counter.",
     )
     p.set_defaults(run=run)
 

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from pulsectl.canbus.codec import REJECTIONS, CodecError, MessageCodec, dbc_text
 from pulsectl.canbus.e2e import SYNC_FRAMES, E2EReceiver, crc8_sae_j1850, frame_crc, protect
 
-MESSAGES = ("DriveCommand", "DriveStatus", "HopperSensors", "ControllerStatus")
+MESSAGES = ("DriveCommand", "DriveStatus", "HopperSensors", "HopperWeight", "ControllerStatus")
 
 
 def db():
@@ -50,6 +50,7 @@ def test_every_signal_has_a_range_and_physical_ones_a_unit():
         "DC_TargetFrequency": "Hz",
         "DS_ActualFrequency": "Hz",
         "HS_LoadCellMass": "kg",
+        "HW_Mass": "kg",
         "CS_TimeToSwitch": "s",
     }
     for m in db().messages:

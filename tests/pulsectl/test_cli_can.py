@@ -32,6 +32,7 @@ def test_dbc_prints_the_shipped_wire_contract(capsys):
         "DriveCommand",
         "DriveStatus",
         "HopperSensors",
+        "HopperWeight",
         "ControllerStatus",
     }
 

@@ -174,3 +174,103 @@ def test_sensor_rules_are_one_line_errors(overrides, message):
     with pytest.raises(ScenarioError, match=message) as info:
         variant(**overrides)
     assert "\n" not in str(info.value)
+
+
+# --------------------------------------------------------------------------- on CAN
+
+
+def _frames_of(log, name):
+    from pulsectl.canbus.codec import MessageCodec
+
+    codec = MessageCodec()
+    fid = codec.message(name).frame_id
+    return [
+        (m.timestamp, codec.decode_unchecked(fid, m.data).signals) for m in log if m.arbitration_id == fid
+    ]
+
+
+def _can_run(scenario, until_s):
+    from pulsectl.canbus.bus import simulated_bus_pair
+    from pulsectl.canbus.loop import CanLoop
+    from pulsectl.simulation.run import Simulation
+
+    log = []
+    with simulated_bus_pair() as buses:
+        loop = CanLoop(buses, on_frame=log.append)
+        sim = Simulation(scenario, until_s=until_s, loop=loop)
+        result = sim.run()
+    return loop, result, log
+
+
+def test_not_available_is_the_one_out_of_range_level_the_codec_accepts():
+    from pulsectl.canbus.codec import CodecError, MessageCodec
+
+    tx, rx = MessageCodec(), MessageCodec()
+    na = tx.named_value("HopperSensors", "HS_Level", "not_available")
+    step = tx.signal("HopperSensors", "HS_Level").scale
+    assert na > tx.signal("HopperSensors", "HS_Level").maximum  # outside the range [0, 1]
+    fid, data = tx.encode("HopperSensors", HS_LevelSwitches=0, HS_LoadCellMass=1.0, HS_Level=na)
+    assert data[-2:] == b"\xff\xff"  # raw 0xFFFF, as the DBC's value table names it
+    assert rx.receive(fid, data, timestamp=0.0).signals["HS_Level"] == na
+    with pytest.raises(CodecError, match="HS_Level must be in"):
+        tx.encode("HopperSensors", HS_LevelSwitches=0, HS_LoadCellMass=1.0, HS_Level=na - step)
+    # A frame with another raw value above the range is rejected and counted, CRC and counter valid.
+    from pulsectl.canbus.e2e import protect
+
+    layout = tx.layout("HopperSensors")
+    payload = bytearray(layout.pack({"HS_LevelSwitches": 0, "HS_LoadCellMass": 1.0, "HS_Level": 0.5}))
+    payload[-2:] = (0xFFFE).to_bytes(2, "little")
+    bad = protect(fid, bytes(payload), 1)
+    verdict = rx.receive(fid, bad, timestamp=0.1)
+    assert verdict.reason == "out_of_range" and rx.rejected["out_of_range"] == 1
+
+
+def test_level_mode_on_switches_over_can_never_sees_a_level_and_decides_as_in_process():
+    s = variant(
+        RAMPS,
+        **{"sensors.level_probe": False, "sensors.level_switches": [0.3, 0.6], "control.mode": "level"},
+    )
+    loop, result, log = _can_run(s, 600.0)
+    sensors = _frames_of(log, "HopperSensors")
+    assert sensors and all(sig["HS_Level"] > 1.0 for _, sig in sensors)  # every frame: not_available
+    assert loop.controller_node.observation().level_psi is None
+    assert sum(loop.controller_node.codec.rejected.values()) == 0
+    # The decisions of the switches, each within the bus latency of its switch's crossing in this
+    # run's plant: the crossing is seen on the next HopperSensors frame (a sensor cycle, sent 1 ms
+    # into it) and acted on at the controller's next command tick; the level is never needed.
+    codec = loop.controller_node.codec
+    latency = codec.cycle_time_s("HopperSensors") + 0.001 + codec.cycle_time_s("DriveCommand")
+    crossings = {(e["psi"], e["rising"]): [] for e in result.events if e["event"] == "level"}
+    for e in result.events:
+        if e["event"] == "level":
+            crossings[(e["psi"], e["rising"])].append(e["t_s"])
+    decisions = loop.controller_node.decisions[1:]  # the first is the start at t = 0
+    assert len(decisions) >= 8
+    for t, run in decisions:
+        times = np.array(crossings[(0.3, False)] if run else crossings[(0.6, True)])
+        latest = times[times <= t].max()
+        assert 0.0 <= t - latest <= latency + 1e-9, (t, run, latest)
+    # As many cycles as in-process, give or take the one the start sequences' delays cost.
+    assert abs(result.summary["cycles"] - simulate(s, until_s=600.0).summary["cycles"]) <= 1
+
+
+def test_the_weighed_hopper_goes_over_can_and_reaches_the_controller():
+    s = variant(**{"sensors.hopper_load_cells": True})
+    loop, result, log = _can_run(s, 30.0)
+    weights = _frames_of(log, "HopperWeight")
+    assert len(weights) == pytest.approx(30.0 / 0.1, abs=1)
+    # Each frame carries the plant's hopper mass at its send time, to the DBC's 0.01 kg.
+    t = np.array([ts for ts, _ in weights])
+    sent = np.array([sig["HW_Mass"] for _, sig in weights])
+    true = np.interp(t, result.trace["t_s"], result.trace["hopper_mass_kg"])
+    assert_allclose(sent, true, atol=0.005 + 1e-9)
+    assert sent.max() > 10.0  # the volume fills in the run
+    obs = loop.controller_node.observation()
+    assert obs.hopper_mass_kg == pytest.approx(sent[-1])
+
+
+def test_a_plant_without_hopper_load_cells_sends_no_hopper_weight():
+    loop, _, log = _can_run(load_scenario(RIG_A_160), 5.0)
+    assert not _frames_of(log, "HopperWeight")
+    assert loop.controller_node.observation().hopper_mass_kg is None
+    assert loop.controller_node.observation().level_psi is not None

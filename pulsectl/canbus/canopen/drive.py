@@ -57,6 +57,8 @@ HEARTBEAT_ERROR = 0x8130
 #: 0x603F when NMT stops the node while operation is enabled (CiA 301: 0x81xx communication).
 NMT_STOPPED_ERROR = 0x8100
 RPDO_TIMEOUT = 0x8250
+#: 0x2101 (hopper level, Ψ × 10000) of a hopper without a level probe, as the EDS's comment gives it.
+LEVEL_NOT_AVAILABLE = 0xFFFF
 #: 0x1001 bits: generic error, communication error.
 ERR_GENERIC, ERR_COMMUNICATION = 0x01, 0x10
 #: SDO abort codes (CiA 301).
@@ -494,7 +496,8 @@ class Cia402Drive:
         self._store(0x6044, 0, rpm)
         obs = self.plant.observe()
         self._store(0x2100, 0, obs.mass_kg)
-        self._store(0x2101, 0, round(obs.level_psi * 10000))
+        level = LEVEL_NOT_AVAILABLE if obs.level_psi is None else round(obs.level_psi * 10000)
+        self._store(0x2101, 0, level)
         self._store(0x2102, 0, sum(1 << i for i, on in enumerate(obs.switches[:8]) if on))
 
     def _send_tpdos(self) -> None:
