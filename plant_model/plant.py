@@ -656,7 +656,7 @@ class HopperPlant:
         if math.isfinite(ramp):
             tau = self._balance_crossing(horizon)
             if tau is not None:
-                best.append((now + tau, "balance", None))
+                best.append((now + tau, "balance", self._frequency_after(tau)))
                 horizon = tau
         if regime in ("filling", "draining"):
             rising = regime == "filling"
@@ -778,6 +778,10 @@ class HopperPlant:
             self.frequency_hz = data  # exactly at the opening, so it is not found again
             self._emit(kind, frequency_hz=self.frequency_hz)
         elif kind == "balance":
+            # Exactly at the crossing, so it is not found again: late in a long run the clock's
+            # resolution (3.6e-12 s at 9 h) may be coarser than the step to it, and time alone
+            # would not move the frequency past it.
+            self.frequency_hz = data
             self._emit(kind, frequency_hz=self.frequency_hz)
         if self.consolidated and self.hopper_kg <= 0.0:
             self.consolidated = False

@@ -26,12 +26,14 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from pulsectl.analysis.parallel import Interrupted, SerialRunner, make_runner
+from pulsectl.analysis.truths import format_truths, simulate_truths
 from pulsectl.canbus.bus import open_log, simulated_bus_pair
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.loop import CanLoop
 from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED, load_checked, time_option
 from pulsectl.errors import OptionError
-from pulsectl.files import dumps_json
+from pulsectl.files import atomic_write, dumps_json, write_csv
 from pulsectl.scenario.settings import Scenario
 from pulsectl.simulation.outputs import OutputSet, PlotStopped
 from pulsectl.simulation.run import STATUSES, Loop, Simulation, SimulationResult
@@ -83,6 +85,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="SPEC",
         help="with --bus virtual: inject MESSAGE:KIND[=VALUE][@START[-END]] (see pulsectl.canbus.faults)",
     )
+    truths = p.add_argument_group("a batch of truths drawn from [uncertainty]")
+    truths.add_argument(
+        "--truths",
+        type=int,
+        metavar="N",
+        help="run the scenario's controller (on its nominal design) on N plants drawn from [uncertainty] "
+        "and print one line a truth and the counts; --out DIR writes truths.csv and truths.json",
+    )
+    truths.add_argument(
+        "--seed", type=int, metavar="S", help="with --truths: seed of the draws (default [uncertainty] seed)"
+    )
+    truths.add_argument(
+        "--workers", type=int, metavar="N", help="with --truths: worker processes (default: one per core)"
+    )
+    truths.add_argument(
+        "--scheduler", metavar="URL", help="with --truths: an existing Dask scheduler, e.g. tcp://HOST:8786"
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON (SI units)")
     p.add_argument("--no-plot", action="store_true", help="do not write plot.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -92,6 +111,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     until_s = time_option("--until", args.until)
     sample_interval_s = time_option("--sample-interval", args.sample_interval)
+    if args.truths is None:
+        for flag in ("seed", "workers", "scheduler"):
+            if getattr(args, flag) is not None:
+                raise OptionError(f"--{flag} needs --truths")
+    else:
+        return run_truths(args, until_s)
     scenario = load_checked(args.scenario)
     progress = not args.no_progress and sys.stderr.isatty()
     if args.bus == "inprocess" and (args.can_log or args.fault):
@@ -134,6 +159,54 @@ def run(args: argparse.Namespace) -> int:
     if result.status == "event_budget":
         print(f"pulsectl: error: {scenario.source}: {result.message}", file=sys.stderr)
         return EXIT_ERROR
+    return 0
+
+
+#: The files of ``simulate --truths --out DIR``.
+TRUTH_FILES = {"table": "truths.csv", "result": "truths.json"}
+#: Fewer truths than this run in this process: a pool's start-up would cost more than it saves.
+SMALL_BATCH = 16
+
+
+def run_truths(args: argparse.Namespace, until_s: float | None) -> int:
+    """``simulate --truths N``: the batch of :mod:`pulsectl.analysis.truths`, its table and its files."""
+    if args.truths < 1:
+        raise OptionError(f"--truths must be >= 1, got {args.truths}")
+    if args.workers is not None and args.workers < 1:
+        raise OptionError(f"--workers must be >= 1, got {args.workers}")
+    if args.seed is not None and args.seed < 0:
+        raise OptionError(f"--seed must be >= 0, got {args.seed}")
+    for flag, given in (
+        ("--bus virtual", args.bus != "inprocess"),
+        ("--can-log", args.can_log),
+        ("--fault", args.fault),
+        ("--sample-interval", args.sample_interval),
+    ):
+        if given:
+            raise OptionError(f"{flag} is for one run; --truths runs each truth in-process, keeping no trace")
+    scenario = load_checked(args.scenario)
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        if out.exists() and not out.is_dir():
+            raise OptionError(f"--out {args.out}: is a file, not a directory")
+        out.mkdir(parents=True, exist_ok=True)
+    small = args.truths < SMALL_BATCH and args.workers is None and not args.scheduler
+    with SerialRunner() if small else make_runner(args.workers, args.scheduler) as runner:
+        try:
+            batch = simulate_truths(scenario, args.truths, runner=runner, seed=args.seed, until_s=until_s)
+        except Interrupted:
+            print("pulsectl: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+    files = []
+    if out is not None:
+        write_csv(out / TRUTH_FILES["table"], batch.csv_columns(), batch.csv_rows())
+        with atomic_write(out / TRUTH_FILES["result"]) as f:
+            f.write(dumps_json(batch.to_dict(), indent=2) + "\n")
+        files = [out / name for name in TRUTH_FILES.values()]
+    if args.json:
+        sys.stdout.write(dumps_json(batch.to_dict(), indent=2) + "\n")
+    else:
+        sys.stdout.write(format_truths(batch, files))
     return 0
 
 

@@ -117,6 +117,16 @@ class MemoryRecorder:
         return {name: np.array([row[i] for row in self.rows]) for i, name in enumerate(TRACE_COLUMNS)}
 
 
+class NullRecorder:
+    """Keeps no row and no event: a run of which only the summary is wanted (a batch of truths)."""
+
+    def add_row(self, row: Sequence[Any]) -> None:
+        pass
+
+    def add_event(self, event: dict[str, Any]) -> None:
+        pass
+
+
 class Simulation:
     """One run of a scenario: plant, controller and link in a SimPy environment.
 
