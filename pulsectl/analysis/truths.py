@@ -174,8 +174,9 @@ def truth_overrides(draws: ParameterSamples, i: int) -> dict[str, object]:
     >>> from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
     >>> base = load_scenario("scenarios/rig_a_gap160.toml")
     >>> s = parse_scenario(apply_overrides(base.raw, {"uncertainty.volume_below_gap": "10 %"}))
-    >>> truth_overrides(draw_truths(s, 3, seed=1), 0)
-    {'truth.hopper.volume_below_gap': '0.04803398366012436 m^3'}
+    >>> draws = draw_truths(s, 3, seed=1)
+    >>> truth_overrides(draws, 0) == {"truth.hopper.volume_below_gap": f"{float(draws.values[0, 0])!r} m^3"}
+    True
     """
     out: dict[str, object] = {}
     for name, value in zip(draws.names, draws.values[i], strict=True):

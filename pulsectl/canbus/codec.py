@@ -174,7 +174,8 @@ class MessageLayout:
         #: special values ("not_available"), computed as unpack computes them.
         self.named_outside = {
             s.name: frozenset(
-                v for v in (float(raw * s.scale + s.offset) for raw in self.choices[s.name])
+                v
+                for v in (float(raw * s.scale + s.offset) for raw in self.choices[s.name])
                 if not s.minimum <= v <= s.maximum
             )
             for s in self.signals

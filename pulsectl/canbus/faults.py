@@ -73,7 +73,7 @@ def messages_sent_by(*dbc_nodes: str) -> tuple[str, ...]:
     """The messages the DBC has these nodes send, sorted.
 
     >>> messages_sent_by("VibratorDrive", "HopperSensors")
-    ('DriveStatus', 'HopperSensors')
+    ('DriveStatus', 'HopperSensors', 'HopperWeight')
     """
     return tuple(sorted(name for name, sender in dbc_senders().items() if sender in dbc_nodes))
 

@@ -665,7 +665,7 @@ class ControllerNode(CanNode):
             drive_state=self._state_name.get(state, "fault"),
             frequency_hz=st["DS_ActualFrequency"],
             drive_fault=int(st["DS_FaultCode"]) or (1 if state == self._state_fault else 0),
-            hopper_mass_kg=self._fresh_hopper_mass(),
+            hopper_mass_kg=None if self.hopper_mass_time_s is None else self._fresh_hopper_mass(),
         )
 
     def _fresh_hopper_mass(self) -> float | None:

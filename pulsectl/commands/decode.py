@@ -11,6 +11,7 @@ shows its signals where the DBC can decode it. ``--json`` prints one JSON object
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections import Counter
 from collections.abc import Iterable, Iterator
@@ -70,18 +71,21 @@ def decode_frames(frames: Iterable[can.Message]) -> Iterator[dict[str, Any]]:
             "message": None if shown is None else shown.name,
             "signals": {} if shown is None else shown.signals,
             "units": {} if shown is None else codec.units(shown.name),
-            "labels": {} if shown is None else _labels(codec.choices(shown.name), shown.signals),
+            "labels": {} if shown is None else _labels(codec, shown.name, shown.signals),
             "e2e": "ok" if verdict.accepted else verdict.reason,
             "data": data.hex(),
         }
 
 
-def _labels(choices: dict[str, dict[int, str]], signals: dict[str, float]) -> dict[str, str]:
-    return {
-        name: named[int(signals[name])]
-        for name, named in choices.items()
-        if float(signals[name]).is_integer() and int(signals[name]) in named
-    }
+def _labels(codec: MessageCodec, message: str, signals: dict[str, float]) -> dict[str, str]:
+    """The DBC's names of the raw values of ``signals`` (HS_Level 6.5535 is raw 0xFFFF: not_available)."""
+    out = {}
+    for name, named in codec.choices(message).items():
+        sig = codec.signal(message, name)
+        raw = (float(signals[name]) - sig.offset) / sig.scale
+        if round(raw) in named and math.isclose(raw, round(raw), abs_tol=1e-6):
+            out[name] = named[round(raw)]
+    return out
 
 
 def _value(r: dict[str, Any], name: str) -> str:

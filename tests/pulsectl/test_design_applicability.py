@@ -258,10 +258,11 @@ def short_fill(scenario: Scenario, cycles: float = 4.0) -> Scenario:
 @pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
 @pytest.mark.parametrize("idle", ["keeps_flowing", "bridges_below_b_min"])
 def test_design_agrees_with_simulate_on_every_shipped_scenario(path, idle):
-    scenario = load_scenario(path)
-    scenario = parse_scenario(
-        apply_overrides(scenario.raw, {"hopper.outlet_when_idle": idle}), source=str(path)
-    )
+    # The design is held against a plant that is what it knows: a [truth] (a plant that differs
+    # from the lab sheet on purpose) is left out here; tests/pulsectl/test_truth.py holds the
+    # mismatch against Eqs. 32-34.
+    raw = {k: v for k, v in load_scenario(path).raw.items() if k != "truth"}
+    scenario = parse_scenario(apply_overrides(raw, {"hopper.outlet_when_idle": idle}), source=str(path))
     check_design_against_simulate(short_fill(scenario))
 
 

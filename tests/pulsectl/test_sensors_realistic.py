@@ -274,3 +274,25 @@ def test_a_plant_without_hopper_load_cells_sends_no_hopper_weight():
     assert not _frames_of(log, "HopperWeight")
     assert loop.controller_node.observation().hopper_mass_kg is None
     assert loop.controller_node.observation().level_psi is not None
+
+
+@pytest.mark.parametrize("probe", [True, False])
+def test_the_cia402_drive_maps_no_level_probe_to_0xffff(probe):
+    from pulsectl.canbus.bus import virtual_bus_pair
+    from pulsectl.canbus.canopen.drive import LEVEL_NOT_AVAILABLE, Cia402Drive
+
+    s = variant(**{"sensors.level_probe": probe})
+    with virtual_bus_pair() as (bus, _):
+        env = simpy.Environment()
+        plant = HopperPlant(env, plant_config(s), record=False)
+        drive = Cia402Drive(env, plant, bus, 5)
+        try:
+            plant.command(True)
+            env.run(until=10.0)
+            drive._publish_plant()
+            level = drive.node.sdo[0x2101].raw
+        finally:
+            drive.close()
+    # 0x2101 is Ψ × 10000 (the EDS); 0xFFFF, above any Ψ, where there is no probe.
+    assert level == (round(plant.psi * 10000) if probe else LEVEL_NOT_AVAILABLE)
+    assert LEVEL_NOT_AVAILABLE > 10000

@@ -164,3 +164,21 @@ def test_an_unknown_truth_key_or_table_is_named_with_a_suggestion():
 def test_an_empty_truth_is_no_truth():
     s = parse_scenario({**load_scenario(RIG_A_160).raw, "truth": {"powder": {}}})
     assert s.truth is None
+
+
+def test_the_can_loop_runs_the_truth_too():
+    """simulate --bus virtual: the plant node's plant is the truth, the controller node's timer nominal."""
+    from pulsectl.canbus.bus import simulated_bus_pair
+    from pulsectl.canbus.loop import CanLoop
+    from pulsectl.simulation.run import Simulation
+
+    nominal = variant()
+    v_true = 1.5 * nominal.hopper.hopper_volume_m3
+    s = variant(**{"truth.hopper.volume_below_gap": f"{v_true!r} m^3"})
+    with simulated_bus_pair() as buses:
+        loop = CanLoop(buses)
+        r = Simulation(s, until_s=400.0, loop=loop).run()
+    assert loop.plant_node.plant.capacity_kg == pytest.approx(v_true * s.powder.bulk_density_kg_m3)
+    # The nominal t_op, give or take the bus latency (a few ms of 19.6 s), on 1.5 times the volume.
+    assert_allclose(r.summary["max_psi"], 0.8 / 1.5, rtol=1e-3)
+    assert r.summary["truth"]["max_psi_margin"] == pytest.approx(0.8 - r.summary["max_psi"])
