@@ -37,6 +37,16 @@ def full_scenario(base: dict) -> dict:
         "mass_resolution": "100 g",
         "level_resolution": 0.001,
         "seed": 7,
+        "level_probe": True,
+        "hopper_load_cells": True,
+        "hopper_mass_noise": "0.2 kg",
+        "hopper_mass_resolution": "10 g",
+    }
+    data["truth"] = {  # the plant differs: a faster powder, another volume, the default curve, more swing
+        "powder": {"permeation_size": "36 um"},
+        "hopper": {"volume_below_gap": "0.045 m^3"},
+        "vibration": {"k_inf": 0.07, "v_c": "0.06 m/s"},
+        "drive": {"amplitude": "1.1 mm"},
     }
     data["consolidation"] = {"model": "step", "exposure_time": "10 s", "outlet_flow_factor": 0.5}
     data["simulation"] = {"until": "2 h", "sample_interval": "1 s"}

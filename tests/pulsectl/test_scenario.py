@@ -153,11 +153,18 @@ def test_a_full_scenario_with_every_section_loads(tmp_path, rig_a_raw):
     data = full_scenario(rig_a_raw)
     s = load_scenario(write(tmp_path / "full.toml", data))
     assert s.control == ControlSettings(0.8, "level", 30.0, 60.0, 0.7, 0.2)
-    assert s.sensors == SensorSettings((0.2, 0.8), 0.5, 0.01, 0.1, 0.001, 7)
+    assert s.sensors == SensorSettings((0.2, 0.8), 0.5, 0.01, 0.1, 0.001, 7, True, True, 0.2, 0.01)
     assert s.consolidation == ConsolidationSettings("step", 10.0, 0.5)
     assert s.simulation == SimulationSettings(7200.0, 1.0)
     assert_allclose(s.hopper.hopper_volume_m3, 0.05)
     assert s.vibration.is_table
+    # The truth: its keys for the plant, the nominal ones elsewhere; k_inf and v_c replace the table.
+    t = s.truth
+    assert_allclose(
+        [t.powder.permeation_size_m, t.hopper.hopper_volume_m3, t.drive.amplitude_m], [36e-6, 0.045, 1.1e-3]
+    )
+    assert not t.vibration.is_table and (t.vibration.k_inf, t.vibration.v_c) == (0.07, 0.06)
+    assert (t.sensors, t.control, t.fill_volume_m3) == (s.sensors, s.control, s.fill_volume_m3)
 
 
 # --------------------------------------------------------------------------- units
