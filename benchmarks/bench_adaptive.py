@@ -10,9 +10,8 @@ controller is built from the nominal scenario, every plant from its truth:
 - ``nominal timer``: Eqs. 33-34 of the nominal scenario;
 - ``robust timer``: the schedule ``pulsectl tune`` recommends with ``[uncertainty]`` of the same
   spreads (uniform, 100 samples, share 0.95);
-- ``level (switch)``: level mode on the one switch, stop when it rises, start when it falls
-  (emulated as psi_high = 0.4, psi_low = 0.4 − 1e-6 on an exact level, which is what the switch
-  reports).
+- ``level (switch)``: level mode on the one switch (``level_probe = false``): stop when it is
+  covered, start when it is free.
 
 Criteria per controller, from the third cycle on: truths whose max Ψ <= psi_max + 0.02, and truths
 whose steady mean throughput (discharged mass from the third cycle's start to the end, over that
@@ -57,6 +56,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "rig_a_gap160_ramps3s.toml"
 #: The sensors of the issue: load cells with 0.5 kg noise and 0.1 kg resolution, one switch at Ψ = 0.4.
 SENSORS = {
+    "sensors.level_probe": False,
     "sensors.level_switches": [0.4],
     "sensors.mass_noise": "0.5 kg",
     "sensors.mass_resolution": "0.1 kg",
@@ -142,13 +142,10 @@ def make(kind: str, nominal: Scenario, robust: tuple[float, float] | None):
     if kind == "robust timer":
         assert robust is not None
         return PulseController("schedule", frequency_hz=f, t_op_s=robust[0], t_idle_s=robust[1])
-    switch = nominal.sensors.level_switches[0]
-    return PulseController("level", frequency_hz=f, psi_high=switch, psi_low=switch - 1e-6)
+    return PulseController("level", frequency_hz=f, level_switches=nominal.sensors.level_switches)
 
 
-def run_truth(
-    controller: Any, truth: Scenario, horizon_s: float, *, watch: tuple[float, ...] = ()
-) -> dict[str, Any]:
+def run_truth(controller: Any, truth: Scenario, horizon_s: float) -> dict[str, Any]:
     """Run ``controller`` on the plant of ``truth`` for ``horizon_s``: per-cycle peaks and throughput.
 
     Returns a dict: ``peaks`` (peak Ψ of each cycle, the last one in progress), ``steady_max_psi``
@@ -156,7 +153,7 @@ def run_truth(
     ``outlet_flow_kg_s`` (the truth's ṁ_II), ``cycles``, ``alarm``.
     """
     env = simpy.Environment()
-    plant = HopperPlant(env, plant_config(truth, watch_levels=watch), record=False)
+    plant = HopperPlant(env, plant_config(truth), record=False)
     peaks: list[float] = []
     starts: list[tuple[float, float]] = []
 
@@ -188,12 +185,7 @@ def _one(args: tuple) -> dict[str, dict[str, Any]]:
     truth_overrides, horizon_s, robust = args
     nominal = nominal_scenario()
     truth = parse_scenario(apply_overrides(nominal.raw, truth_overrides), source="truth")
-    switch = nominal.sensors.level_switches[0]
-    out = {}
-    for kind in CONTROLLERS:
-        watch = (switch, switch - 1e-6) if kind == "level (switch)" else ()
-        out[kind] = run_truth(make(kind, nominal, robust), truth, horizon_s, watch=watch)
-    return out
+    return {kind: run_truth(make(kind, nominal, robust), truth, horizon_s) for kind in CONTROLLERS}
 
 
 def judge(result: dict[str, Any], psi_max: float) -> tuple[bool, bool]:

@@ -373,10 +373,12 @@ class AdaptiveController:
         switch = bool(obs.switches[self._switch_index]) if self._switch_index < len(obs.switches) else False
         rise, fall = switch and not self._switch, self._switch and not switch
         self._switch = switch
-        # The switch reads on at its level (Ψ >= Ψ_s), so it fell just after it last read on.
-        t_fall = self._last_on_s if fall and self._last_on_s is not None else now
+        # The switch reads on at its level (Ψ >= Ψ_s), so it fell just after it last read on; edges
+        # are timed when the sensors were read (over CAN, the HopperSensors frame's time).
+        read_s = min(float(getattr(obs, "time_s", now)), now)
+        t_fall = self._last_on_s if fall and self._last_on_s is not None else read_s
         if switch:
-            self._last_on_s = now
+            self._last_on_s = read_s
         if rise:
             self._switch_on_since_s = now
         elif fall:
@@ -389,7 +391,7 @@ class AdaptiveController:
             self._on_fall(t_fall)
         if self.phase == "operation":
             if rise:
-                self._on_rise(now)
+                self._on_rise(read_s)
             if now >= self._phase_end_s - TIME_TOL_S:
                 self._idle(now, "planned peak reached: stop")
         elif self.phase == "idle":
@@ -451,7 +453,9 @@ class AdaptiveController:
     # -- events of the cycle ----------------------------------------------------------------
 
     def _on_rise(self, now: float) -> None:
-        self._rise = (now, self._gap_mass)
+        # G at the read time: the gap passed g(f) since (the drive runs between the two).
+        late = self._last_now_s - now
+        self._rise = (now, self._gap_mass - float(self.nominal.gap_flow(self._f_hz)) * late)
         if self._rise_s is None:
             self._rise_s, self._drain = now, []
         if self._from_empty:

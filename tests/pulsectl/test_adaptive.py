@@ -233,11 +233,11 @@ def test_stale_sensors_over_can_hold_the_drive_and_say_so_on_controller_status(n
 
 
 def test_over_the_can_loop_it_decides_as_in_process_within_the_bus_latency(nominal):
-    """Each cycle's t_op and t_idle agree within 1 s, the learned flows and volume within 5 %.
+    """Each cycle's t_op agrees within 0.6 s and t_idle within 1.5 s, the learned flows and volume within 5 %.
 
-    Over CAN a switch edge reaches the controller up to one HopperSensors cycle (0.1 s) late and the
-    drive starts after its start sequence (0.2 s); the learned gap flow factor comes out 1-4 % higher,
-    so the cycles' absolute times drift apart by a fraction of a second per cycle.
+    Over CAN a switch edge is seen on the first HopperSensors frame after it (every 0.1 s) and the
+    drive starts after its start sequence (0.2 s); the learned gap flow factor comes out 1-5 % higher,
+    which lengthens the planned idle by about 1 s, so the cycles' absolute times drift apart.
     """
     # Without noise (resolution only), so that both see the same load cells.
     scenario = parse_scenario(
@@ -251,7 +251,7 @@ def test_over_the_can_loop_it_decides_as_in_process_within_the_bus_latency(nomin
     a, b = direct.controller.history, over_can.controller.history
     assert len(a) >= 6 and abs(len(a) - len(b)) <= 1
     n = min(len(a), len(b))
-    for key, tol in (("t_op_s", 1.0), ("t_idle_s", 1.0)):
+    for key, tol in (("t_op_s", 0.6), ("t_idle_s", 1.5)):
         diff = np.array([x[key] - y[key] for x, y in zip(a[:n], b[:n], strict=True)])
         assert np.max(np.abs(diff)) < tol, (key, diff)
     assert abs(a[0]["t_stop_s"] - b[0]["t_stop_s"]) < 0.5  # the first stop, on the same switch edge
