@@ -427,6 +427,7 @@ def format_summary(
         idle = s.get("t_idle_s")
         line += f": t_op {s['t_op_s']:.1f} s, t_idle {'inf' if idle is None else f'{idle:.1f} s'}"
     rows.append(line + ")")
+    rows += _adaptive_rows(s.get("adaptive"))
     over = "ABOVE" if s["max_psi"] > s["psi_max"] + 1e-9 else "within"
     digits = 4 if over == "ABOVE" else 3
     rows.append(f"max Ψ            {s['max_psi']:.{digits}f} ({over} Ψ_max {s['psi_max']:g})")
@@ -515,6 +516,26 @@ def _time(seconds: float) -> str:
     if seconds >= 120.0:
         return f"{seconds:.0f} s ({seconds / 60.0:.1f} min)"
     return f"{seconds:.1f} s"
+
+
+def _adaptive_rows(a: dict | None) -> list[str]:
+    """What the adaptive controller learnt and detected (adaptive mode only)."""
+    if not a:
+        return []
+    cycles = a.get("cycles") or []
+    last = cycles[-1] if cycles else {}
+    rows = [
+        f"adaptive         learnt ṁ_II {a['outlet_flow_kg_s']:.3f} kg/s, gap flow "
+        f"x{a['gap_flow_factor']:.3f} of the model, volume {a['volume_capacity_kg']:.1f} kg "
+        f"(switch at Ψ {a['switch_psi']:g})"
+    ]
+    if "t_op_s" in last:
+        rows.append(
+            f"                 last cycle t_op {last['t_op_s']:.1f} s, t_idle {last['t_idle_s']:.1f} s, "
+            f"aimed at peak Ψ {last.get('predicted_peak_psi', float('nan')):.3f}"
+        )
+    rows.append(f"alarm            {a['alarm']}" + (f": {a['reason']}" if a["alarm"] != "none" else ""))
+    return rows
 
 
 def _peaks(peaks: Sequence[float]) -> str:

@@ -300,7 +300,6 @@ class AdaptiveController:
         self._anchors: list[float] = []
         # The cycle in progress.
         self._switch = False
-        self._last_on_s: float | None = None
         self._switch_on_since_s: float | None = None
         self._rise: tuple[float, float] | None = None  # (t, G) of this cycle's rise
         self._fall: tuple[float, float, float] | None = None  # (t, G, M̂) of the last fall
@@ -373,12 +372,9 @@ class AdaptiveController:
         switch = bool(obs.switches[self._switch_index]) if self._switch_index < len(obs.switches) else False
         rise, fall = switch and not self._switch, self._switch and not switch
         self._switch = switch
-        # The switch reads on at its level (Ψ >= Ψ_s), so it fell just after it last read on; edges
-        # are timed when the sensors were read (over CAN, the HopperSensors frame's time).
+        # Edges are timed when the sensors were read (over CAN, the HopperSensors frame's time; in
+        # process, the crossing itself: a switch reads as its last crossing left it).
         read_s = min(float(getattr(obs, "time_s", now)), now)
-        t_fall = self._last_on_s if fall and self._last_on_s is not None else read_s
-        if switch:
-            self._last_on_s = read_s
         if rise:
             self._switch_on_since_s = now
         elif fall:
@@ -388,7 +384,7 @@ class AdaptiveController:
             self._operate(now, "start: learning cycle 1 (the volume is taken as empty)")
             return
         if fall:
-            self._on_fall(t_fall)
+            self._on_fall(read_s)
         if self.phase == "operation":
             if rise:
                 self._on_rise(read_s)

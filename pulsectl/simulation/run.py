@@ -354,8 +354,14 @@ class Simulation:
             "schedule_applies": design.schedule_applies,
             "warnings": list(design.warnings),
             "truth": self._truth_summary(plant.discharged_kg / duration if duration > 0.0 else 0.0),
+            **self._adaptive_summary(),
             **self.loop.summary(),
         }
+
+    def _adaptive_summary(self) -> dict[str, Any]:
+        """The summary's ``adaptive`` (adaptive mode only): alarm, reason, estimates and each cycle's plan."""
+        status = getattr(self.controller, "status", None)
+        return {"adaptive": status()} if self.scenario.control.mode == "adaptive" and status else {}
 
     def _truth_summary(self, mean_throughput_kg_s: float) -> dict[str, Any] | None:
         """The summary's ``truth``: the plant's own design and how far the run is from its ideal.
