@@ -825,13 +825,24 @@ def _residual_summary(datasets, models, groups) -> tuple[list[dict[str, Any]], l
 
 
 def calibrated_toml(
-    result: CalibrationResult, data_files: Sequence[str], *, when: datetime.datetime | None = None
+    result: CalibrationResult,
+    data_files: Sequence[str],
+    *,
+    when: datetime.datetime | None = None,
+    dated: bool = True,
+    source: str | None = None,
 ) -> str:
-    """The scenario with the fitted values, as TOML, headed by a comment block on the fit."""
+    """The scenario with the fitted values, as TOML, headed by a comment block on the fit.
+
+    ``dated=False`` leaves the date out (a generated file that should not change from run to run);
+    ``source`` names the scenario fitted from (default: the path it was read from).
+    """
     when = when or datetime.datetime.now(datetime.UTC)
     lines = [
-        f"# Calibrated by pulsectl calibrate on {when.strftime('%Y-%m-%d %H:%M UTC')}",
-        f"# from {result.scenario.source.split(' with ')[0]}",
+        f"# Calibrated by pulsectl calibrate on {when.strftime('%Y-%m-%d %H:%M UTC')}"
+        if dated
+        else "# Calibrated by pulsectl calibrate",
+        f"# from {source or result.scenario.source.split(' with ')[0]}",
         f"# data: {', '.join(os.path.basename(os.fspath(f)) for f in data_files)}",
     ]
     for i, k in enumerate(result.keys):

@@ -6,8 +6,9 @@ the fixed column beside
 them, with a verdict that tells what was fitted (no test) from what was predicted.
 Sections: the paper's statements against rigs A and B; the Fig. 6 curves
 of both rigs; a pulsed against a continuous run of the same silo; pulse timing
-with drive ramps and the tuned schedule; and the known tension of the
-calibration, stated, not hidden.
+with drive ramps and the tuned schedule; the known tension of the
+calibration, stated, not hidden; and the paper's data fitted on rig A and
+predicted for rig B (:mod:`pulsectl.report.paper_fit`).
 
 Geometry, drive, powder, limits and schedules come from the scenario files
 (``--scenarios DIR``) and the model (:mod:`plant_model`); the only numbers
@@ -38,6 +39,7 @@ from pulsectl.analysis.sweep import parse_vary, sweep
 from pulsectl.analysis.tuning import tune_schedule
 from pulsectl.errors import PulsectlError
 from pulsectl.files import atomic_write
+from pulsectl.report.paper_fit import section_paper_calibration
 from pulsectl.scenario.adapters import design_scenario, plant_inputs
 from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
 from pulsectl.scenario.settings import Scenario
@@ -680,6 +682,7 @@ def build_report(out: Path, *, fig6_points: int = 120, scenarios: str | Path | N
         section_pulsed_vs_continuous(sc, figures),
         section_tuning(sc, figures),
         section_tension(sc, summaries, fig6_points),
+        section_paper_calibration(sc.folder, out),
     ]
     path = out / "validation.md"
     with atomic_write(path) as f:

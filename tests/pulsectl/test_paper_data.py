@@ -90,3 +90,55 @@ def test_comment_lines_anywhere_are_skipped_even_with_commas(tmp_path):
     )
     ds = cal.read_data(path, load_scenario(RIGS["a"][0]))
     assert ds.n == 1 and ds.columns["gap_velocity_m_s"][0] == 0.011
+
+
+# --------------------------------------------------------------------------- §6 of docs/validation.md
+
+
+@pytest.fixture(scope="module")
+def section(tmp_path_factory):
+    from pulsectl.report.paper_fit import section_paper_calibration
+
+    out = tmp_path_factory.mktemp("docs")
+    return out, section_paper_calibration(ROOT / "scenarios", out)
+
+
+def test_the_shipped_calibrated_scenario_is_what_the_report_writes_now(section):
+    """§6's text is compared with docs/validation.md in test_report.py; its scenario file here."""
+    out, _ = section
+    assert (out / "calibration" / "rig_a_paper.toml").read_text(encoding="utf-8") == (
+        ROOT / "docs" / "calibration" / "rig_a_paper.toml"
+    ).read_text(encoding="utf-8")
+
+
+def test_the_frustum_contradiction_numbers_by_hand(section):
+    """ṁ_II = ρ_b·A·v, t_idle = Ψ_max·V/(A·v) at the ends of 20-25 mm/s and 0.144-0.230 m² (Eqs. 30, 34)."""
+    _, text = section
+    r, h = 0.3, 0.1365
+    frustum = math.pi * ((r - h) / math.tan(math.radians(30))) / 3 * (r * r + r * h + h * h)
+    low, high = 0.1442 * 0.020, 0.2297 * 0.025  # A_gap·v, m³/s
+    assert f"ρ_b·A_gap·v = {751 * low:.2f}-{751 * high:.2f} kg/s" in text
+    shortest, longest = 0.8 * frustum / high, 0.8 * frustum / low
+    assert f"= {shortest:.1f}-{longest:.1f} s on the frustum ({frustum:.4f} m³)" in text
+    assert 6 <= shortest < longest <= 12.5  # the issue's 6-12 s
+    # Pulsed reading: V = A·v/(Ψ(1/t_op + 1/t_idle)) at 20 mm/s, 20 s and 40 s.
+    assert f"V ≥ {low / (0.8 * (1 / 20 + 1 / 40)):.4f} m³ at the 90 mm gap" in text
+    cone = math.pi * (r / math.tan(math.radians(30))) / 3 * r * r
+    assert f"whole cone ({cone:.4f} m³)" in text
+
+
+def test_the_calibrated_scenario_loads_and_rig_b_follows_from_it_by_the_volumes(section):
+    """Same outlet, same powder: ṁ_II is rig A's, so t_idle on rig B's frustum = t_idle,A·V_B/V_A (Eq. 34)."""
+    from pulsectl.scenario.adapters import design_scenario
+
+    out, text = section
+    fitted = load_scenario(out / "calibration" / "rig_a_paper.toml")
+    a = design_scenario(fitted)
+    assert f"| `hopper.volume_below_gap` | 0.0444 m³ | {fitted.hopper.hopper_volume_m3:.4f} m³ ±" in text
+    assert f"| `powder.permeation_size` | 33.0 µm | {fitted.powder.permeation_size_m * 1e6:.1f} µm ±" in text
+    # Within the measured ranges with the volume free (the fit's own claim).
+    assert abs(a.t_op_s - 25.0) < 5.0 and abs(a.t_idle_s - 60.0) < 20.0
+    r, h = 0.65, 0.1365
+    frustum_b = math.pi * ((r - h) / math.tan(math.radians(30))) / 3 * (r * r + r * h + h * h)
+    t_idle_b = a.t_idle_s * frustum_b / fitted.hopper.hopper_volume_m3
+    assert f"brings t_idle to {t_idle_b:.0f} s" in text

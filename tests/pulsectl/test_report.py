@@ -166,6 +166,6 @@ def test_the_committed_report_is_the_generated_one(report):
         return {"head": head} | {part.split(".", 1)[0]: part for part in rest}
 
     fresh, kept = sections(text), sections(committed)
-    assert fresh.keys() == kept.keys() == {"head", "1", "2", "3", "4", "5"}
-    for name in ("head", "1", "3", "4"):
+    assert fresh.keys() == kept.keys() == {"head", "1", "2", "3", "4", "5", "6"}
+    for name in ("head", "1", "3", "4", "6"):
         assert kept[name] == fresh[name], name
