@@ -92,6 +92,10 @@ MAX_LOG_STD_ERROR = 1.0
 BRIDGING_SCALE_M = 0.005
 #: The losses of least_squares offered by ``--loss`` (linear is plain least squares).
 LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
+#: Scale of the log parameters for least_squares (``x_scale``): its first trust region is this wide,
+#: a change of about 35 %. With 1 (a factor e) the first step of a trace fit with a level probe
+#: could leap into a hopper that runs full, where Ψ hardly depends on the volume, and stall there.
+FIRST_STEP_LOG = 0.3
 #: Relative σ of the first stage where a file gives none (only the weights between files).
 FIRST_STAGE_RELATIVE_SIGMA = 0.01
 
@@ -269,6 +273,9 @@ class DataSet:
     kind: str
     columns: dict[str, np.ndarray]
     measured: tuple[str, ...]
+    #: A load-cell trace's drive edges (t_s, on) where they are known finer than its rows (a CAN log's
+    #: DriveStatus); None: from the ``drive_on`` column.
+    drive_edges: list[tuple[float, bool]] | None = None
 
     @property
     def n(self) -> int:
@@ -322,6 +329,29 @@ def read_data(path: str | os.PathLike[str], scenario: Scenario) -> DataSet:
         raise CalibrationError(f"{source}: the data file has a header but no rows")
     measured = tuple(m for m in spec["measured"] if m in columns)
     ds = DataSet(source, kind, columns, measured)
+    _check_rows(ds, scenario)
+    return ds
+
+
+def trace_data(
+    source: str,
+    columns: dict[str, np.ndarray],
+    scenario: Scenario,
+    *,
+    drive_edges: Sequence[tuple[float, bool]] | None = None,
+) -> DataSet:
+    """A load-cell trace from columns read elsewhere (a CAN log), checked as a CSV trace's rows are."""
+    spec = KINDS["load_cell_trace"]
+    missing = [c for c in spec["required"] if c not in columns]
+    if missing:
+        raise CalibrationError(f"{source}: a load-cell trace needs {', '.join(missing)}")
+    cols = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
+    for name, col in cols.items():
+        if not np.all(np.isfinite(col)):
+            raise CalibrationError(f"{source}: {name} must be finite")
+    measured = tuple(m for m in spec["measured"] if m in cols)
+    edges = None if drive_edges is None else [(float(t), bool(on)) for t, on in drive_edges]
+    ds = DataSet(source, "load_cell_trace", cols, measured, edges)
     _check_rows(ds, scenario)
     return ds
 
@@ -437,6 +467,14 @@ class ReplayLoop:
         self.edges = [(float(t_s[i]), bool(on[i])) for i in change]
         self.cycle_starts_s: list[float] = []
 
+    @classmethod
+    def from_edges(cls, edges: Sequence[tuple[float, bool]]) -> ReplayLoop:
+        """The loop of known drive edges (t_s, on), in time order."""
+        loop = cls.__new__(cls)
+        loop.edges = [(float(t), bool(on)) for t, on in edges]
+        loop.cycle_starts_s = []
+        return loop
+
     def start(self, env: simpy.Environment, plant: HopperPlant, controller: Any, scenario: Scenario) -> None:
         frequency = scenario.drive.frequency_hz
 
@@ -457,7 +495,12 @@ def trace_model(scenario: Scenario, ds: DataSet) -> dict[str, np.ndarray]:
     """The load cells (silo + volume below the gap, kg) and Ψ at the measured instants, by the plant."""
     t = ds.columns["t_s"]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else max(float(t[0]), 1.0)
-    loop = ReplayLoop(t, ds.columns["drive_on"]) if "drive_on" in ds.columns else None
+    if ds.drive_edges is not None:
+        loop = ReplayLoop.from_edges(ds.drive_edges)
+    elif "drive_on" in ds.columns:
+        loop = ReplayLoop(t, ds.columns["drive_on"])
+    else:
+        loop = None
     result = Simulation(scenario, until_s=max(float(t[-1]), dt), sample_interval_s=dt, loop=loop).run()
     tr = result.trace
     assert tr is not None  # the in-memory recorder keeps the trace
@@ -653,7 +696,7 @@ def calibrate(
     if loss not in LOSSES:
         raise CalibrationError(f"--loss must be one of {', '.join(LOSSES)}, got {describe_value(loss)}")
     if not datasets:
-        raise CalibrationError("calibrate needs at least one --data FILE")
+        raise CalibrationError("calibrate needs at least one --data FILE or --can-log FILE")
     keys = tuple(keys)
     groups = _groups(datasets)
     obj = _Objective(scenario, keys, datasets, groups, on_progress)
@@ -672,7 +715,9 @@ def calibrate(
     status = "ok"
     jac = _Jacobian(obj, lb, ub)
     try:
-        fit = least_squares(obj, x0, jac=jac, bounds=(lb, ub), method="trf", loss="linear")
+        fit = least_squares(
+            obj, x0, jac=jac, bounds=(lb, ub), method="trf", loss="linear", x_scale=FIRST_STEP_LOG
+        )
         estimated = [g for g in groups if not g.given]
         if estimated:
             _reweight(groups, estimated, fit.fun, p)
@@ -680,7 +725,9 @@ def calibrate(
         # stays where it is (only the Jacobian below sees the new σ).
         uniform = len(estimated) == len(groups) == 1 and loss == "linear"
         if (estimated and not uniform) or loss != "linear":
-            fit = least_squares(obj, fit.x, jac=jac, bounds=(lb, ub), method="trf", loss=loss)
+            fit = least_squares(
+                obj, fit.x, jac=jac, bounds=(lb, ub), method="trf", loss=loss, x_scale=FIRST_STEP_LOG
+            )
         x = fit.x
         if not fit.success:
             warnings.append(f"the fit did not converge: {fit.message}")
@@ -909,5 +956,6 @@ __all__ = [
     "plot_calibration",
     "read_data",
     "row_flows",
+    "trace_data",
     "with_values",
 ]

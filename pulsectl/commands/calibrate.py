@@ -15,7 +15,9 @@ from pulsectl.analysis.calibration import (
     calibration_figure,
     parse_fit,
     read_data,
+    trace_data,
 )
+from pulsectl.canbus.trace import read_sensor_trace
 from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked
 from pulsectl.errors import OutputError
 from pulsectl.files import atomic_write, dumps_json, save_png
@@ -32,13 +34,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "Fit scenario keys (as pulsectl sweep --vary names them) to measured data by weighted least "
             "squares: steady flows, cycle times and bridging observations through the closed form, a "
             "load-cell trace through the event-driven plant. Data files are CSV with a header; their "
-            "columns tell their kind (scenarios/README.md, Calibrating). Prints the fitted values, "
+            "columns tell their kind (scenarios/README.md, Calibrating); a CAN log (--can-log) is read "
+            "as a load-cell trace. Prints the fitted values, "
             "standard errors, correlation and whether the data can tell the keys apart."
         ),
     )
     p.add_argument("scenario", help="scenario file (TOML) to start from, e.g. scenarios/rig_a_gap160.toml")
+    p.add_argument("--data", action="append", default=[], metavar="FILE", help="a CSV data file (repeatable)")
     p.add_argument(
-        "--data", action="append", required=True, metavar="FILE", help="a CSV data file (repeatable)"
+        "--can-log",
+        action="append",
+        default=[],
+        metavar="FILE.blf|.asc",
+        help=(
+            "a CAN log of the project's DBC, read as a load-cell trace: HopperSensors (load cells, level) "
+            "and DriveStatus (drive on); frames a receiver rejects are skipped and counted (repeatable)"
+        ),
     )
     p.add_argument(
         "--fit",
@@ -59,6 +70,12 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_checked(args.scenario)
     keys = parse_fit(args.fit)
     datasets = [read_data(path, scenario) for path in args.data]
+    notes = []
+    for path in args.can_log:
+        trace = read_sensor_trace(path)
+        datasets.append(trace_data(path, trace.columns, scenario, drive_edges=trace.drive_edges))
+        if trace.rejected:
+            notes.append(f"{path}: skipped {trace.rejection_text()} that a receiver rejects")
     out = Path(args.out) if args.out else None
     if out is not None:
         try:
@@ -67,12 +84,13 @@ def run(args: argparse.Namespace) -> int:
             raise OutputError(f"--out {out}: cannot make the directory: {exc.strerror or exc}") from exc
     progress = _progress if sys.stderr.isatty() and not args.json else None
     result = calibrate(scenario, datasets, keys, loss=args.loss, on_progress=progress)
+    result.warnings[:0] = notes
     if progress is not None:
         print(file=sys.stderr)
     written = None
     if out is not None:
         written = os.fspath(out / FILE_NAMES["scenario"])
-        write_outputs(out, result, args.data)
+        write_outputs(out, result, [*args.data, *args.can_log])
     payload = result.to_dict(written)
     if args.json:
         sys.stdout.write(dumps_json(payload, indent=2) + "\n")
