@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -63,6 +64,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--out", metavar="DIR", help="write calibrated.toml, calibration.json, calibration.png here"
     )
     p.add_argument("--json", action="store_true", help="print the result as JSON (SI units)")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar on stderr (drawn only where stderr is a terminal, never on stdout)",
+    )
     p.set_defaults(run=run)
 
 
@@ -82,11 +88,14 @@ def run(args: argparse.Namespace) -> int:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise OutputError(f"--out {out}: cannot make the directory: {exc.strerror or exc}") from exc
-    progress = _progress if sys.stderr.isatty() and not args.json else None
-    result = calibrate(scenario, datasets, keys, loss=args.loss, on_progress=progress)
+    bar = ProgressBar() if not args.no_progress and sys.stderr.isatty() else None
+    try:
+        step = None if bar is None else bar.step
+        result = calibrate(scenario, datasets, keys, loss=args.loss, on_progress=step)
+    finally:
+        if bar is not None:
+            bar.close()
     result.warnings[:0] = notes
-    if progress is not None:
-        print(file=sys.stderr)
     written = None
     if out is not None:
         written = os.fspath(out / FILE_NAMES["scenario"])
@@ -120,8 +129,34 @@ def write_outputs(out: Path, result: CalibrationResult, data_files: list[str]) -
         raise OutputError(f"--out {out}: cannot write: {exc.strerror or exc}") from exc
 
 
-def _progress(evaluations: int, cost: float) -> None:
-    print(f"\rcalibrate: {evaluations} model evaluations, cost {cost:.6g}", end="", file=sys.stderr)
+class ProgressBar:
+    """A tqdm bar on stderr for a fit: model evaluations so far and the best cost (Σ r², weighted).
+
+    The number of evaluations a fit needs is not known ahead, so the bar counts them (tqdm
+    redraws at most ten times a second); it is left off the screen when the fit ends.
+    """
+
+    def __init__(self, file=None) -> None:
+        from tqdm import tqdm
+
+        self.best = math.inf
+        self.bar = tqdm(
+            file=file or sys.stderr,
+            desc="calibrating",
+            unit=" evaluations",
+            leave=False,
+            bar_format="{desc}: {n} model evaluations{postfix} [{elapsed}, {rate_fmt}]",
+        )
+
+    def step(self, evaluations: int, cost: float) -> None:
+        """``on_progress`` of :func:`calibrate`: one more evaluation, at ``cost``."""
+        if cost < self.best:
+            self.best = cost
+            self.bar.set_postfix_str(f"best cost {cost:.6g}", refresh=False)
+        self.bar.update(evaluations - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def format_calibration(r: CalibrationResult, written: str | None) -> str:

@@ -433,3 +433,30 @@ def test_a_robust_loss_shrugs_off_an_outlier_that_pulls_plain_least_squares(rig_
     plain = cal.calibrate(rig_a, [ds], keys).values[0]
     robust = cal.calibrate(rig_a, [ds], keys, loss="soft_l1").values[0]
     assert abs(robust - 42e-6) < 0.25 * abs(plain - 42e-6)
+
+
+def test_progress_goes_to_a_terminals_stderr_never_to_stdout_and_no_progress_silences_it(
+    steady_csv, monkeypatch, capsys
+):
+    import io
+    import sys
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    argv = ["calibrate", str(RIG_A), "--data", str(steady_csv), "--fit", "powder.permeation_size", "--json"]
+    for flags, shown in (([], True), (["--no-progress"], False)):
+        terminal = Terminal()
+        monkeypatch.setattr(sys, "stderr", terminal)
+        assert main([*argv, *flags]) == 0
+        json.loads(capsys.readouterr().out)  # stdout is the JSON alone
+        counts = [int(n) for n in re.findall(r"calibrating: (\d+) model evaluations", terminal.getvalue())]
+        if shown:
+            assert counts and counts == sorted(counts), terminal.getvalue()
+        else:
+            assert terminal.getvalue() == ""
+    # Not a terminal (a pipe, a log file): no bar either.
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    assert main(argv) == 0
+    assert sys.stderr.getvalue() == ""
