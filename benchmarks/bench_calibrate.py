@@ -1,6 +1,6 @@
-"""Benchmark of ``pulsectl calibrate``: fit time and model evaluations for a trace and for steady flows.
+"""Benchmark of ``pulsectl calibrate``: fit time and model evaluations for a trace, steady flows, the paper.
 
-Two fits of rig A (scenarios/rig_a_gap160.toml), each on data simulated by pulsectl itself from a
+Three fits of rig A (scenarios/rig_a_gap160.toml). Two on data simulated by pulsectl itself from a
 hidden d_eff (``powder.permeation_size``) with Gaussian sensor noise:
 
 - **load-cell trace**: a full discharge (silo full to empty) through the event-driven plant,
@@ -8,16 +8,22 @@ hidden d_eff (``powder.permeation_size``) with Gaussian sensor noise:
   whole run of :class:`pulsectl.simulation.run.Simulation`;
 - **steady flows**: ``--rows`` gap widths from 60 to 250 mm at 25 Hz x 1 mm with the realised gap
   velocity and the outlet mass flow, noise ``--flow-noise`` relative; each evaluation is the
-  broadcast closed form over all rows.
+  broadcast closed form over all rows;
+
+and the **paper's data set** of rig A (scenarios/data/paper: Fig. 6 velocities, the measured pulse
+times, the bridging threshold), fitting the three keys of docs/validation.md §6; each evaluation
+is the closed form over the three files. Its time is also given against one ``pulsectl design``
+of the scenario (the closed form once), measured in the same run.
 
 Usage::
 
     python benchmarks/bench_calibrate.py [--hidden-um 38] [--trace-interval 2] [--rows 26]
 
 Prints, per fit, the wall time, the number of model evaluations, the time per evaluation, and the
-fitted value against the hidden one in standard errors. Goals: the trace fit within 10 s and the
-steady-flow fit within 1 s on one core. Exit status 0 if both fits recover the hidden value within
-3 standard errors (and, with ``--check-goals``, the goals are met), 1 otherwise.
+fitted value against the hidden one in standard errors. Goals: the trace fit within 10 s, the
+steady-flow fit within 1 s and the paper's data set within 5 s on one core. Exit status 0 if the
+two synthetic fits recover the hidden value within 3 standard errors (and, with
+``--check-goals``, the goals are met), 1 otherwise.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from pulsectl.simulation.run import Simulation
 ROOT = Path(__file__).resolve().parents[1]
 GOAL_TRACE_S = 10.0
 GOAL_STEADY_S = 1.0
+GOAL_PAPER_S = 5.0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,6 +69,28 @@ def fit(scenario, data: cal.DataSet, hidden_m: float) -> tuple[float, cal.Calibr
     start = time.perf_counter()
     result = cal.calibrate(scenario, [data], cal.parse_fit(["powder.permeation_size"]))
     return time.perf_counter() - start, result
+
+
+class _PaperRun:
+    def __init__(self, datasets, result) -> None:
+        self.datasets, self.result = datasets, result
+
+
+def paper_fit(folder: Path) -> tuple[float, _PaperRun, float]:
+    """The fit of docs/validation.md §6 on rig A's paper files: wall time, the run, one design's time."""
+    from pulsectl.report.paper_fit import FIT_KEYS, RIG_FILES, data_files
+    from pulsectl.scenario.adapters import design_scenario
+
+    scenario = load_scenario(folder / RIG_FILES["A"])
+    datasets = [cal.read_data(p, scenario) for p in data_files(folder, "A")]
+    repeats = 200
+    start = time.perf_counter()
+    for _ in range(repeats):
+        design_scenario(scenario)
+    per_design = (time.perf_counter() - start) / repeats
+    start = time.perf_counter()
+    result = cal.calibrate(scenario, datasets, cal.parse_fit([",".join(FIT_KEYS)]))
+    return time.perf_counter() - start, _PaperRun(datasets, result), per_design
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -110,6 +139,19 @@ def main(argv: list[str] | None = None) -> int:
             f"{r.std_errors[0] * 1e6:.2g} µm against hidden {args.hidden_um:g} µm ({off:+.2f} σ)"
         )
         goals.append(Goal(f"{name} fit time", seconds, limit, unit=" s", digits=2, higher_is_better=False))
+    seconds, r, per_design = paper_fit(ROOT / "scenarios")
+    print(
+        f"paper data set: {sum(d.n for d in r.datasets)} rows in 3 files, {r.result.evaluations} model "
+        f"evaluations in {seconds:.2f} s ({seconds / r.result.evaluations * 1e3:.1f} ms each, "
+        f"{seconds / per_design:.0f}x one design of {per_design * 1e3:.2f} ms); "
+        + ", ".join(
+            f"{k.key} {v:.4g} ± {e:.2g}"
+            for k, v, e in zip(r.result.keys, r.result.values, r.result.std_errors, strict=True)
+        )
+    )
+    goals.append(
+        Goal("paper data set fit time", seconds, GOAL_PAPER_S, unit=" s", digits=2, higher_is_better=False)
+    )
     text, met = report(goals)
     print(text)
     if not ok:
