@@ -21,8 +21,10 @@ d_eff and ε (:func:`identity_check`) and evaluates both at the ends of the pape
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -199,9 +201,11 @@ def _si(x: float, unit: str) -> str:
     return f"{x:.4f}" if not unit else f"{x:.4g} {unit}"
 
 
-def _table(head, rows) -> str:
+def _table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A markdown table (the report's tables, §1-§6, all go through this one)."""
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-    return "\n".join(lines + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows])
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
 
 
 def _file(ds: cal.DataSet) -> str:

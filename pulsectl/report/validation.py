@@ -39,7 +39,7 @@ from pulsectl.analysis.sweep import parse_vary, sweep
 from pulsectl.analysis.tuning import tune_schedule
 from pulsectl.errors import PulsectlError
 from pulsectl.files import atomic_write
-from pulsectl.report.paper_fit import section_paper_calibration
+from pulsectl.report.paper_fit import _table, section_paper_calibration
 from pulsectl.scenario.adapters import design_scenario, plant_inputs
 from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
 from pulsectl.scenario.settings import Scenario
@@ -200,12 +200,6 @@ def _words(n: int) -> str:
         if 0 <= n <= 10
         else str(n)
     )
-
-
-def _table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
 
 
 def _fig6_summary(rows: list[dict[str, Any]], s: Scenario) -> dict[str, float]:
