@@ -42,7 +42,8 @@ class CanTraceError(PulsectlError, ValueError):
 class SensorTrace:
     """The trace of one log: columns at the accepted ``HopperSensors`` frames, drive edges, rejections.
 
-    ``columns`` has ``t_s``, ``load_cell_mass_kg`` and ``level_psi``, and ``drive_on`` (0/1, the
+    ``columns`` has ``t_s``, ``load_cell_mass_kg`` and ``level_psi`` (left out where the level is
+    the same in every frame: a rig without a level probe), and ``drive_on`` (0/1, the
     drive's state at each row) where the log holds ``DriveStatus`` frames; ``drive_edges`` lists
     (t_s, on) of every change of the drive, the first at the first ``DriveStatus``.
     """
@@ -53,6 +54,8 @@ class SensorTrace:
     frames: int
     rejected: Counter[str] = field(default_factory=Counter)
     rejected_by_message: Counter[str] = field(default_factory=Counter)
+    #: What the reader left out and why, for the fit's warnings.
+    notes: list[str] = field(default_factory=list)
 
     def rejection_text(self) -> str:
         """``"12 HopperSensors frames (10 bad_crc, 2 counter_resync)"``, or "" where none was rejected."""
@@ -109,7 +112,12 @@ def read_sensor_trace(path: str) -> SensorTrace:
     if np.any(np.diff(t) <= 0):  # two frames of one instant: keep the last
         keep = np.r_[t[1:] > t[:-1], True]
         t, mass, level = t[keep], mass[keep], level[keep]
-    columns = {"t_s": t, "load_cell_mass_kg": mass, "level_psi": level}
+    columns = {"t_s": t, "load_cell_mass_kg": mass}
+    notes = []
+    if np.ptp(level) > 0:
+        columns["level_psi"] = level
+    else:  # a rig without a level probe sends a constant: no measurement to fit
+        notes.append(f"HS_Level is {level[0]:g} in every frame, so the level is not fitted (no level probe?)")
     edges = None
     if status:
         edges = [(0.0, status[0][1])]
@@ -119,7 +127,7 @@ def read_sensor_trace(path: str) -> SensorTrace:
         times = np.array([e[0] for e in edges])
         states = np.array([e[1] for e in edges], dtype=float)
         columns["drive_on"] = states[np.searchsorted(times, t, side="right") - 1]
-    return SensorTrace(path, columns, edges, frames, rejected, by_message)
+    return SensorTrace(path, columns, edges, frames, rejected, by_message, notes)
 
 
 def _edge_time(t_prev: float, t_now: float, on: bool, requests: list[tuple[float, bool]]) -> float:

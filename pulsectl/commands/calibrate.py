@@ -82,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
         datasets.append(trace_data(path, trace.columns, scenario, drive_edges=trace.drive_edges))
         if trace.rejected:
             notes.append(f"{path}: skipped {trace.rejection_text()} that a receiver rejects")
+        notes += [f"{path}: {note}" for note in trace.notes]
     out = Path(args.out) if args.out else None
     if out is not None:
         try:

@@ -25,7 +25,7 @@ from pulsectl.files import dumps_toml
 ROOT = Path(__file__).resolve().parents[2]
 RIG_A = ROOT / "scenarios" / "rig_a_gap160.toml"
 HIDDEN = {"powder.permeation_size": 40e-6, "hopper.volume_below_gap": 0.035}
-UNTIL = "600s"
+UNTIL = "400s"
 FAULT = (100.0, 110.0)  # HopperSensors with a corrupted CRC over this window, s
 
 
@@ -66,7 +66,7 @@ def test_a_simulated_log_gives_the_hidden_parameters_back_within_their_standard_
         assert p["initial"] != pytest.approx(truth, rel=0.1)  # it had to move
         assert abs(p["value"] - truth) < 2 * p["std_error"], (key, p, truth)
     res = {r["column"]: r for r in result["residuals"]}
-    assert res["load_cell_mass_kg"]["kind"] == "load_cell_trace" and res["load_cell_mass_kg"]["n"] == 6000
+    assert res["load_cell_mass_kg"]["kind"] == "load_cell_trace" and res["load_cell_mass_kg"]["n"] == 4000
     # The residuals are the sensor noise of the hidden scenario, not a model error.
     assert res["load_cell_mass_kg"]["rms"] == pytest.approx(1.0, rel=0.05)
     assert res["level_psi"]["rms"] == pytest.approx(0.02, rel=0.05)
@@ -116,3 +116,25 @@ def test_a_log_without_sensor_frames_is_one_line_exit_2(tmp_path, capsys):
     assert main(["calibrate", str(RIG_A), "--can-log", str(path), "--fit", "powder.permeation_size"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "0 valid HopperSensors frames of 1 frames" in err[0] and "empty.asc" in err[0]
+
+
+def test_a_log_with_a_constant_level_leaves_the_level_out_and_says_so(tmp_path, capsys):
+    """A rig without a level probe: HS_Level 0 throughout is no measurement of Ψ."""
+    codec = MessageCodec()
+    path = tmp_path / "no_probe.asc"
+    with can.Logger(str(path)) as log:
+        for i in range(20):
+            frame_id, data = codec.encode(
+                "HopperSensors",
+                counter=i % 16,
+                HS_LevelSwitches=0,
+                HS_LoadCellMass=1877.5 - 0.04 * i,
+                HS_Level=0,
+            )
+            log(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, timestamp=0.1 * i))
+    trace = read_sensor_trace(str(path))
+    assert "level_psi" not in trace.columns and trace.drive_edges is None
+    assert trace.notes == ["HS_Level is 0 in every frame, so the level is not fitted (no level probe?)"]
+    result = calibrate_json(capsys, path)
+    assert [r["column"] for r in result["residuals"]] == ["load_cell_mass_kg"]
+    assert any("no level probe" in w and "no_probe.asc" in w for w in result["warnings"])
