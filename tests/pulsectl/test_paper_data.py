@@ -15,6 +15,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from pulsectl.analysis import calibration as cal
+from pulsectl.cli import main
 from pulsectl.scenario.load import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -142,3 +143,19 @@ def test_the_calibrated_scenario_loads_and_rig_b_follows_from_it_by_the_volumes(
     frustum_b = math.pi * ((r - h) / math.tan(math.radians(30))) / 3 * (r * r + r * h + h * h)
     t_idle_b = a.t_idle_s * frustum_b / fitted.hopper.hopper_volume_m3
     assert f"brings t_idle to {t_idle_b:.0f} s" in text
+
+
+def test_the_worked_example_of_scenarios_readme_is_what_the_command_prints(capsys, monkeypatch):
+    """The paper example's lines in scenarios/README.md, "Calibrating", are the command's own output."""
+    readme = (ROOT / "scenarios" / "README.md").read_text(encoding="utf-8")
+    block = readme.split("### The paper's data", 1)[1].split("    $ pulsectl calibrate", 1)[1]
+    shown = [line[4:] for line in block.split("\n    ...\n", 1)[0].splitlines()[3:] if line.strip()]
+    assert shown[0].endswith("model evaluations") and len(shown) == 5
+    names = ("fig6_gap_velocity", "cycle_times", "bridging")
+    data = [arg for n in names for arg in ("--data", f"scenarios/data/paper/rig_a_{n}.csv")]
+    fit = "powder.permeation_size,hopper.volume_below_gap,vibration.k_inf"
+    monkeypatch.chdir(ROOT)  # the README's paths are relative to the checkout
+    assert main(["calibrate", "scenarios/rig_a_gap160.toml", *data, "--fit", fit, "--no-progress"]) == 0
+    out = [line.rstrip() for line in capsys.readouterr().out.splitlines()]
+    for line in shown:
+        assert line.rstrip() in out, line
