@@ -242,14 +242,14 @@ def _prediction_rows(fit: PaperFit) -> list[list[str]]:
     return rows
 
 
-def _against(volume: float, frustum: float, cone: float) -> str:
+def _against(volume: float, frustum: float, cone: float, outlet_mm: float) -> str:
     """Where a needed volume stands against the frustum and the whole cone, in words."""
     if volume > cone:
         return f"above the frustum ({frustum:.4f} m³) and the whole cone ({cone:.4f} m³)"
     if volume > frustum:
         return (
-            f"{volume / frustum - 1:.0%} above the frustum ({frustum:.4f} m³), within the whole cone "
-            f"({cone:.4f} m³) only if the volume below the gap reached its apex"
+            f"{volume / frustum - 1:.0%} above the frustum ({frustum:.4f} m³) and below the whole cone to "
+            f"its apex ({cone:.4f} m³), more than the cone holds above its {outlet_mm:.0f} mm outlet"
         )
     return f"within the frustum ({frustum:.4f} m³)"
 
@@ -288,6 +288,7 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
     held_res = {x["column"]: x["rms"] for x in held.residuals}
     own, scaled = fit.predictions
     cone, frustum = bounds["cone_m3"], bounds["frustum_m3"]
+    outlet_mm = fit.rig_a.hopper.outlet_width_m * 1e3
     files = ", ".join(_file(ds) for ds in fit.data_a)
     p = len(FIT_KEYS)
     corr = max(abs(r.correlation[i][j]) for i in range(p) for j in range(p) if i != j)
@@ -374,11 +375,12 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
         "again free of the permeation "
         f"model: at the most favourable ends (20 mm/s, t_op {bounds['t_op_low_s']:g} s, t_idle "
         f"{bounds['t_idle_low_s_measured']:g} s) V ≥ {bounds['v_needed_pulsed_low_m3']:.4f} m³ at the 90 mm "
-        f"gap, {_against(bounds['v_needed_pulsed_low_m3'], frustum, cone)}, and "
+        f"gap, {_against(bounds['v_needed_pulsed_low_m3'], frustum, cone, outlet_mm)}, and "
         f"{bounds['v_needed_pulsed_ref_m3']:.4f} m³ at {bounds['ref_gap_m'] * 1e3:.0f} mm, "
-        f"{_against(bounds['v_needed_pulsed_ref_m3'], frustum, cone)}. So the paper's velocities and pulse "
-        "times together contradict the frustum volume, not d_eff; in the second reading only just at the "
-        "smallest gap and the ends of every range, clearly at the others. What could lift it, beyond our "
-        "model: a bulk density at the gap below that in the volume (the paper assumes one ρ_b), pulses "
-        "that overfill past Ψ_max, or velocities measured at another drive setting than the pulse times.\n"
+        f"{_against(bounds['v_needed_pulsed_ref_m3'], frustum, cone, outlet_mm)}. So the paper's "
+        "velocities and pulse times together contradict the frustum volume, not d_eff; in the second "
+        "reading only just at the smallest gap and the ends of every range, clearly at the others. "
+        "What could lift it, beyond our model: a bulk density at the gap below that in the volume (the "
+        "paper assumes one ρ_b), pulses that overfill past Ψ_max, or velocities measured at another "
+        "drive setting than the pulse times.\n"
     )
