@@ -32,6 +32,7 @@ from plant_model import annular_gap_area
 from plant_model.hopper import frustum_volume
 from pulsectl.analysis import calibration as cal
 from pulsectl.files import atomic_write
+from pulsectl.report.paper import PAPER_BRIDGING_M2, PAPER_T_IDLE_MEASURED_S
 from pulsectl.scenario.load import load_scenario
 from pulsectl.scenario.settings import Scenario
 
@@ -52,8 +53,6 @@ DATA_FILES = ("fig6_gap_velocity", "cycle_times", "bridging")
 FIT_KEYS = ("powder.permeation_size", "hopper.volume_below_gap", "vibration.k_inf")
 #: The keys that describe the powder and the vibration, carried from rig A to rig B.
 TRANSFERRED = ("powder.permeation_size", "vibration.k_inf")
-#: The paper's bridging thresholds of Fig. 6 (also the rows of the bridging files), m².
-PAPER_THRESHOLD_M2 = {"A": 0.08, "B": 0.15}
 #: The grid of the identity check: d_eff in m and ε.
 IDENTITY_SIZES_M = (10e-6, 33e-6, 70e-6, 150e-6, 400e-6)
 IDENTITY_POROSITIES = (0.5, 0.722, 0.85)
@@ -130,14 +129,16 @@ def fit_paper_data(folder: str | Path) -> PaperFit:
     return PaperFit(rig_a, result, frustum_result, data_a, data_b, predictions, _threshold(result.scenario))
 
 
-def identity_check(scenario: Scenario) -> tuple[int, float]:
-    """t_idle·A_gap·v/(Ψ_max·V) of the model over a grid of d_eff and ε, in region II: (points, max |x − 1|).
+def identity_check(scenario: Scenario, widths_m: np.ndarray) -> tuple[int, float]:
+    """t_idle·A_gap·v/(Ψ_max·V) of the model at ``widths_m`` over a grid of d_eff and ε, in region II.
+
+    Returns the number of region-II points and the largest |t_idle·A_gap·v/(Ψ_max·V) − 1| among them.
 
     Region II: the realised gap velocity is the outlet's ṁ_II/(ρ_b·A_gap); the identity
     t_idle = Ψ_max·V/(A_gap·v) then holds whatever Eq. 14 gives.
     """
     keys = cal.parse_fit(["powder.permeation_size,powder.porosity"])
-    widths = np.array([0.090, 0.160, 0.170])
+    widths = np.asarray(widths_m, dtype=float)
     ds = cal.DataSet("grid", "steady_flows", {"gap_width_m": widths}, ())
     count, worst = 0, 0.0
     for d, eps in itertools.product(IDENTITY_SIZES_M, IDENTITY_POROSITIES):
@@ -272,7 +273,8 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
         f.write(cal.calibrated_toml(r, [ds.path for ds in fit.data_a], dated=False, source=source))
     cal.plot_calibration(out / FIGURE_FILE, r)
     bounds = frustum_bounds(fit)
-    points, worst = identity_check(fit.rig_a)
+    velocities = next(ds for ds in fit.data_a if ds.kind == "steady_flows")
+    points, worst = identity_check(fit.rig_a, velocities.columns["gap_width_m"])
     fitted = dict(zip(FIT_KEYS, r.values, strict=True))
     se = dict(zip(FIT_KEYS, r.std_errors, strict=True))
     params = [
@@ -289,6 +291,10 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
     own, scaled = fit.predictions
     cone, frustum = bounds["cone_m3"], bounds["frustum_m3"]
     outlet_mm = fit.rig_a.hopper.outlet_width_m * 1e3
+    idle = PAPER_T_IDLE_MEASURED_S
+    vel_b = next(x for x in fit.data_b if x.kind == "steady_flows")
+    v_b, s_b = vel_b.columns["gap_velocity_m_s"], vel_b.sigma("gap_velocity_m_s")
+    vel_b_low, vel_b_high = float((v_b - s_b).min()), float((v_b + s_b).max())
     files = ", ".join(_file(ds) for ds in fit.data_a)
     p = len(FIT_KEYS)
     corr = max(abs(r.correlation[i][j]) for i in range(p) for j in range(p) if i != j)
@@ -331,7 +337,7 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
         f"vibrating hopper down to its apex ({cone:.4f} m³): {cone_words}. k_inf goes from "
         f"{r.initial[2]:g} to "
         f"{fitted[FIT_KEYS[2]]:.4f} ± {se[FIT_KEYS[2]]:.4f}, fitted to rig A's bridging threshold (A_gap "
-        f"{fit.threshold_a_m2:.3f} m² against the paper's {PAPER_THRESHOLD_M2['A']:g} m²).\n\n"
+        f"{fit.threshold_a_m2:.3f} m² against the paper's {PAPER_BRIDGING_M2['A']:g} m²).\n\n"
         "**What still does not fit.** With the volume free the pulse times come within their ranges, but "
         "the velocities do not take Fig. 6's shape as read: in region II the model's realised velocity "
         f"falls as 1/A_gap ({', '.join(f'{x * 1e3:.1f}' for x in vel_model)} mm/s at {widths} mm) where "
@@ -349,10 +355,11 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
             _prediction_rows(fit),
         )
         + f"\n\nBridging threshold: the model puts it at A_gap {own.threshold_m2:.3f} m² on rig B against "
-        f"the paper's {PAPER_THRESHOLD_M2['B']:g} m² ({_file(bridging_b)}), "
-        f"{own.threshold_m2 / PAPER_THRESHOLD_M2['B'] - 1:+.0%}: one vibration curve for both rigs at one "
+        f"the paper's {PAPER_BRIDGING_M2['B']:g} m² ({_file(bridging_b)}), "
+        f"{own.threshold_m2 / PAPER_BRIDGING_M2['B'] - 1:+.0%}: one vibration curve for both rigs at one "
         "drive setting cannot give rig B the lower threshold Fig. 6 shows (rig B's drive setting is not in "
-        "the paper). The rig B velocities sit inside the only bounds their reading gives (0-30 mm/s), "
+        "the paper). The rig B velocities sit inside the only bounds their reading gives "
+        f"({vel_b_low * 1e3:g}-{vel_b_high * 1e3:g} mm/s), "
         "which tests little. The pulse times: on rig B's own frustum rig A's d_eff brings t_idle to "
         f"{own_t['t_idle_s']:.0f} s (the reference limestone gives {ref_idle_b:.0f} s) and t_op to "
         f"{own_t['t_op_s']:.1f} s, {own_z['t_idle_s']:+.1f} σ and {own_z['t_op_s']:+.1f} σ from the measured "
@@ -365,11 +372,12 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
         "velocity of continuous running (region II, the volume below the gap full), v measures ṁ_II = "
         f"ρ_b·A_gap·v = {bounds['m_ii_low_kg_s']:.2f}-{bounds['m_ii_high_kg_s']:.2f} kg/s, and Eq. 34 gives "
         f"t_idle = Ψ_max·V/(A_gap·v) = {bounds['t_idle_low_s']:.1f}-{bounds['t_idle_high_s']:.1f} s on the "
-        f"frustum ({frustum:.4f} m³), against the measured 40-80 s: neither ρ_b nor d_eff nor ε is in that "
-        "expression (where the gap limits, region I, ṁ_II is larger and t_idle shorter still). The model "
+        f"frustum ({frustum:.4f} m³), against the measured {idle[0]:g}-{idle[1]:g} s: neither ρ_b nor "
+        "d_eff nor ε is in that expression (where the gap limits, region I, ṁ_II is larger and t_idle "
+        "shorter still). The model "
         f"obeys it: over d_eff of {', '.join(f'{d * 1e6:g}' for d in IDENTITY_SIZES_M)} µm and ε of "
         f"{', '.join(f'{e:g}' for e in IDENTITY_POROSITIES)} at rig A's flowing gaps, its {points} region-II "
-        f"points give t_idle·A_gap·v/(Ψ_max·V) = 1 within {worst:.0e}. A 40 s idle at the slowest "
+        f"points give t_idle·A_gap·v/(Ψ_max·V) = 1 within {worst:.0e}. A {idle[0]:g} s idle at the slowest "
         f"reading needs V = {bounds['v_needed_idle_low_m3']:.3f} m³. Read instead as the gap's ṁ_I "
         "while the drive runs in pulses, Eqs. 33-34 give V = A_gap·v/(Ψ_max·(1/t_op + 1/t_idle)), "
         "again free of the permeation "

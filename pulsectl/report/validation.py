@@ -12,8 +12,8 @@ predicted for rig B (:mod:`pulsectl.report.paper_fit`).
 
 Geometry, drive, powder, limits and schedules come from the scenario files
 (``--scenarios DIR``) and the model (:mod:`plant_model`); the only numbers
-typed here are the paper's, named ``PAPER_*``, and the report's own choices
-(which variants to run, how far to sweep), named as such.
+typed are the paper's, named ``PAPER_*`` (:mod:`pulsectl.report.paper`), and
+the report's own choices (which variants to run, how far to sweep), named as such.
 
 Usage::
 
@@ -39,6 +39,16 @@ from pulsectl.analysis.sweep import parse_vary, sweep
 from pulsectl.analysis.tuning import tune_schedule
 from pulsectl.errors import PulsectlError
 from pulsectl.files import atomic_write
+from pulsectl.report.paper import (  # the paper's numbers, typed once
+    PAPER_B_MIN_REST_M,
+    PAPER_BRIDGING_M2,
+    PAPER_FIG6_PEAK_M_S,
+    PAPER_T76_S,
+    PAPER_T_IDLE_MEASURED_S,
+    PAPER_T_IDLE_S,
+    PAPER_T_OP_MEASURED_S,
+    PAPER_T_OP_S,
+)
 from pulsectl.report.paper_fit import _table, section_paper_calibration
 from pulsectl.scenario.adapters import design_scenario, plant_inputs
 from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
@@ -49,23 +59,6 @@ __all__ = ["ReportError", "ReportScenarios", "build_report", "default_scenarios_
 
 #: The repository root, where the package is run from a checkout.
 ROOT = Path(__file__).resolve().parents[2]
-
-# ----------------------------------------------------------------------- the paper's numbers
-#: Fig. 6 of the paper: bridging below these gap areas.
-PAPER_BRIDGING_M2 = {"A": 0.08, "B": 0.15}
-#: Fig. 6's measured gap velocities reach about this, m/s.
-PAPER_FIG6_PEAK_M_S = (0.020, 0.025)
-#: b_min at rest by Eq. 6 as the paper states it: the annular gap (wedge) and the conical outlet, m.
-PAPER_B_MIN_REST_M = {"wedge": 0.452, "cone": 0.903}
-#: The measured operation times, s.
-PAPER_T_OP_MEASURED_S = (20.0, 30.0)
-#: The paper's model operation and idle times (the "30/60 s"), s.
-PAPER_T_OP_S = 30.0
-PAPER_T_IDLE_S = 60.0
-#: The measured idle times, s.
-PAPER_T_IDLE_MEASURED_S = (40.0, 80.0)
-#: The paper's incipient times: "tenths of a second to seconds", s.
-PAPER_T76_S = (0.1, 1.0)
 
 # ----------------------------------------------------------------------- the report's choices
 #: The scenario files the report reads, below ``--scenarios``: rig A gap by gap, the 160 mm
