@@ -559,6 +559,8 @@ class ControllerNode(CanNode):
     """
 
     name = "controller"
+    #: What the drive sends that shows it is there (the drive-silent reason names it).
+    silent_what = "DriveStatus"
 
     def __init__(
         self,
@@ -609,6 +611,7 @@ class ControllerNode(CanNode):
         # The wire's facts, from the DBC: value tables by name, ranges and resolutions.
         codec = self.codec
         self._state_name = codec.choices("DriveStatus")["DS_State"]
+        self._stop_names = codec.choices("ControllerStatus")["CS_StopReason"]
         self._state_off = codec.value_of("DriveStatus", "DS_State", "off")
         self._state_fault = codec.value_of("DriveStatus", "DS_State", "fault")
         self._mode_code = {m: codec.value_of("ControllerStatus", "CS_Mode", m) for m in MODES}
@@ -683,7 +686,7 @@ class ControllerNode(CanNode):
             if silent > limit and self.stop_reason in (STOP_NONE, STOP_SENSORS_STALE):
                 self._end_hold()
                 self.stop_reason = STOP_DRIVE_SILENT
-                c.stop(f"drive silent: no valid DriveStatus {why}")
+                c.stop(f"drive silent: no valid {self.silent_what} {why}")
                 self.decisions.append((now, False))
                 log.warning("controller: %s at %.3f s", c.reason, now)
                 return
@@ -703,9 +706,13 @@ class ControllerNode(CanNode):
             self.decisions.append((now, command.run))
         elif resumed and c.command.run:
             self.decisions.append((now, True))  # the hold ended: run again (after the start sequence)
-            if c.phase == "stopped" and obs is not None and obs.drive_fault and self.stop_reason == STOP_NONE:
-                self.stop_reason = STOP_DRIVE_FAULT
-                log.warning("controller: %s at %.3f s", c.reason, now)
+        if c.phase == "stopped" and obs is not None and obs.drive_fault and self.stop_reason == STOP_NONE:
+            self.stop_reason = STOP_DRIVE_FAULT
+            self.on_drive_fault(obs)
+            log.warning("controller: %s at %.3f s", c.reason, now)
+
+    def on_drive_fault(self, obs: Observation) -> None:
+        """The controller stopped on the drive's fault (a profile may tell more of it)."""
 
     def _hold(self, now: float) -> None:
         if self.sensors_stale and self.stop_reason == STOP_NONE:
@@ -821,6 +828,7 @@ class ControllerNode(CanNode):
     def stats(self) -> dict[str, Any]:
         return super().stats() | {
             "stop_reason": self.stop_reason,
+            "stop_reason_name": self._stop_names.get(self.stop_reason, str(self.stop_reason)),
             "start_sequence_s": self.first_run_s - self.start_s,
             "sensors_stale": self.sensors_stale,
             "sensors_stale_at_s": list(self.stale_log),

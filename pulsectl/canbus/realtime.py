@@ -117,22 +117,30 @@ def run_controller_node(
     faults: list[Fault] | None = None,
     on_frame: Callable[[can.Message], None] | None = None,
     report_every_s: float = 5.0,
+    make_node: Callable[..., ControllerNode] | None = None,
 ) -> dict[str, Any]:
-    """Run the pulse controller in real time on ``bus``; returns its statistics and decisions."""
+    """Run the pulse controller in real time on ``bus``; returns its statistics and decisions.
+
+    ``make_node(env, controller, bus, realtime=True, on_frame=...)`` makes the node of another
+    profile (the CiA 402 master); default the DBC's :class:`ControllerNode`.
+    """
     env = simpy.rt.RealtimeEnvironment(factor=1.0, strict=False)
     controller = make_controller(scenario, design_scenario(scenario))
-    node = ControllerNode(
-        env,
-        controller,
-        bus,
-        realtime=True,
-        status_timeout_s=scenario.can.status_timeout_s,
-        startup_timeout_s=scenario.can.startup_timeout_s,
-        command_timeout_s=scenario.can.command_timeout_s,
-        sensor_timeout_s=scenario.can.sensor_timeout_s,
-        faults=_injector(scenario, faults or []),
-        on_frame=on_frame,
-    )
+    if make_node is not None:
+        node = make_node(env, controller, bus, realtime=True, on_frame=on_frame)
+    else:
+        node = ControllerNode(
+            env,
+            controller,
+            bus,
+            realtime=True,
+            status_timeout_s=scenario.can.status_timeout_s,
+            startup_timeout_s=scenario.can.startup_timeout_s,
+            command_timeout_s=scenario.can.command_timeout_s,
+            sensor_timeout_s=scenario.can.sensor_timeout_s,
+            faults=_injector(scenario, faults or []),
+            on_frame=on_frame,
+        )
 
     def report() -> None:
         obs = node.observation()

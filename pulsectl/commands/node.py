@@ -7,6 +7,7 @@ import sys
 
 from pulsectl.canbus.bus import add_bus_arguments, open_bus, open_log, sigterm_as_interrupt
 from pulsectl.canbus.canopen.drive import run_cia402_plant_node
+from pulsectl.canbus.canopen.master import MASTER_NODE_ID, make_master
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.realtime import run_controller_node, run_plant_node
 from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, time_option
@@ -60,10 +61,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                 metavar="N",
                 help="CANopen node id of the drive with --profile cia402, 1-127",
             )
+        else:
+            p.add_argument(
+                "--profile",
+                choices=("dbc", "cia402"),
+                default="dbc",
+                help="the message set: dbc, the DBC of `pulsectl dbc`; cia402, a CANopen master (node id "
+                f"{MASTER_NODE_ID}) that commissions a CiA 402 drive of the EDS of `pulsectl eds` and "
+                "commands its vl target velocity",
+            )
+            p.add_argument(
+                "--drive-node-id",
+                default="5",
+                metavar="N",
+                help="CANopen node id of the drive the master commands with --profile cia402, 1-127",
+            )
         p.set_defaults(run=run, node=name)
 
 
-def node_id_option(text: str) -> int:
+def node_id_option(text: str, flag: str = "--node-id") -> int:
     """The value of ``--node-id``: an integer 1-127 (decimal or 0x hex); a one-line OptionError.
 
     >>> node_id_option("0x10")
@@ -78,7 +94,7 @@ def node_id_option(text: str) -> int:
     except ValueError:
         value = 0
     if not 1 <= value <= 127:
-        raise OptionError(f'--node-id must be a CANopen node id 1-127, got "{text}"')
+        raise OptionError(f'{flag} must be a CANopen node id 1-127, got "{text}"')
     return value
 
 
@@ -94,12 +110,20 @@ def run(args: argparse.Namespace) -> int:
     if cia402:
         if faults:
             raise OptionError("--fault acts on DBC messages; it does not apply with --profile cia402")
-        node_id = node_id_option(args.node_id)
+        if args.node == "plant":
+            node_id = node_id_option(args.node_id)
+        else:
+            node_id = node_id_option(args.drive_node_id, "--drive-node-id")
+            if node_id == MASTER_NODE_ID:
+                raise OptionError(
+                    f"--drive-node-id must not be the master's own node id {MASTER_NODE_ID}, "
+                    f'got "{args.drive_node_id}"'
+                )
     logger = open_log(args.can_log)
     bus = open_bus(args)
     try:
         with sigterm_as_interrupt():
-            if cia402:
+            if cia402 and args.node == "plant":
                 stats = run_cia402_plant_node(
                     scenario,
                     bus,
@@ -107,6 +131,15 @@ def run(args: argparse.Namespace) -> int:
                     duration_s=duration,
                     on_frame=logger,
                     report_every_s=report_every or 0.0,
+                )
+            elif cia402:
+                stats = runner(
+                    scenario,
+                    bus,
+                    duration_s=duration,
+                    on_frame=logger,
+                    report_every_s=report_every or 0.0,
+                    make_node=make_master(scenario, node_id),
                 )
             else:
                 stats = runner(

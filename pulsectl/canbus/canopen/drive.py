@@ -40,12 +40,14 @@ from canopen.sdo import SdoAbortedError
 
 from plant_model.plant import HopperPlant
 from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path
+from pulsectl.canbus.canopen.network import NodeNetwork, function_of
 from pulsectl.canbus.canopen.state_machine import (
     REMOTE,
     TARGET_REACHED,
     PowerStateMachine,
     State,
 )
+from pulsectl.canbus.nodes import PollingSource
 from pulsectl.canbus.realtime import run_node
 from pulsectl.scenario.adapters import plant_config
 from pulsectl.scenario.settings import Scenario
@@ -93,43 +95,6 @@ def ramp_time_s(frequency_hz: float, delta_rpm: int, delta_s: int) -> float:
     return frequency_hz * RPM_PER_HZ * delta_s / delta_rpm
 
 
-class _CountingNetwork(canopen.Network):
-    """A canopen network that counts what it sends, by CANopen function, and hands each frame to a log.
-
-    The periodic heartbeat goes out through python-can's periodic task, past this count and the
-    log; "heartbeat" counts the boot-up messages (the same COB-ID, 0x700 + node id).
-    """
-
-    NOTIFIER_CYCLE = 0.1  # s: how long closing the node may wait for the receiving thread
-
-    def __init__(self, bus: can.BusABC, on_frame: Callable[[can.Message], None] | None) -> None:
-        super().__init__(bus)
-        self.sent: dict[str, int] = {}
-        self.on_frame = on_frame
-
-    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        super().send_message(can_id, data, remote)
-        kind = function_of(can_id)
-        self.sent[kind] = self.sent.get(kind, 0) + 1
-        if self.on_frame is not None:
-            self.on_frame(can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False))
-
-
-def function_of(can_id: int) -> str:
-    """The CANopen function of a COB-ID of the pre-defined connection set."""
-    code = can_id & 0x780
-    return {
-        0x000: "nmt",
-        0x080: "emcy",
-        0x180: "tpdo1",
-        0x200: "rpdo1",
-        0x280: "tpdo2",
-        0x580: "sdo_tx",
-        0x600: "sdo_rx",
-        0x700: "heartbeat",
-    }.get(code, f"0x{code:03X}")
-
-
 class Cia402Drive:
     """The vibrator drive of ``plant`` as CANopen node ``node_id`` on ``bus``.
 
@@ -142,10 +107,16 @@ class Cia402Drive:
         An open python-can bus; the node does not close it.
     node_id : int
         1-127.
-    clock : callable
-        Seconds of the monitoring (heartbeat and RPDO deadlines); default ``time.monotonic``.
+    clock : callable, optional
+        Seconds of the monitoring (heartbeat and RPDO deadlines); default ``time.monotonic`` in
+        real time, ``env.now`` in simulated time.
     on_frame : callable, optional
-        Called with each frame sent or received (a log).
+        Called with each frame sent, and in real time also each frame received (a log).
+    realtime : bool
+        True: python-can's receive thread dispatches the frames (canopen's notifier) and the
+        heartbeat is python-can's periodic task. False (simulated time): the node's tick drains
+        the bus (``recv(timeout=0)``) and the heartbeat is a SimPy process; nothing waits on the
+        wall clock.
     """
 
     name = "cia402-drive"
@@ -157,14 +128,19 @@ class Cia402Drive:
         bus: can.BusABC,
         node_id: int,
         *,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Callable[[], float] | None = None,
         on_frame: Callable[[can.Message], None] | None = None,
+        realtime: bool = True,
     ) -> None:
         if not 1 <= node_id <= 127:
             raise ValueError(f"node id must be 1-127, got {node_id!r}")
+        if clock is None:
+            clock = time.monotonic if realtime else (lambda: float(env.now))
         self.env, self.plant, self.node_id, self.clock = env, plant, node_id, clock
+        self.realtime = realtime
         self._lock = threading.RLock()
-        self.network = _CountingNetwork(bus, on_frame)
+        self.network = NodeNetwork(bus, env=None if realtime else env, on_frame=on_frame)
+        self.source = None if realtime else PollingSource(bus)
         self.node = canopen.LocalNode(node_id, canopen.objectdictionary.import_od(eds_path(), node_id))
         self.network.add_node(self.node)
         # SDO only outside STOPPED: put a guard in front of canopen's SDO server.
@@ -177,7 +153,7 @@ class Cia402Drive:
         self.rejected: dict[str, int] = {}
         self.fault_log: list[tuple[float, int]] = []
         self.late_ticks = 0
-        self._listener = _FrameLog(on_frame, self.received) if on_frame is not None else None
+        self._listener = _FrameLog(on_frame, self.received) if on_frame is not None and realtime else None
         if self._listener is not None:
             self.network.listeners.append(self._listener)
         self._heartbeat_cob: int | None = None
@@ -213,7 +189,8 @@ class Cia402Drive:
 
     def start(self) -> None:
         """Connect, boot (boot-up message, pre-operational, producer heartbeat) and start ticking."""
-        self.network.connect()
+        if self.realtime:
+            self.network.connect()
         self._boot()
         self.env.process(self._ticks())
 
@@ -512,9 +489,20 @@ class Cia402Drive:
                     var.set_data(self.node.get_data(var.index, var.subindex))
                 pdo_map.transmit()
 
+    def receive(self) -> None:
+        """Simulated time: hand the frames waiting on the bus to canopen, as its notifier would."""
+        if self.source is None:
+            return
+        frames = self.source.drain()
+        if frames:
+            self.network.deliver(frames, self.clock())
+            for kind, n in self.network.received.items():
+                self.received[kind] = n
+
     def _ticks(self):
         t0 = time.monotonic()
         while True:
+            self.receive()
             self.tick()
             yield self.env.timeout(TICK_S)
             if isinstance(self.env, simpy.rt.RealtimeEnvironment):
@@ -525,7 +513,7 @@ class Cia402Drive:
         return {
             "sent": dict(self.network.sent),
             "accepted": dict(self.received),
-            "rejected": dict(self.rejected),
+            "rejected": dict(self.rejected) | dict(self.network.rejected),
             "late_ticks": self.late_ticks,
             "nmt_state": self.nmt_state,
             "power_state": self.machine.state.name.lower(),

@@ -1,0 +1,568 @@
+"""The pulse controller as a CANopen master of the CiA 402 drive (``pulsectl controller --profile cia402``).
+
+:class:`Cia402Master` is the DBC profile's :class:`~pulsectl.canbus.nodes.ControllerNode` with
+another wire: the same :class:`~pulsectl.control.controller.PulseController` decisions, the same
+drive-silent, stale-sensor and fault rules and the same statistics, but the drive is a
+``canopen.RemoteNode`` of the shipped EDS (its object dictionary, PDO maps, NMT master with the
+heartbeat consumer, EMCY consumer) on a :class:`~.network.NodeNetwork`. The frames are received
+by the node's tick, as the DBC nodes receive theirs (:class:`~pulsectl.canbus.nodes.PollingSource`
+in simulated time, :class:`~pulsectl.canbus.nodes.ThreadedSource` in real time), so the one code
+runs in both. What canopen lacks is a client that never blocks (its SDO client waits for each
+answer, which would stop simulated time): the expedited SDO transfers here are stepped by the tick.
+
+Commissioning (the boot), in order:
+
+1. wait for the drive's boot-up message or heartbeat (0x700 + node id); if it is not
+   pre-operational, NMT "enter pre-operational";
+2. SDO: check the device type 0x1000 (profile 402), then write modes of operation 0x6060 = 2 (vl),
+   the ramps 0x6048/0x6049 and the max amount 0x6046:02 from ``[drive]``, the abort connection option
+   0x6007 = 1 (fault), the RPDO deadline 0x1400:05 = ``[can] command_timeout``, the drive's producer
+   heartbeat 0x1017 = half ``[can] status_timeout`` and its consumer heartbeat 0x1016:01 = this master's
+   id with ``[can] command_timeout``;
+3. NMT "start remote node"; from then on RPDO1 (controlword, vl target velocity) goes out every
+   :data:`RPDO_CYCLE_S` and at once on a change;
+4. walk the power state machine to operation enabled along canopen's own ``State402`` table (a fault
+   is reset by a rising edge of controlword bit 7 here only, during the boot);
+5. operation: controlword "enable operation" and vl target velocity = frequency × 60 rpm while the
+   controller runs, 0 while it idles or holds (the drive ramps down by 0x6049).
+
+The master produces its heartbeat every :data:`RPDO_CYCLE_S` from the start. It stops pulsing, with
+the reason in its status (:attr:`reason`, ``stop_reason`` of its statistics), on an EMCY, on the
+statusword's fault bit, on the drive leaving operation enabled or NMT operational, on an SDO
+refused during the boot, and on a silent drive: no heartbeat within ``[can] status_timeout``, or,
+once started, no TPDO1 within it. A stopped master sends "shutdown" (the drive stops and stays
+disabled) and never resets a fault nor enables the drive again by itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import struct
+from queue import Empty
+from typing import Any
+
+import can
+import canopen
+import simpy
+from canopen.profiles.p402 import State402
+from canopen.sdo import SdoAbortedError
+from canopen.sdo.constants import (
+    EXPEDITED,
+    REQUEST_DOWNLOAD,
+    REQUEST_UPLOAD,
+    RESPONSE_ABORTED,
+    RESPONSE_DOWNLOAD,
+    RESPONSE_UPLOAD,
+    SDO_STRUCT,
+    SIZE_SPECIFIED,
+)
+
+from plant_model.plant import Observation
+from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path
+from pulsectl.canbus.canopen.drive import default_ramp
+from pulsectl.canbus.canopen.network import NodeNetwork
+from pulsectl.canbus.nodes import (
+    SENSOR_TIMEOUT_CYCLES,
+    STOP_DRIVE_SILENT,
+    STOP_NONE,
+    STOP_SENSORS_STALE,
+    ControllerNode,
+)
+from pulsectl.control.controller import PulseController
+from pulsectl.scenario.settings import Scenario
+
+log = logging.getLogger(__name__)
+
+#: The master's own node id (its heartbeat's COB-ID is 0x700 + this).
+MASTER_NODE_ID = 1
+#: Device type 0x1000, low 16 bits: the device profile (CiA 402, drives and motion control).
+PROFILE_402 = 402
+#: Modes of operation 0x6060: velocity mode "vl".
+MODE_VL = 2
+#: Abort connection option code 0x6007 the master sets: 1, fault (ramp to stop, latched).
+ABORT_OPTION_FAULT = 1
+#: Generic error (CiA 301 EMCY code), the drive fault of a statusword fault without an EMCY seen.
+GENERIC_ERROR = 0x1000
+#: Receive tick while the boot waits for answers (SDO, state machine).
+BOOT_POLL_S = 0.005
+#: How long an SDO answer may take, and how often a request goes out before the drive counts as silent.
+SDO_TIMEOUT_S = 0.5
+SDO_TRIES = 2
+#: NMT states of the heartbeat (CiA 301).
+NMT_STATES = {0: "INITIALISING", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
+NMT_START, NMT_ENTER_PREOPERATIONAL = 0x01, 0x80
+
+_OD = canopen.objectdictionary.import_od(eds_path())
+#: RPDO1 cycle of the master: the EDS's TPDO1 event timer (what the drive reports, it is told as often).
+RPDO_CYCLE_S = _OD[0x1800][5].default / 1000.0
+#: TPDO2 (the sensors) period of the EDS: the default sensor timeout is SENSOR_TIMEOUT_CYCLES of it.
+SENSORS_CYCLE_S = _OD[0x1801][5].default / 1000.0
+
+
+def state_of(statusword: int) -> str:
+    """The CiA 402 power state a statusword shows, as canopen's ``State402`` names it.
+
+    >>> state_of(0x0237), state_of(0x0240), state_of(0x0008)
+    ('OPERATION ENABLED', 'SWITCH ON DISABLED', 'FAULT')
+    """
+    for name, (mask, value) in State402.SW_MASK.items():
+        if statusword & mask == value:
+            return name
+    return "UNKNOWN"
+
+
+def milliseconds(seconds: float) -> int:
+    """A time for a CANopen object in whole ms, at least 1 (0 would switch the service off)."""
+    return max(1, round(seconds * 1000.0))
+
+
+@dataclasses.dataclass
+class SdoAccess:
+    """One expedited SDO transfer (CiA 301) of the boot: a download of ``value``, or an upload."""
+
+    index: int
+    subindex: int
+    value: int | None = None  # None: upload
+    tries: int = 0
+    sent_s: float = -math.inf
+
+    def describe(self) -> str:
+        what = "read" if self.value is None else f"write of {self.value}"
+        return f"SDO {what} 0x{self.index:04X}:{self.subindex:02X}"
+
+    def request(self, od: canopen.objectdictionary.ODVariable) -> bytes:
+        if self.value is None:
+            return SDO_STRUCT.pack(REQUEST_UPLOAD, self.index, self.subindex) + bytes(4)
+        data = od.encode_raw(self.value)
+        command = REQUEST_DOWNLOAD | EXPEDITED | SIZE_SPECIFIED | ((4 - len(data)) << 2)
+        return SDO_STRUCT.pack(command, self.index, self.subindex) + data.ljust(4, b"\0")
+
+    def answer(self, response: bytes, od: canopen.objectdictionary.ODVariable) -> int | None:
+        """The value read (uploads) or None; raises SdoAbortedError on an abort, ValueError on nonsense."""
+        command, index, subindex = SDO_STRUCT.unpack_from(response)
+        if (index, subindex) != (self.index, self.subindex):
+            raise ValueError(f"an SDO answer for 0x{index:04X}:{subindex:02X}")
+        if command == RESPONSE_ABORTED:
+            raise SdoAbortedError(struct.unpack_from("<L", response, 4)[0])
+        if self.value is not None:
+            if command != RESPONSE_DOWNLOAD:
+                raise ValueError(f"SDO answer 0x{command:02X} to a download")
+            return None
+        if command & 0xE0 != RESPONSE_UPLOAD or not command & EXPEDITED:
+            raise ValueError(f"SDO answer 0x{command:02X} to an expedited upload")
+        size = 4 - ((command >> 2) & 0x3) if command & SIZE_SPECIFIED else 4
+        return od.decode_raw(response[4 : 4 + size])
+
+
+class Cia402Master(ControllerNode):
+    """The pulse controller as CANopen master of CiA 402 drive ``drive_node_id`` on ``bus``.
+
+    Parameters
+    ----------
+    env : simpy.Environment
+    controller : PulseController
+    bus : can.BusABC
+        Injected; the node never opens or shuts it down.
+    drive_node_id : int
+        1-127, the drive's node id.
+    frequency_hz, ramp_up_s, ramp_down_s : float
+        ``[drive]``: the vl ramps 0x6048/0x6049 it writes, and the max amount 0x6046:02.
+    master_node_id : int
+        Its own node id (its heartbeat).
+    status_timeout_s, startup_timeout_s, command_timeout_s, sensor_timeout_s : float
+        ``[can]``: see the module's notes; ``sensor_timeout_s`` defaults to
+        :data:`~pulsectl.canbus.nodes.SENSOR_TIMEOUT_CYCLES` periods of TPDO2.
+    realtime : bool
+    on_frame : callable, optional
+        Called with every frame sent, and in real time also every frame received.
+    """
+
+    silent_what = "heartbeat or TPDO1 of the drive"
+
+    def __init__(
+        self,
+        env: simpy.Environment,
+        controller: PulseController,
+        bus: can.BusABC,
+        *,
+        drive_node_id: int,
+        frequency_hz: float,
+        ramp_up_s: float,
+        ramp_down_s: float,
+        master_node_id: int = MASTER_NODE_ID,
+        status_timeout_s: float = 0.1,
+        startup_timeout_s: float = 10.0,
+        command_timeout_s: float = 0.06,
+        sensor_timeout_s: float | None = None,
+        realtime: bool = False,
+        on_frame: Any = None,
+        late_threshold_s: float = 0.005,
+    ) -> None:
+        for what, node_id in (("drive", drive_node_id), ("master", master_node_id)):
+            if not 1 <= node_id <= 127:
+                raise ValueError(f"{what} node id must be 1-127, got {node_id!r}")
+        if drive_node_id == master_node_id:
+            raise ValueError(f"the drive and the master need two node ids, got {drive_node_id} for both")
+        super().__init__(
+            env,
+            controller,
+            bus,
+            status_timeout_s=status_timeout_s,
+            startup_timeout_s=startup_timeout_s,
+            command_timeout_s=command_timeout_s,
+            sensor_timeout_s=SENSOR_TIMEOUT_CYCLES * SENSORS_CYCLE_S
+            if sensor_timeout_s is None
+            else sensor_timeout_s,
+            realtime=realtime,
+            on_frame=None,  # the frames go out through the network, which logs them
+            late_threshold_s=late_threshold_s,
+        )
+        self.on_frame = on_frame  # received frames, in real time (CanNode.receive_all's log)
+        self.drive_node_id, self.master_node_id = drive_node_id, master_node_id
+        self.network = NodeNetwork(bus, env=None if realtime else env, on_frame=on_frame)
+        self.drive = canopen.RemoteNode(
+            drive_node_id, canopen.objectdictionary.import_od(eds_path(), drive_node_id)
+        )
+        self.network.add_node(self.drive)
+        self.network.unsubscribe(0, self.drive.nmt.on_command)  # a master takes no NMT commands
+        for maps in (self.drive.tpdo, self.drive.rpdo):
+            maps.read(from_od=True)
+        self.drive.tpdo.subscribe()
+        self._tpdo = {m.cob_id: m for m in self.drive.tpdo.map.values() if m.enabled}
+        self._status_pdo = self.drive.tpdo[1]
+        self._sensor_pdo = self.drive.tpdo[2]
+        self._rpdo = self.drive.rpdo[1]
+        self._lengths = {
+            0x700 + drive_node_id: (1,),
+            0x080 + drive_node_id: (8,),
+            0x580 + drive_node_id: (8,),
+            **{cob: (m.length // 8,) for cob, m in self._tpdo.items()},
+        }
+        self.emcy_log: list[tuple[float, int, int]] = []
+        self.drive.emcy.add_callback(self._on_emcy)
+        # The boot, as a list of steps; the reset masking of the base class lasts until it is done.
+        self.reset_until_s = math.inf
+        self.first_run_s = math.inf
+        self.phase_of_boot = "waiting for the drive"
+        self._sdo_queue = self._configuration(frequency_hz, ramp_up_s, ramp_down_s, command_timeout_s)
+        self._sdo: SdoAccess | None = None
+        self._started_s: float | None = None  # NMT start sent
+        self._booted = False
+        self._sdo_refused: str | None = None
+        self._controlword = 0
+        self._target_rpm = 0
+        self._sent_rpdo: tuple[int, int] | None = None
+        self._next_rpdo_s = 0.0
+        self._rpm = round(frequency_hz * RPM_PER_HZ)
+
+    # -- the configuration ---------------------------------------------------------------
+
+    def _configuration(
+        self, frequency_hz: float, ramp_up_s: float, ramp_down_s: float, command_timeout_s: float
+    ) -> list[SdoAccess]:
+        up, down = default_ramp(frequency_hz, ramp_up_s), default_ramp(frequency_hz, ramp_down_s)
+        return [
+            SdoAccess(0x1000, 0),
+            SdoAccess(0x6060, 0, MODE_VL),
+            SdoAccess(0x6048, 1, up[0]),
+            SdoAccess(0x6048, 2, up[1]),
+            SdoAccess(0x6049, 1, down[0]),
+            SdoAccess(0x6049, 2, down[1]),
+            SdoAccess(0x6046, 2, max(math.ceil(frequency_hz * RPM_PER_HZ), 1)),
+            SdoAccess(0x6007, 0, ABORT_OPTION_FAULT),
+            SdoAccess(0x1400, 5, milliseconds(command_timeout_s)),
+            SdoAccess(0x1017, 0, milliseconds(self.status_timeout_s / 2.0)),
+            SdoAccess(0x1016, 1, (self.master_node_id << 16) | milliseconds(command_timeout_s)),
+        ]
+
+    def _od(self, index: int, subindex: int) -> Any:
+        obj = self.drive.object_dictionary[index]
+        return obj if isinstance(obj, canopen.objectdictionary.ODVariable) else obj[subindex]
+
+    # -- receiving -----------------------------------------------------------------------
+
+    def _judge(self, msg: can.Message) -> str | None:
+        lengths = self._lengths.get(msg.arbitration_id)
+        if lengths is not None and len(msg.data) not in lengths:
+            return "wrong_length"
+        return None
+
+    def receive_all(self) -> None:
+        frames = self.source.drain()
+        if not frames:
+            return
+        if self.realtime and self.on_frame is not None:
+            for _, msg in frames:
+                self.on_frame(msg)
+        self.network.deliver(frames, self.clock(), self._judge)
+        heartbeat = self.drive.nmt.timestamp
+        if self._started_s is None or heartbeat is None:
+            self.status_time_s = heartbeat
+        else:  # once started, the drive must also keep sending TPDO1
+            seen = self._status_pdo.timestamp
+            self.status_time_s = min(heartbeat, self._started_clock if seen is None else seen)
+        if self._status_pdo.timestamp is not None:
+            self.status = {"statusword": self._status_pdo[0x6041].raw, "rpm": self._status_pdo[0x6044].raw}
+        if self._sensor_pdo.timestamp is not None:
+            self.sensors_time_s = self._sensor_pdo.timestamp
+
+    def _on_emcy(self, entry: canopen.emcy.EmcyError) -> None:
+        self.emcy_log.append((float(self.env.now), entry.code, entry.register))
+        if entry.code & 0xFF00:
+            log.warning(
+                "controller: EMCY 0x%04X from drive node %d: %s", entry.code, self.drive_node_id, entry
+            )
+
+    @property
+    def drive_nmt_state(self) -> str | None:
+        state = self.drive.nmt._state_received if self.drive.nmt.timestamp is not None else None
+        return None if state is None else NMT_STATES.get(state & 0x7F, f"0x{state:02X}")
+
+    @property
+    def power_state(self) -> str | None:
+        return None if self.status is None else state_of(self.status["statusword"])
+
+    def trouble(self) -> tuple[int, str] | None:
+        """What stops pulsing that the drive shows: (code for Observation.drive_fault, why), else None."""
+        active = [e for e in self.drive.emcy.active if e.code & 0xFF00]
+        if active:
+            e = active[-1]
+            return (
+                e.code,
+                f"EMCY 0x{e.code:04X} from drive node {self.drive_node_id} ({e.get_desc() or 'error'})",
+            )
+        if self._sdo_refused is not None:
+            return GENERIC_ERROR, self._sdo_refused
+        state = self.power_state
+        if state in ("FAULT", "FAULT REACTION ACTIVE"):
+            return GENERIC_ERROR, f"drive node {self.drive_node_id} statusword: {state.lower()}"
+        if self._booted and state != "OPERATION ENABLED":
+            return (
+                GENERIC_ERROR,
+                f"drive node {self.drive_node_id} left operation enabled ({(state or '?').lower()})",
+            )
+        nmt = self.drive_nmt_state
+        if self._booted and nmt not in ("OPERATIONAL", None):
+            return GENERIC_ERROR, f"drive node {self.drive_node_id} left NMT operational ({nmt.lower()})"
+        return None
+
+    def observation(self) -> Observation | None:
+        if self.status is None:
+            return None
+        rpm = float(self.status["rpm"])
+        trouble = self.trouble()
+        pdo = self._sensor_pdo
+        sensors = pdo.timestamp is not None
+        bits = pdo[0x2102].raw if sensors else 0
+        target = self._target_rpm
+        if trouble is not None and trouble[0] and self.power_state in ("FAULT", "FAULT REACTION ACTIVE"):
+            state = "fault"
+        elif rpm == 0.0:
+            state = "off"
+        elif self.power_state == "OPERATION ENABLED" and rpm < target:
+            state = "accelerating"
+        elif self.power_state == "OPERATION ENABLED" and rpm == target:
+            state = "running"
+        else:
+            state = "decelerating"
+        return Observation(
+            time_s=self.env.now,
+            mass_kg=float(pdo[0x2100].raw) if sensors else math.nan,
+            level_psi=pdo[0x2101].raw / 10000.0 if sensors else math.nan,
+            switches=tuple(bool(bits >> i & 1) for i in range(8)),
+            drive_state=state,
+            frequency_hz=rpm / RPM_PER_HZ,
+            drive_fault=0 if trouble is None else trouble[0],
+        )
+
+    def on_drive_fault(self, obs: Observation) -> None:
+        trouble = self.trouble()
+        if trouble is not None:
+            self.controller.stop(f"{trouble[1]}: pulsing stopped")
+
+    # -- the boot --------------------------------------------------------------------------
+
+    def _boot_step(self, now: float) -> None:
+        nmt = self.drive_nmt_state
+        if self._sdo_refused is not None or nmt is None:
+            return
+        if self._started_s is None and self._sdo is None and not self._sdo_queue:
+            self.drive.nmt.send_command(NMT_START)
+            self._started_s, self._started_clock = now, self.clock()
+            self.phase_of_boot = "walking the power state machine"
+            log.info("controller: drive node %d configured; NMT start", self.drive_node_id)
+            return
+        if self._started_s is not None:
+            self._enable_step(now)
+            return
+        if nmt != "PRE-OPERATIONAL":
+            if self.phase_of_boot != "entering pre-operational":
+                self.drive.nmt.send_command(NMT_ENTER_PREOPERATIONAL)
+                self.phase_of_boot = "entering pre-operational"
+            return
+        self.phase_of_boot = "configuring by SDO"
+        self._sdo_step(now)
+
+    def _sdo_step(self, now: float) -> None:
+        access = self._sdo or self._sdo_queue.pop(0)
+        self._sdo = access
+        od = self._od(access.index, access.subindex)
+        try:
+            response = self.drive.sdo.responses.get_nowait()
+        except Empty:
+            response = None
+        if response is not None and access.tries:
+            try:
+                value = access.answer(response, od)
+            except SdoAbortedError as exc:
+                self._refused(access, f"abort 0x{exc.code:08X}: {exc}")
+                return
+            except ValueError as exc:
+                self._refused(access, str(exc))
+                return
+            if access.index == 0x1000 and value is not None and value & 0xFFFF != PROFILE_402:
+                self._refused(access, f"device type 0x{value:08X} is not a CiA 402 drive")
+                return
+            log.debug("controller: %s done", access.describe())
+            self._sdo = None
+            if self._sdo_queue:
+                self._sdo_step(now)
+            return
+        if access.tries and self.clock() - access.sent_s < SDO_TIMEOUT_S:
+            return
+        if access.tries >= SDO_TRIES:
+            # No answer: the drive is as good as silent.
+            self._sdo_refused = f"no answer of drive node {self.drive_node_id} to {access.describe()}"
+            self.stop_reason = STOP_DRIVE_SILENT
+            self.controller.stop(f"drive silent: {self._sdo_refused}")
+            self.decisions.append((self.env.now, False))
+            log.warning("controller: %s", self.controller.reason)
+            return
+        access.tries += 1
+        access.sent_s = self.clock()
+        self.network.send_message(0x600 + self.drive_node_id, access.request(od))
+
+    def _refused(self, access: SdoAccess, why: str) -> None:
+        self._sdo_refused = f"drive node {self.drive_node_id} refused the {access.describe()} ({why})"
+        self.reset_until_s = -math.inf  # no fault of the drive is being reset: this one counts
+        log.warning("controller: %s", self._sdo_refused)
+
+    def _enable_step(self, now: float) -> None:
+        """Toward operation enabled, one controlword per statusword, by canopen's State402 table."""
+        state = self.power_state if self._status_pdo.timestamp is not None else None
+        if state is None or state in ("NOT READY TO SWITCH ON", "FAULT REACTION ACTIVE", "UNKNOWN"):
+            self._controlword = State402.CW_DISABLE_VOLTAGE
+        elif state == "FAULT":
+            # A rising edge of bit 7: 0x00, then 0x80.
+            reset = State402.CW_SWITCH_ON_DISABLED
+            self._controlword = reset if self._sent_rpdo and self._sent_rpdo[0] == 0 else 0
+        elif state == "OPERATION ENABLED":
+            self._booted = True
+            self.first_run_s = self.reset_until_s = now
+            self.drive.emcy.active.clear()  # what was there before is reset
+            self.phase_of_boot = "done"
+            self._controlword = State402.CW_OPERATION_ENABLED
+            log.info("controller: drive node %d in operation enabled at %.3f s", self.drive_node_id, now)
+        else:
+            following = State402.next_state_indirect(state)
+            self._controlword = State402.TRANSITIONTABLE[(state, following)]
+
+    # -- the loop --------------------------------------------------------------------------
+
+    @property
+    def stopped_for_good(self) -> bool:
+        return self.stop_reason not in (STOP_NONE, STOP_SENSORS_STALE) or self._sdo_refused is not None
+
+    def wire_command(self) -> tuple[int, int, float]:
+        """(controlword, vl target velocity in rpm, 0): what RPDO1 carries now."""
+        if not self._booted:
+            return self._controlword, 0, 0.0
+        if self.stopped_for_good:
+            return State402.CW_SHUTDOWN, 0, 0.0
+        cmd = self.controller.command
+        run = cmd.run and self.hold_reason is None
+        rpm = round(cmd.frequency_hz * RPM_PER_HZ) if run else 0
+        return State402.CW_OPERATION_ENABLED, rpm, 0.0
+
+    def _send_rpdo(self, controlword: int, target_rpm: int) -> None:
+        self._rpdo[0x6040].raw = controlword
+        self._rpdo[0x6042].raw = target_rpm
+        self._rpdo.transmit()
+        self._sent_rpdo = (controlword, target_rpm)
+        self._target_rpm = target_rpm
+
+    def _command_loop(self):
+        env = self.env
+        while True:
+            self.check_lateness()
+            self.receive_all()
+            self._decide()
+            now = env.now
+            if not self._booted:
+                self._boot_step(now)
+            if self._started_s is not None:
+                controlword, rpm, _ = self.wire_command()
+                if now >= self._next_rpdo_s - 1e-12:
+                    self._send_rpdo(controlword, rpm)
+                    self._next_rpdo_s += RPDO_CYCLE_S
+                    if self._next_rpdo_s <= now:
+                        self._next_rpdo_s = now + RPDO_CYCLE_S
+                elif (controlword, rpm) != self._sent_rpdo:
+                    self._send_rpdo(controlword, rpm)  # a decision between cycles goes out at once
+            else:
+                self._next_rpdo_s = now
+            step = RPDO_CYCLE_S if self._booted else BOOT_POLL_S
+            wake = (self._next_rpdo_s if self._booted else now + step) - now
+            wait = env.timeout(max(wake, 0.0))
+            deadline = self.controller.next_deadline_s
+            if deadline is not None and deadline < now + wake:
+                wait = env.any_of([wait, env.timeout(max(deadline - now, 0.0))])
+            yield wait
+
+    def _status_loop(self):
+        """The master's producer heartbeat (NMT state operational), every RPDO cycle."""
+        while True:
+            self.network.send_message(0x700 + self.master_node_id, bytes([0x05]))
+            yield self.env.timeout(RPDO_CYCLE_S)
+
+    def stats(self) -> dict[str, Any]:
+        base = super().stats()
+        return base | {
+            "sent": dict(self.network.sent),
+            "accepted": dict(self.network.received),
+            "rejected": dict(self.network.rejected),
+            "drive_node_id": self.drive_node_id,
+            "drive_nmt_state": self.drive_nmt_state,
+            "drive_power_state": None if self.power_state is None else self.power_state.lower(),
+            "boot": self.phase_of_boot,
+            "start_sequence_s": self.first_run_s - self.start_s if self._booted else None,
+            "emcy": [{"t_s": t, "code": c, "register": r} for t, c, r in self.emcy_log],
+        }
+
+
+def make_master(scenario: Scenario, drive_node_id: int, **kwargs: Any):
+    """A factory ``(env, controller, bus) -> Cia402Master`` with the scenario's ``[drive]`` and ``[can]``."""
+    cfg, drive = scenario.can, scenario.drive
+
+    def make(
+        env: simpy.Environment, controller: PulseController, bus: can.BusABC, **more: Any
+    ) -> Cia402Master:
+        return Cia402Master(
+            env,
+            controller,
+            bus,
+            drive_node_id=drive_node_id,
+            frequency_hz=drive.frequency_hz,
+            ramp_up_s=drive.ramp_up_s,
+            ramp_down_s=drive.ramp_down_s,
+            status_timeout_s=cfg.status_timeout_s,
+            startup_timeout_s=cfg.startup_timeout_s,
+            command_timeout_s=cfg.command_timeout_s,
+            sensor_timeout_s=cfg.sensor_timeout_s,
+            **kwargs,
+            **more,
+        )
+
+    return make

@@ -1,0 +1,173 @@
+"""What the CANopen drive and the CANopen master share: a ``canopen.Network`` on an injected bus.
+
+:class:`NodeNetwork` is python-canopen's network with what both ends of the CiA 402 profile need
+on top of it, in real time and in simulated time alike:
+
+- it counts what it sends by CANopen function (:func:`function_of`) and hands each frame to a log
+  (``on_frame``), stamped with the node's time (``env.now`` in simulated time, the wall clock in
+  real time);
+- in simulated time (``env`` given) nothing runs on the wall clock: periodic frames (the producer
+  heartbeat of an NMT slave) are SimPy processes, and frames are received by the node's own tick,
+  which drains the bus (:class:`pulsectl.canbus.nodes.PollingSource`) into :meth:`NodeNetwork.deliver`;
+- :meth:`NodeNetwork.deliver` hands canopen only frames of the format CANopen's pre-defined
+  connection set uses (11-bit identifier, classic CAN, data frame): the others are counted as
+  ``wrong_format`` and dropped, as the DBC nodes do.
+
+The network never opens or shuts the bus: it belongs to the caller.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import can
+import canopen
+import simpy
+
+#: The CANopen function of each function code of the pre-defined connection set (CiA 301).
+FUNCTIONS = {
+    0x000: "nmt",
+    0x080: "emcy",
+    0x180: "tpdo1",
+    0x200: "rpdo1",
+    0x280: "tpdo2",
+    0x300: "rpdo2",
+    0x380: "tpdo3",
+    0x400: "rpdo3",
+    0x480: "tpdo4",
+    0x500: "rpdo4",
+    0x580: "sdo_tx",
+    0x600: "sdo_rx",
+    0x700: "heartbeat",
+}
+
+
+def function_of(can_id: int) -> str:
+    """The CANopen function of a COB-ID of the pre-defined connection set.
+
+    >>> function_of(0x185), function_of(0x705), function_of(0x000)
+    ('tpdo1', 'heartbeat', 'nmt')
+    """
+    code = can_id & 0x780
+    return FUNCTIONS.get(code, f"0x{code:03X}")
+
+
+def node_of(can_id: int) -> int:
+    """The node id of a COB-ID of the pre-defined connection set (0 for NMT and SYNC)."""
+    return can_id & 0x7F
+
+
+class _SimulatedPeriodic:
+    """A periodic frame as a SimPy process (``canopen.Network.send_periodic`` in simulated time)."""
+
+    def __init__(self, network: NodeNetwork, can_id: int, data: Any, period_s: float) -> None:
+        self.network, self.can_id, self.period_s = network, can_id, period_s
+        self.data = bytes(data or b"")
+        self.active = True
+        assert network.env is not None
+        network.env.process(self._run(network.env))
+
+    def _run(self, env: simpy.Environment):
+        while self.active:
+            self.network.send_message(self.can_id, self.data)
+            yield env.timeout(self.period_s)
+
+    def update(self, data: Any) -> None:
+        self.data = bytes(data)
+
+    def stop(self) -> None:
+        self.active = False
+
+
+class NodeNetwork(canopen.Network):
+    """A canopen network on ``bus`` that counts and logs what it sends; in simulated time with ``env``.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        Open; the network never shuts it down.
+    env : simpy.Environment, optional
+        Simulated time: frames are stamped with ``env.now`` and periodic frames are SimPy
+        processes. Without it, real time: python-can's periodic tasks and the wall clock.
+    on_frame : callable, optional
+        Called with every frame sent (a :class:`can.Logger`, say).
+
+    Notes
+    -----
+    In real time a periodic heartbeat goes out through python-can's periodic task, past the count
+    and the log; ``sent["heartbeat"]`` then counts the boot-up messages (the same COB-ID).
+    """
+
+    NOTIFIER_CYCLE = 0.1  # s: how long closing a node may wait for the receiving thread
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        *,
+        env: simpy.Environment | None = None,
+        on_frame: Callable[[can.Message], None] | None = None,
+    ) -> None:
+        super().__init__(bus)
+        self.env = env
+        self.on_frame = on_frame
+        self.sent: dict[str, int] = {}
+        self.received: dict[str, int] = {}
+        self.rejected: dict[str, int] = {}
+
+    @property
+    def simulated(self) -> bool:
+        return self.env is not None
+
+    def stamp(self) -> float:
+        return float(self.env.now) if self.env is not None else time.time()
+
+    def send_message(self, can_id: int, data: Any, remote: bool = False) -> None:
+        if not self.bus:
+            raise RuntimeError("the node's network has no bus")
+        msg = can.Message(
+            arbitration_id=can_id,
+            data=bytes(data),
+            is_extended_id=False,
+            is_remote_frame=remote,
+            timestamp=self.stamp(),
+        )
+        with self.send_lock:
+            self.bus.send(msg)
+        self.check()
+        kind = function_of(can_id)
+        self.sent[kind] = self.sent.get(kind, 0) + 1
+        if self.on_frame is not None:
+            self.on_frame(msg)
+
+    def send_periodic(self, can_id: int, data: Any, period: float, remote: bool = False) -> Any:
+        if self.env is None:
+            return super().send_periodic(can_id, data, period, remote)
+        return _SimulatedPeriodic(self, can_id, data, period)
+
+    def reject(self, why: str) -> None:
+        self.rejected[why] = self.rejected.get(why, 0) + 1
+
+    def deliver(
+        self,
+        frames: Iterable[tuple[float | None, can.Message]],
+        now: float,
+        accept: Callable[[can.Message], str | None] | None = None,
+    ) -> None:
+        """Hand received frames to canopen's subscribers, each with its arrival (``now`` where None).
+
+        ``accept`` may judge a frame further: it returns None to accept it, else the reason it is
+        rejected (counted, not delivered).
+        """
+        for arrival, msg in frames:
+            if msg.is_extended_id or msg.is_fd or msg.is_remote_frame or msg.is_error_frame:
+                self.reject("wrong_format")
+                continue
+            why = accept(msg) if accept is not None else None
+            if why is not None:
+                self.reject(why)
+                continue
+            kind = function_of(msg.arbitration_id)
+            self.received[kind] = self.received.get(kind, 0) + 1
+            self.notify(msg.arbitration_id, bytearray(msg.data), now if arrival is None else arrival)
