@@ -19,6 +19,7 @@ from typing import Any
 import can
 
 from pulsectl.canbus.bus import read_log
+from pulsectl.canbus.canopen.traffic import VERDICTS, decode_cia402_frames, format_cia402_record
 from pulsectl.canbus.codec import REJECTIONS, MessageCodec
 from pulsectl.files import dumps_json
 
@@ -39,6 +40,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--json",
         action="store_true",
         help="one JSON object a frame (t_s, id, message, signals, units, labels, e2e, data)",
+    )
+    p.add_argument(
+        "--profile",
+        choices=("dbc", "cia402"),
+        default="dbc",
+        help="dbc: the DBC of `pulsectl dbc`; cia402: CANopen (NMT, heartbeats, SDO, PDOs, EMCY) with the "
+        "EDS of `pulsectl eds`, e2e then being the frame's verdict (ok, wrong_length, wrong_format, "
+        "unknown_id)",
+    )
+    p.add_argument(
+        "--node-id",
+        default="5",
+        metavar="N",
+        help="with --profile cia402: the drive's CANopen node id, 1-127",
     )
     p.set_defaults(run=run)
 
@@ -103,13 +118,20 @@ def format_record(r: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     verdicts: Counter[str] = Counter()
-    for record in decode_frames(read_log(args.log)):
+    if args.profile == "cia402":
+        from pulsectl.commands.node import node_id_option
+
+        records = decode_cia402_frames(read_log(args.log), node_id_option(args.node_id))
+        fmt, reasons = format_cia402_record, VERDICTS
+    else:
+        records, fmt, reasons = decode_frames(read_log(args.log)), format_record, REJECTIONS
+    for record in records:
         verdicts[record["e2e"]] += 1
-        line = dumps_json(record) if args.json else format_record(record)
+        line = dumps_json(record) if args.json else fmt(record)
         sys.stdout.write(line + "\n")
     if not args.json:
         total = sum(verdicts.values())
-        rejected = ", ".join(f"{verdicts[r]} {r}" for r in REJECTIONS if verdicts[r])
+        rejected = ", ".join(f"{verdicts[r]} {r}" for r in reasons if verdicts[r])
         sys.stdout.write(
             f"{total} frames: {verdicts['ok']} ok" + (f", rejected {rejected}" if rejected else "") + "\n"
         )

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from pulsectl.canbus.bus import open_log, simulated_bus_pair
+from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.loop import CanLoop
 from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED, load_checked, time_option
@@ -72,6 +73,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "controller nodes exchange the DBC's frames on an in-process simulated-time bus",
     )
     can_group.add_argument(
+        "--profile",
+        choices=("dbc", "cia402"),
+        default="dbc",
+        help="with --bus virtual: the message set; dbc, the DBC of `pulsectl dbc`; cia402, the drive as a "
+        "CANopen CiA 402 frequency converter (node 5, the EDS of `pulsectl eds`) commanded by the "
+        "controller as its CANopen master",
+    )
+    can_group.add_argument(
         "--can-log",
         metavar="FILE",
         help="with --bus virtual: record every frame (.blf or .asc) with its simulated time",
@@ -94,8 +103,10 @@ def run(args: argparse.Namespace) -> int:
     sample_interval_s = time_option("--sample-interval", args.sample_interval)
     scenario = load_checked(args.scenario)
     progress = not args.no_progress and sys.stderr.isatty()
-    if args.bus == "inprocess" and (args.can_log or args.fault):
-        raise OptionError("--can-log and --fault need --bus virtual")
+    if args.bus == "inprocess" and (args.can_log or args.fault or args.profile != "dbc"):
+        raise OptionError("--can-log, --fault and --profile need --bus virtual")
+    if args.profile == "cia402" and args.fault:
+        raise OptionError("--fault acts on DBC messages; it does not apply with --profile cia402")
     faults = [parse_fault(f) for f in args.fault]
     if args.out and args.can_log and _inside(args.can_log, args.out):
         raise OptionError(
@@ -113,7 +124,10 @@ def run(args: argparse.Namespace) -> int:
                     logger = open_log(args.can_log)
                     if logger is not None:
                         stack.callback(logger.stop)  # flushed and closed, also on Ctrl-C
-                    loop = CanLoop(buses, on_frame=logger, faults=faults)
+                    if args.profile == "cia402":
+                        loop = Cia402Loop(buses, on_frame=logger)
+                    else:
+                        loop = CanLoop(buses, on_frame=logger, faults=faults)
                 sim = make_simulation(
                     scenario,
                     until_s=until_s,

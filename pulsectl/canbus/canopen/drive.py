@@ -484,7 +484,8 @@ class Cia402Drive:
                 due = getattr(pdo_map, "_pulsectl_due", 0.0)
                 if now + 1e-9 < due:
                     continue
-                pdo_map._pulsectl_due = max(due + period_s, now)
+                # On the grid; a node that fell behind (or just started) lays it anew, without a burst.
+                pdo_map._pulsectl_due = due + period_s if due + period_s > now + 1e-9 else now + period_s
                 for var in pdo_map.map:
                     var.set_data(self.node.get_data(var.index, var.subindex))
                 pdo_map.transmit()
