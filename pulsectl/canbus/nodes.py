@@ -561,6 +561,8 @@ class ControllerNode(CanNode):
     name = "controller"
     #: What the drive sends that shows it is there (the drive-silent reason names it).
     silent_what = "DriveStatus"
+    #: What carries the sensors (the stale-sensor reasons name it).
+    sensors_what = "HopperSensors"
 
     def __init__(
         self,
@@ -658,8 +660,9 @@ class ControllerNode(CanNode):
         if stale and not self.sensors_stale:
             self.stale_log.append(self.env.now)
             log.warning(
-                "controller: sensors stale at %.3f s: no valid HopperSensors%s within %g s%s",
+                "controller: sensors stale at %.3f s: no valid %s%s within %g s%s",
                 self.env.now,
+                self.sensors_what,
                 " since start" if self.sensors_time_s is None else "",
                 self.sensor_timeout_s,
                 "; the schedule keeps running on time" if self.controller.mode != "level" else "",
@@ -718,9 +721,10 @@ class ControllerNode(CanNode):
         if self.sensors_stale and self.stop_reason == STOP_NONE:
             self.stop_reason = STOP_SENSORS_STALE
         why = (
-            f"sensors stale: no valid HopperSensors within {self.sensor_timeout_s:g} s; drive held stopped"
+            f"sensors stale: no valid {self.sensors_what} within {self.sensor_timeout_s:g} s; "
+            "drive held stopped"
             if self.sensors_stale
-            else "waiting for the first valid HopperSensors; drive held stopped"
+            else f"waiting for the first valid {self.sensors_what}; drive held stopped"
         )
         if why == self.hold_reason:
             return

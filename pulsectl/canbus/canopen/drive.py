@@ -38,7 +38,7 @@ import canopen
 import simpy.rt
 from canopen.sdo import SdoAbortedError
 
-from plant_model.plant import HopperPlant
+from plant_model.plant import HopperPlant, Observation
 from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path
 from pulsectl.canbus.canopen.network import NodeNetwork, function_of
 from pulsectl.canbus.canopen.state_machine import (
@@ -398,6 +398,7 @@ class Cia402Drive:
 
     def tick(self) -> None:
         """One period of the drive: monitoring, the state machine, the plant, the TPDOs."""
+        obs = self.plant.observe()  # advances the plant to now: its frequency is that of now
         with self._lock:
             self._take_controlwords()
             if self.machine.state is State.OPERATION_ENABLED:
@@ -421,7 +422,7 @@ class Cia402Drive:
             self._stopped = self.plant.frequency_hz == 0.0
             self._target_reached = self.plant.rate_hz_s == 0.0
             self._publish_statusword()
-            self._publish_plant()
+            self._publish_plant(obs)
         if self.nmt_state == "OPERATIONAL":
             self._send_tpdos()
 
@@ -464,12 +465,11 @@ class Cia402Drive:
         statusword = self.machine.statusword | REMOTE | (TARGET_REACHED if self._target_reached else 0)
         self._store(0x6041, 0, statusword)
 
-    def _publish_plant(self) -> None:
-        """The velocities and the sensors, from the plant (the SimPy process only)."""
+    def _publish_plant(self, obs: Observation) -> None:
+        """The velocities and the sensors ``obs`` of the plant at this tick (the SimPy process only)."""
         rpm = round(self.plant.frequency_hz * RPM_PER_HZ)
         self._store(0x6043, 0, rpm)
         self._store(0x6044, 0, rpm)
-        obs = self.plant.observe()
         self._store(0x2100, 0, obs.mass_kg)
         self._store(0x2101, 0, round(obs.level_psi * 10000))
         self._store(0x2102, 0, sum(1 << i for i, on in enumerate(obs.switches[:8]) if on))

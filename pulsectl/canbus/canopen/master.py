@@ -65,6 +65,7 @@ from pulsectl.canbus.canopen.drive import default_ramp
 from pulsectl.canbus.canopen.network import NodeNetwork
 from pulsectl.canbus.nodes import (
     SENSOR_TIMEOUT_CYCLES,
+    STOP_DRIVE_FAULT,
     STOP_DRIVE_SILENT,
     STOP_NONE,
     STOP_SENSORS_STALE,
@@ -180,6 +181,7 @@ class Cia402Master(ControllerNode):
     """
 
     silent_what = "heartbeat or TPDO1 of the drive"
+    sensors_what = "TPDO2 (the hopper's sensors)"
 
     def __init__(
         self,
@@ -447,6 +449,9 @@ class Cia402Master(ControllerNode):
     def _refused(self, access: SdoAccess, why: str) -> None:
         self._sdo_refused = f"drive node {self.drive_node_id} refused the {access.describe()} ({why})"
         self.reset_until_s = -math.inf  # no fault of the drive is being reset: this one counts
+        self.stop_reason = STOP_DRIVE_FAULT
+        self.controller.stop(f"{self._sdo_refused}: pulsing stopped")
+        self.decisions.append((self.env.now, False))
         log.warning("controller: %s", self._sdo_refused)
 
     def _enable_step(self, now: float) -> None:

@@ -1,0 +1,361 @@
+"""The pulse controller as CANopen master of the simulated CiA 402 drive, in simulated time.
+
+Both nodes run on the two ends of a simulated-time bus (:class:`Cia402Loop` inside a
+:class:`Simulation`, or built by hand where a test needs to reach into one of them). The oracles:
+the in-process run of the same scenario, the ramps of ``[drive]`` (the velocity a linear ramp has at
+each TPDO1's time), the timeouts of ``[can]`` and the codes of CiA 301 (EMCY 0x8130, abort codes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import struct
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+import simpy
+
+from plant_model.plant import HopperPlant
+from pulsectl.canbus.bus import simulated_bus_pair
+from pulsectl.canbus.canopen.drive import TICK_S, Cia402Drive
+from pulsectl.canbus.canopen.loop import Cia402Loop
+from pulsectl.canbus.canopen.master import RPDO_CYCLE_S, SdoAccess, make_master, state_of
+from pulsectl.cli import main
+from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config
+from pulsectl.simulation.run import Simulation, simulate
+
+ROOT = Path(__file__).resolve().parents[2]
+NODE_ID = 5
+MASTER_ID = 1
+RPM = 1500  # 25 Hz × 60
+
+
+def with_schedule(scenario, t_op_s, t_idle_s, ramp_s=0.0, **can):
+    drive = dataclasses.replace(scenario.drive, ramp_up_s=ramp_s, ramp_down_s=ramp_s)
+    control = dataclasses.replace(scenario.control, mode="schedule", t_op_s=t_op_s, t_idle_s=t_idle_s)
+    return dataclasses.replace(
+        scenario, drive=drive, control=control, can=dataclasses.replace(scenario.can, **can)
+    )
+
+
+def cia402_run(scenario, until_s):
+    frames: list[can.Message] = []
+    with simulated_bus_pair() as buses:
+        loop = Cia402Loop(buses, drive_node_id=NODE_ID, on_frame=frames.append)
+        sim = Simulation(scenario, until_s=until_s, loop=loop)
+        result = sim.run()
+    return sim, result, frames
+
+
+def of(frames, cob_id):
+    return [m for m in frames if m.arbitration_id == cob_id]
+
+
+class Bench:
+    """The drive and the master by hand on a simulated-time bus, each reachable by the test."""
+
+    def __init__(self, scenario, buses, *, master_at_s=0.0):
+        self.env = simpy.Environment()
+        self.scenario = scenario
+        self.plant = HopperPlant(self.env, plant_config(scenario), record=False)
+        self.frames: list[can.Message] = []
+        self.drive = Cia402Drive(
+            self.env, self.plant, buses[0], NODE_ID, on_frame=self.frames.append, realtime=False
+        )
+        self.drive.start()
+        self.controller = make_controller(scenario, design_scenario(scenario))
+        self.master = None
+        self._buses = buses
+        if master_at_s == 0.0:
+            self._make_master()
+        else:
+            self.env.process(self._later(master_at_s))
+
+    def _make_master(self):
+        self.master = make_master(self.scenario, NODE_ID)(
+            self.env, self.controller, self._buses[1], realtime=False, on_frame=self.frames.append
+        )
+
+    def _later(self, t):
+        yield self.env.timeout(t)
+        self._make_master()
+
+    def at(self, t, action):
+        def proc():
+            yield self.env.timeout(t)
+            action()
+
+        self.env.process(proc())
+
+    def run(self, until_s):
+        self.env.run(until=until_s)
+        return self
+
+
+def drop_sent(network, cob_id, from_s, env):
+    """From ``from_s`` on, ``network`` no longer sends frames of ``cob_id`` (a silenced producer)."""
+    send = network.send_message
+
+    def filtered(can_id, data, remote=False):
+        if can_id == cob_id and env.now >= from_s:
+            return
+        send(can_id, data, remote)
+
+    network.send_message = filtered
+
+
+# -- the same run as in-process ---------------------------------------------------------------------
+
+
+def test_the_cia402_loop_gives_the_in_process_run_within_the_drive_tick(rig_a_160):
+    """Every drive edge of the CANopen run lies within one drive tick after the in-process one.
+
+    The master decides at the controller's own deadlines and sends RPDO1 at once; the drive takes
+    it at its next tick (every ``TICK_S``): each edge is late by (0, TICK_S]. The first one also
+    waits for the boot (SDO configuration, NMT start, the power state machine walked), whose end is
+    the master's ``start_sequence_s``. A plant that replays the CANopen run's edges in-process gives
+    its mass and Ψ to 1e-9, and Ψ's peak moves by no more than the flow of a late edge:
+    ṁ_gap · TICK_S / (ρ_b · V) per cycle, plus the boot's share of the first operation.
+    """
+    until = 400.0
+    ref = simulate(rig_a_160, until_s=until)
+    _sim, run, frames = cia402_run(rig_a_160, until)
+    edges_ref = [(e["t_s"], e["run"]) for e in ref.events if e["event"] == "command"]
+    edges = [(e["t_s"], e["run"], e["frequency_hz"]) for e in run.events if e["event"] == "command"]
+    assert [r for _, r in edges_ref] == [r for _, r, _ in edges]
+    late = np.array([t for t, _, _ in edges]) - np.array([t for t, _ in edges_ref])
+    boot = run.summary["can"]["controller"]["start_sequence_s"]
+    assert 0.0 < boot < 1.0
+    assert late[1:].min() > 0.0 and late[1:].max() <= TICK_S + 1e-9
+    assert boot <= late[0] <= boot + TICK_S + 1e-9
+    assert all(f == rig_a_160.drive.frequency_hz for _, _, f in edges)
+    # The same model: a plant replaying the edges in-process.
+    env = simpy.Environment()
+    twin = HopperPlant(env, plant_config(rig_a_160))
+
+    def driver():
+        for t, run_flag, f in edges:
+            yield env.timeout(max(t - env.now, 0.0))
+            twin.command(run_flag, f)
+
+    env.process(driver())
+    env.run(until=until)
+    twin.sample()
+    assert twin.discharged_kg == pytest.approx(run.summary["discharged_kg"], rel=1e-9)
+    assert twin.max_psi == pytest.approx(run.summary["max_psi"], rel=1e-9)
+    d = ref.design
+    rho_v = d.hopper_volume_m3 * rig_a_160.powder.bulk_density_kg_m3
+    per_cycle = d.gap.mass_flow_kg_s * TICK_S / rho_v
+    first = d.gap.mass_flow_kg_s * boot / rho_v
+    assert abs(run.summary["max_psi"] - ref.summary["max_psi"]) <= ref.summary["cycles"] * per_cycle + first
+    assert run.summary["cycles"] == ref.summary["cycles"]
+    stats = run.summary["can"]
+    assert stats["plant"]["rejected"] == {} and stats["controller"]["rejected"] == {}
+    assert stats["controller"]["stop_reason_name"] == "none"
+    # RPDO1 on its cycle (at once on a change besides), the master's heartbeat on the same cycle.
+    rpdo = of(frames, 0x200 + NODE_ID)
+    assert until / RPDO_CYCLE_S - 2 <= len(rpdo) <= until / RPDO_CYCLE_S + len(edges) + 20
+    assert abs(len(of(frames, 0x700 + MASTER_ID)) - until / RPDO_CYCLE_S) <= 2
+
+
+def test_the_simulate_command_runs_the_cia402_pair(capsys, tmp_path, monkeypatch):
+    log = tmp_path / "cia402.blf"
+    argv = ["simulate", "scenarios/rig_a_gap160.toml", "--bus", "virtual", "--profile", "cia402"]
+    monkeypatch.chdir(ROOT)
+    assert main([*argv, "--until", "30 s", "--json", "--no-progress", "--can-log", str(log)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["can"]["profile"] == "cia402" and summary["cycles"] == 1
+    assert summary["can"]["controller"]["drive_power_state"] == "operation enabled"
+    frames = list(can.LogReader(str(log)))
+    assert of(frames, 0x000) and of(frames, 0x185) and of(frames, 0x205)
+    for args in (
+        [*argv, "--fault", "DriveCommand:drop"],  # DBC faults: not on the CANopen profile
+        ["simulate", "scenarios/rig_a_gap160.toml", "--profile", "cia402"],  # in-process: no bus
+    ):
+        assert main(args) == 2
+        assert "--profile" in capsys.readouterr().err
+
+
+# -- the commissioning and a full cycle ---------------------------------------------------------------
+
+
+def test_a_full_operation_idle_cycle_reaches_and_leaves_the_target_within_the_ramps(rig_a_160):
+    """6 s on, 6 s off with 2 s ramps: TPDO1 shows the linear ramp of [drive], up and down.
+
+    The drive publishes its plant's frequency at each tick, rounded to whole rpm: at a TPDO1's time t
+    after a run edge at t0 the velocity is RPM·(t − t0)/ramp to ±0.5 rpm until it reaches RPM, and
+    the same down from the idle edge. Bit 10 (target reached) is set exactly where it stands still.
+    """
+    ramp = 2.0
+    scenario = with_schedule(rig_a_160, 6.0, 6.0, ramp)
+    _sim, run, frames = cia402_run(scenario, 13.0)
+    edges = [(e["t_s"], e["run"]) for e in run.events if e["event"] == "command"]
+    assert [r for _, r in edges] == [True, False, True]
+    (t_on, _), (t_off, _), (t_again, _) = edges
+    status = [(m.timestamp, *struct.unpack_from("<Hhh", m.data)) for m in of(frames, 0x180 + NODE_ID)]
+    checked = 0
+    for t, sw, actual, demand in status:
+        assert actual == demand
+        if t_on <= t < t_off:
+            want = min(RPM * (t - t_on) / ramp, RPM)
+        elif t_off <= t < t_again:
+            want = max(RPM - RPM * (t - t_off) / ramp, 0.0)
+        else:
+            continue
+        assert abs(actual - want) <= 0.5 + 1e-6, (t, actual, want)
+        ramping = 0.0 < want < RPM
+        assert bool(sw & 0x0400) == (not ramping), (t, hex(sw))
+        assert state_of(sw) == "OPERATION ENABLED"
+        checked += 1
+    assert checked >= 0.8 * (t_again - t_on) / 0.02
+    # It reached the target (held RPM for the rest of the operation) and stopped (0 through the idle).
+    held = [a for t, _, a, _ in status if t_on + ramp + TICK_S <= t < t_off]
+    stood = [a for t, _, a, _ in status if t_off + ramp + TICK_S <= t < t_again]
+    assert held and set(held) == {RPM} and stood and set(stood) == {0}
+    # The ramps came from the master's SDO writes: 1500 rpm in 2 s, written as 750 rpm per 1 s.
+    writes = [m.data for m in of(frames, 0x600 + NODE_ID) if m.data[0] & 0xE0 == 0x20]
+    written = {struct.unpack_from("<HB", d, 1): d[4:] for d in writes}
+    assert struct.unpack("<I", written[(0x6048, 1)])[0] == RPM / ramp
+    assert struct.unpack("<H", written[(0x6048, 2)][:2])[0] == 1
+    assert struct.unpack("<b", written[(0x6060, 0)][:1])[0] == 2
+    assert struct.unpack("<I", written[(0x1016, 1)])[0] == (MASTER_ID << 16) | round(
+        1000 * scenario.can.command_timeout_s
+    )
+
+
+def test_a_drive_already_operational_with_a_latched_fault_is_brought_to_operation(rig_a_160):
+    """The master comes up after the drive: NMT pre-operational, SDO, start, fault reset (15), enable."""
+    scenario = with_schedule(rig_a_160, 5.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses, master_at_s=1.0)
+        drive = bench.drive
+        drive.network.notify(0x000, bytearray([0x01, NODE_ID]), 0.0)  # started by someone else
+        drive._communication_lost(0x8130)  # and latched a fault
+        bench.run(0.5)
+        assert state_of(drive._get(0x6041)) == "FAULT" and drive.nmt_state == "OPERATIONAL"
+        bench.run(4.0)
+    master = bench.master
+    nmt = [bytes(m.data) for m in of(bench.frames, 0x000)]
+    assert nmt == [bytes([0x80, NODE_ID]), bytes([0x01, NODE_ID])]
+    controlwords = [struct.unpack_from("<H", m.data)[0] for m in of(bench.frames, 0x200 + NODE_ID)]
+    first_edge = next(i for i, cw in enumerate(controlwords) if cw & 0x80)
+    assert controlwords[first_edge - 1] == 0x00  # a rising edge of bit 7
+    assert master.stats()["drive_power_state"] == "operation enabled"
+    assert drive._get(0x603F) == 0 and bench.plant.frequency_hz == 25.0
+    assert master.stop_reason == 0 and bench.controller.phase == "operation"
+
+
+# -- stopping: heartbeats, EMCY, fault, refused SDO, silence ---------------------------------------
+
+
+def test_a_lost_drive_heartbeat_stops_the_master_with_its_reason(rig_a_160):
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        bench.at(5.0, bench.drive.node.nmt.stop_heartbeat)
+        bench.run(8.0)
+    master, timeout = bench.master, scenario.can.status_timeout_s
+    stats = master.stats()
+    assert stats["stop_reason_name"] == "drive_silent"
+    assert "drive silent" in master.reason and "heartbeat" in master.reason
+    stop = [t for t, r in master.decisions if not r]
+    # The last heartbeat went out at most one producer period (timeout / 2) before 5 s, or at 5 s; the
+    # master takes it in at its next tick (one RPDO cycle at most) and sees the silence at a tick.
+    assert stop and 5.0 - timeout / 2 + timeout < stop[0] <= 5.0 + timeout + 2 * RPDO_CYCLE_S + 1e-9
+    # It commands "shutdown": the drive leaves operation enabled (transition 8) and stops.
+    assert state_of(bench.drive._get(0x6041)) == "READY TO SWITCH ON"
+    assert bench.plant.frequency_hz == 0.0
+
+
+def test_a_drive_that_loses_the_masters_heartbeat_faults_and_the_master_stops_on_the_emcy(rig_a_160):
+    """0x6007 = 1 (the master sets it): fault, 0x603F = 0x8130, an EMCY; the master stops on it, for good."""
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        drop_sent(bench.master.network, 0x700 + MASTER_ID, 5.0, bench.env)
+        bench.run(9.0)
+    master, drive = bench.master, bench.drive
+    consumer_s = scenario.can.command_timeout_s
+    assert [c for _, c in drive.fault_log] == [0x8130]
+    t_fault = drive.fault_log[0][0]
+    # The last heartbeat went out in the RPDO cycle before 5 s; the drive takes it in at its next tick
+    # and sees the loss at a tick.
+    assert 5.0 - RPDO_CYCLE_S + consumer_s < t_fault <= 5.0 + consumer_s + 2 * TICK_S + 1e-9
+    emcy = [struct.unpack_from("<HB", m.data) for m in of(bench.frames, 0x80 + NODE_ID)]
+    assert emcy == [(0x8130, 0x11)]
+    assert [e["code"] for e in master.stats()["emcy"]] == [0x8130]
+    assert master.stats()["stop_reason_name"] == "drive_fault"
+    assert "EMCY 0x8130" in master.reason and bench.controller.phase == "stopped"
+    # The drive ramped to stop and stays in fault: the master resets nothing by itself.
+    assert state_of(drive._get(0x6041)) == "FAULT" and bench.plant.frequency_hz == 0.0
+    late = [struct.unpack_from("<H", m.data)[0] for m in of(bench.frames, 0x205) if m.timestamp > t_fault]
+    assert late and not any(cw & 0x80 for cw in late)
+
+
+def test_the_statusword_fault_alone_stops_the_master(rig_a_160):
+    """Where the EMCY is lost, the statusword's fault bit (TPDO1) still stops pulsing."""
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        drop_sent(bench.drive.network, 0x80 + NODE_ID, 0.0, bench.env)
+        drop_sent(bench.master.network, 0x700 + MASTER_ID, 5.0, bench.env)
+        bench.run(8.0)
+    master = bench.master
+    assert master.stats()["emcy"] == [] and master.stats()["stop_reason_name"] == "drive_fault"
+    assert "statusword: fault" in master.reason
+    stop = [t for t, r in master.decisions if not r]
+    assert stop and stop[0] <= bench.drive.fault_log[0][0] + 2 * RPDO_CYCLE_S + TICK_S
+
+
+def test_a_refused_sdo_stops_the_boot_and_the_drive_never_runs(rig_a_160):
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        bench.master._sdo_queue.insert(2, SdoAccess(0x6060, 0, 3))  # profile velocity: not supported
+        bench.run(3.0)
+    master = bench.master
+    assert "refused the SDO write of 3 0x6060:00" in master.reason and "0x06090030" in master.reason
+    assert master.stats()["stop_reason_name"] == "drive_fault"
+    assert of(bench.frames, 0x000) == [] and of(bench.frames, 0x205) == []  # no NMT start, no RPDO
+    assert bench.plant.discharged_kg == 0.0 and bench.drive.nmt_state == "PRE-OPERATIONAL"
+
+
+def test_without_a_drive_the_master_stops_after_the_startup_timeout(rig_a_160):
+    scenario = with_schedule(rig_a_160, 30.0, 5.0, startup_timeout_s=1.0)
+    env = simpy.Environment()
+    with simulated_bus_pair() as buses:
+        controller = make_controller(scenario, design_scenario(scenario))
+        master = make_master(scenario, NODE_ID)(env, controller, buses[1], realtime=False)
+        env.run(until=2.0)
+    assert master.stats()["stop_reason_name"] == "drive_silent" and "since start" in master.reason
+    stop = [t for t, r in master.decisions if not r]
+    assert stop and 1.0 < stop[0] <= 1.0 + RPDO_CYCLE_S
+    assert master.stats()["boot"] == "waiting for the drive"
+
+
+def test_frames_that_are_not_what_the_eds_says_are_rejected_and_counted(rig_a_160):
+    """A TPDO1 a byte short, a 29-bit frame on the heartbeat's id, a 2-byte heartbeat: none is taken."""
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        bench.run(2.0)
+        master = bench.master
+        before = master.status
+        bad = [
+            can.Message(arbitration_id=0x185, data=bytes([0x08, 0x00, 0, 0, 0]), is_extended_id=False),
+            can.Message(arbitration_id=0x705, data=bytes([0x05]), is_extended_id=True),
+            can.Message(arbitration_id=0x705, data=bytes([0x05, 0x00]), is_extended_id=False),
+        ]
+        bench.drive.network.send_message = lambda *a, **k: None  # the drive falls silent
+        for msg in bad * 20:
+            bench.at(0.0, lambda m=msg: buses[0].send(m))
+        bench.run(3.0)
+    rejected = master.stats()["rejected"]
+    assert rejected == {"wrong_length": 40, "wrong_format": 20}
+    assert master.status == before  # the short TPDO1 with a fault statusword was not read
+    assert master.stats()["stop_reason_name"] == "drive_silent"  # bad frames do not keep it alive
+    assert math.isfinite(master.stats()["start_sequence_s"])
