@@ -42,6 +42,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -146,16 +147,25 @@ def wait_for_first(
         msg = bus.recv(timeout=0.2)
         if msg is not None and msg.arbitration_id == frame_id:
             return
-    pytest.fail(f"pulsectl plant sent no DriveStatus within {timeout_s:.0f} s (PULSECTL_TEST_STARTUP_S)")
+    pytest.fail(f"pulsectl plant sent no 0x{frame_id:X} within {timeout_s:.0f} s (PULSECTL_TEST_STARTUP_S)")
 
 
 def run_two_nodes(
-    spawn, scenario: Path, bus_args: list[str], open_monitor: Callable[[], can.BusABC], tmp_path: Path
+    spawn,
+    scenario: Path,
+    bus_args: list[str],
+    open_monitor: Callable[[], can.BusABC],
+    tmp_path: Path,
+    *,
+    profile_args: dict[str, list[str]] | None = None,
+    first_frame_id: int = DRIVE_STATUS,
 ) -> tuple[NodeRun, NodeRun]:
-    """The plant, then (once it sends) the controller, as ``python -m pulsectl`` processes.
+    """The plant, then (once it sends ``first_frame_id``) the controller, as ``python -m pulsectl`` processes.
 
-    Their output goes to files (a full pipe would stall a node that logs while the test waits).
+    ``profile_args`` adds each node's profile options (the CiA 402 pair). Their output goes to
+    files (a full pipe would stall a node that logs while the test waits).
     """
+    profile_args = profile_args or {}
     env = node_env()
     files = {
         name: {kind: tmp_path / f"{name}.{kind}" for kind in ("blf", "json", "stderr")}
@@ -163,7 +173,7 @@ def run_two_nodes(
     }
 
     def start(name: str, duration_s: float) -> subprocess.Popen:
-        argv = [sys.executable, "-m", "pulsectl", name, str(scenario), *bus_args]
+        argv = [sys.executable, "-m", "pulsectl", name, str(scenario), *bus_args, *profile_args.get(name, [])]
         argv += ["--duration", f"{duration_s} s", "--json", "--can-log", str(files[name]["blf"])]
         with files[name]["json"].open("wb") as out, files[name]["stderr"].open("wb") as err:
             return spawn(argv, stdout=out, stderr=err, env=env)
@@ -173,13 +183,13 @@ def run_two_nodes(
     monitor = open_monitor()
     try:
         wait_for_first(
-            monitor, DRIVE_STATUS, procs["plant"], files["plant"]["stderr"], max(30.0, 5 * STARTUP_BUDGET_S)
+            monitor, first_frame_id, procs["plant"], files["plant"]["stderr"], max(30.0, 5 * STARTUP_BUDGET_S)
         )
     finally:
         monitor.shutdown()
     launched["controller"] = time.time()
     procs["controller"] = start("controller", CONTROLLER_S)
-    print(f"plant start-up (launch to first DriveStatus): {launched['controller'] - launched['plant']:.1f} s")
+    print(f"plant start-up (launch to its first frame): {launched['controller'] - launched['plant']:.1f} s")
     runs = {}
     for name, budget in (("controller", STARTUP_BUDGET_S + CONTROLLER_S), ("plant", PLANT_S)):
         try:
@@ -406,6 +416,125 @@ def test_plant_and_controller_processes_over_socketcan(spawn, short_schedule, tm
     plant, controller = run_two_nodes(spawn, scenario, ["-i", "socketcan", "-c", "vcan0"], monitor, tmp_path)
     figures = check_two_process_run(plant, controller, TIMING)
     print("two processes over SocketCAN vcan0:", json.dumps({k: round(v, 2) for k, v in figures.items()}))
+
+
+#: The CiA 402 pair: the drive's node id, its COB-IDs, the master's heartbeat.
+DRIVE_NODE = 5
+HEARTBEAT_DRIVE, TPDO1, RPDO1, EMCY_DRIVE, HEARTBEAT_MASTER = 0x705, 0x185, 0x205, 0x085, 0x701
+CIA402_ARGS = {
+    "plant": ["--profile", "cia402", "--node-id", str(DRIVE_NODE)],
+    "controller": ["--profile", "cia402", "--drive-node-id", str(DRIVE_NODE)],
+}
+RUN_RPM = 1500  # 25 Hz × 60
+HEARTBEAT_ERROR = 0x8130  # EMCY / 0x603F: the drive lost the master's heartbeat (CiA 301)
+RPDO_TIMEOUT = 0x8250  # ... or its RPDO1
+
+
+def check_cia402_run(plant: NodeRun, controller: NodeRun, timing: Timing) -> dict[str, float]:
+    """What the CiA 402 pair must show: the master's boot, exact decisions, the drive following
+    them in TPDO1, every RPDO1 received, and the drive's 0x6007 fault once the master is gone."""
+    ps, cs = plant.stats, controller.stats
+    assert ps["status"] == cs["status"] == "until"
+    assert ps["rejected"] == {} and cs["rejected"] == {}, (ps["rejected"], cs["rejected"])
+    assert cs["boot"] == "done" and cs["stop_reason_name"] == "none", (cs["boot"], cs["reason"])
+    got = [(d["t_s"], d["run"]) for d in cs["decisions"]]
+    want = expected_decisions(CONTROLLER_S)
+    assert [r for _, r in got] == [r for _, r in want], (got, cs["reason"], tail(controller.stderr))
+    np.testing.assert_allclose([t for t, _ in got], [t for t, _ in want], atol=1e-6)
+    assert cs["cycles"] == 2 and cs["phase"] == "operation"
+    # Every RPDO1 the master sent reached the drive, in order; the SDO exchange was whole.
+    sent_rpdo = [f.data for f in controller.of(RPDO1)]
+    assert sent_rpdo and cs["sent"]["rpdo1"] == len(sent_rpdo) == ps["accepted"]["rpdo1"]
+    assert [f.data for f in plant.of(RPDO1)] == sent_rpdo
+    assert (
+        cs["sent"]["sdo_rx"] == ps["accepted"]["sdo_rx"] == ps["sent"]["sdo_tx"] == cs["accepted"]["sdo_tx"]
+    )
+    # The drive as TPDO1 reported it, on the master's clock (t0: its first heartbeat, at env time 0).
+    t0 = controller.of(HEARTBEAT_MASTER)[0].t
+    t_end = controller.of(HEARTBEAT_MASTER)[-1].t - t0
+    status = [(f.t - t0, *struct.unpack("<Hhh", f.data)) for f in plant.of(TPDO1)]
+    slack = timing.switch_slack_s + cs["max_lateness_s"] + 2 * 0.02  # and a TPDO1 and an RPDO1 cycle
+    boot = cs["start_sequence_s"]
+    ends = [t for t, _ in want[1:]] + [t_end]
+    checked = 0
+    for k, ((start, run), end) in enumerate(zip(want, ends, strict=True)):
+        lo, hi = (boot if k == 0 else start) + slack, end - slack
+        if hi - lo < 0.1:
+            continue
+        inside = [(sw, v) for t, sw, v, _ in status if lo <= t <= hi]
+        assert len(inside) >= 0.8 * (hi - lo) / 0.02, (start, end, len(inside))
+        assert {v for _, v in inside} == ({RUN_RPM} if run else {0}), (start, end)
+        assert {sw & 0x6F for sw, _ in inside} == {0x27}  # operation enabled throughout
+        checked += 1
+    assert checked >= (2 if T_OP_S - boot - 2 * slack >= 0.1 else 1)
+    # The master gone, the drive lost its heartbeat and its RPDO1 (both deadlines are the command
+    # timeout; whichever passes first): reaction 1 of 0x6007, an EMCY, latched.
+    codes = [d["code"] for d in ps["drive_faults"]]
+    assert len(codes) == 1 and codes[0] in (HEARTBEAT_ERROR, RPDO_TIMEOUT), codes
+    assert ps["power_state"] == "fault" and ps["error_code"] == codes[0] and ps["frequency_hz"] == 0.0
+    emcy = [struct.unpack_from("<HB", f.data) for f in plant.of(EMCY_DRIVE)]
+    assert emcy == [(codes[0], 0x11)]
+    t_trip = plant.of(EMCY_DRIVE)[0].t - t0 - t_end
+    consumer_s = timing.command_timeout_s
+    assert consumer_s - 0.02 <= t_trip <= consumer_s + slack + ps["late_ticks"] * 0.01 + 0.05, t_trip
+    tpdo = np.diff([f.t for f in controller.of(TPDO1)])
+    figures = {
+        "boot_s": boot,
+        "tpdo1_inter_arrival_p50_ms": 1e3 * float(np.percentile(tpdo, 50)),
+        "tpdo1_inter_arrival_p99_ms": 1e3 * float(np.percentile(tpdo, 99)),
+        "trip_after_last_heartbeat_ms": 1e3 * t_trip,
+        "controller_max_lateness_ms": 1e3 * cs["max_lateness_s"],
+    }
+    if timing.check_inter_arrival:
+        assert abs(figures["tpdo1_inter_arrival_p50_ms"] / 1e3 - 0.02) <= timing.p50_tolerance_s, figures
+        assert figures["tpdo1_inter_arrival_p99_ms"] / 1e3 <= timing.p99_max_s, figures
+    return figures
+
+
+def run_cia402_pair(spawn, short_schedule, tmp_path, bus_args, monitor) -> dict[str, float]:
+    scenario = short_schedule(
+        t_op_s=T_OP_S,
+        t_idle_s=T_IDLE_S,
+        command_timeout_s=TIMING.command_timeout_s,
+        status_timeout_s=TIMING.status_timeout_s,
+    )
+    plant, controller = run_two_nodes(
+        spawn,
+        scenario,
+        bus_args,
+        monitor,
+        tmp_path,
+        profile_args=CIA402_ARGS,
+        first_frame_id=HEARTBEAT_DRIVE,
+    )
+    return check_cia402_run(plant, controller, TIMING)
+
+
+@pytest.mark.slow
+def test_the_cia402_drive_and_its_master_as_processes_over_python_can_remote(
+    spawn, remote_server, short_schedule, tmp_path
+):
+    """``plant --profile cia402`` and ``controller --profile cia402``: boot, a full cycle, heartbeat loss."""
+    pytest.importorskip("can_remote", reason="python-can-remote is not installed")
+
+    def monitor() -> can.BusABC:
+        return can.Bus(interface="remote", channel=remote_server, ignore_config=True)
+
+    figures = run_cia402_pair(spawn, short_schedule, tmp_path, ["-i", "remote", "-c", remote_server], monitor)
+    print("CiA 402 pair over python-can-remote:", json.dumps({k: round(v, 3) for k, v in figures.items()}))
+
+
+@pytest.mark.slow
+@pytest.mark.socketcan
+@pytest.mark.skipif(not vcan0_available(), reason="no vcan0 SocketCAN interface here")
+def test_the_cia402_drive_and_its_master_as_processes_over_socketcan(spawn, short_schedule, tmp_path):
+    """The same CiA 402 pair over real SocketCAN (``vcan0``), as in the QEMU guest."""
+
+    def monitor() -> can.BusABC:
+        return can.Bus(interface="socketcan", channel="vcan0", ignore_config=True)
+
+    figures = run_cia402_pair(spawn, short_schedule, tmp_path, ["-i", "socketcan", "-c", "vcan0"], monitor)
+    print("CiA 402 pair over SocketCAN vcan0:", json.dumps({k: round(v, 3) for k, v in figures.items()}))
 
 
 #: The three-client test: a level-mode controller, the sensors played by the test.

@@ -153,7 +153,9 @@ class Cia402Drive:
         self.rejected: dict[str, int] = {}
         self.fault_log: list[tuple[float, int]] = []
         self.late_ticks = 0
-        self._listener = _FrameLog(on_frame, self.received) if on_frame is not None and realtime else None
+        self._listener = (
+            _FrameLog(self.network.log_frame, self.received) if on_frame is not None and realtime else None
+        )
         if self._listener is not None:
             self.network.listeners.append(self._listener)
         self._heartbeat_cob: int | None = None

@@ -6,8 +6,10 @@ on top of it, in real time and in simulated time alike:
 - it counts what it sends by CANopen function (:func:`function_of`) and hands each frame to a log
   (``on_frame``), stamped with the node's time (``env.now`` in simulated time, the wall clock in
   real time);
-- in simulated time (``env`` given) nothing runs on the wall clock: periodic frames (the producer
-  heartbeat of an NMT slave) are SimPy processes, and frames are received by the node's own tick,
+- periodic frames (the producer heartbeat of an NMT slave) go through the same count and log: in
+  real time from a thread of their own (not python-can's ``send_periodic``, which some interfaces
+  replace with their own), in simulated time (``env`` given) from a SimPy process;
+- in simulated time nothing runs on the wall clock: frames are received by the node's own tick,
   which drains the bus (:class:`pulsectl.canbus.nodes.PollingSource`) into :meth:`NodeNetwork.deliver`;
 - :meth:`NodeNetwork.deliver` hands canopen only frames of the format CANopen's pre-defined
   connection set uses (11-bit identifier, classic CAN, data frame): the others are counted as
@@ -18,6 +20,8 @@ The network never opens or shuts the bus: it belongs to the caller.
 
 from __future__ import annotations
 
+import logging
+import threading
 import time
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -25,6 +29,8 @@ from typing import Any
 import can
 import canopen
 import simpy
+
+log = logging.getLogger(__name__)
 
 #: The CANopen function of each function code of the pre-defined connection set (CiA 301).
 FUNCTIONS = {
@@ -81,6 +87,40 @@ class _SimulatedPeriodic:
         self.active = False
 
 
+class _ThreadPeriodic:
+    """A periodic frame on a thread of its own (real time), sent through the network's count and log.
+
+    Not python-can's ``bus.send_periodic``: an interface may replace it with one of its own (the
+    remote interface's breaks the connection), and its frames would pass the count and the log.
+    """
+
+    def __init__(self, network: NodeNetwork, can_id: int, data: Any, period_s: float) -> None:
+        self.network, self.can_id, self.period_s = network, can_id, period_s
+        self.data = bytes(data or b"")
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"periodic 0x{can_id:03X}", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        due = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self.network.send_message(self.can_id, self.data)
+            except (can.CanError, RuntimeError) as exc:  # the bus went away: the node will see it too
+                log.error("periodic frame 0x%03X: %s", self.can_id, exc)
+                return
+            due += self.period_s
+            self._stop.wait(max(due - time.monotonic(), 0.0))
+
+    def update(self, data: Any) -> None:
+        self.data = bytes(data)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+
+
 class NodeNetwork(canopen.Network):
     """A canopen network on ``bus`` that counts and logs what it sends; in simulated time with ``env``.
 
@@ -90,14 +130,14 @@ class NodeNetwork(canopen.Network):
         Open; the network never shuts it down.
     env : simpy.Environment, optional
         Simulated time: frames are stamped with ``env.now`` and periodic frames are SimPy
-        processes. Without it, real time: python-can's periodic tasks and the wall clock.
+        processes. Without it, real time: the wall clock, and a thread for each periodic frame.
     on_frame : callable, optional
         Called with every frame sent (a :class:`can.Logger`, say).
 
     Notes
     -----
-    In real time a periodic heartbeat goes out through python-can's periodic task, past the count
-    and the log; ``sent["heartbeat"]`` then counts the boot-up messages (the same COB-ID).
+    Periodic frames (a producer heartbeat) go out through :meth:`send_message` too, counted and
+    logged: from a SimPy process in simulated time, from a thread of their own in real time.
     """
 
     NOTIFIER_CYCLE = 0.1  # s: how long closing a node may wait for the receiving thread
@@ -115,6 +155,7 @@ class NodeNetwork(canopen.Network):
         self.sent: dict[str, int] = {}
         self.received: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
+        self._log_lock = threading.Lock()
 
     @property
     def simulated(self) -> bool:
@@ -138,13 +179,18 @@ class NodeNetwork(canopen.Network):
         self.check()
         kind = function_of(can_id)
         self.sent[kind] = self.sent.get(kind, 0) + 1
-        if self.on_frame is not None:
-            self.on_frame(msg)
+        self.log_frame(msg)
 
     def send_periodic(self, can_id: int, data: Any, period: float, remote: bool = False) -> Any:
         if self.env is None:
-            return super().send_periodic(can_id, data, period, remote)
+            return _ThreadPeriodic(self, can_id, data, period)
         return _SimulatedPeriodic(self, can_id, data, period)
+
+    def log_frame(self, msg: can.Message) -> None:
+        """Hand a frame to the log, one at a time (the sending and receiving threads share it)."""
+        if self.on_frame is not None:
+            with self._log_lock:
+                self.on_frame(msg)
 
     def reject(self, why: str) -> None:
         self.rejected[why] = self.rejected.get(why, 0) + 1
