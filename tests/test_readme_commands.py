@@ -115,3 +115,25 @@ def test_the_readme_logconvert_and_cantools_decode_commands_run(small_log, tmp_p
         done = run([sys.executable, "-m", "cantools", "decode", str(dbc)], stdin=stdin)
     assert done.returncode == 0, done.stderr
     assert done.stdout.count("DriveCommand(") == 3 and "DC_TargetFrequency: 25.0 Hz" in done.stdout
+
+
+def test_the_readme_cia402_excerpt_is_what_the_commands_print(tmp_path, capsys):
+    """The decoded CANopen lines of the simulated run in the README are those the code prints now."""
+    from pulsectl.cli import main
+
+    (sim,) = [c for c in shell_lines("pulsectl simulate ") if "--profile cia402" in c]
+    (dec,) = [c for c in shell_lines("pulsectl decode ") if "--profile cia402" in c and "cia402.blf" in c]
+    log = tmp_path / "cia402.blf"
+    argv = [str(log) if a == "runs/cia402.blf" else a for a in shlex.split(sim)[1:]]
+    assert "runs/cia402.blf" in sim and main([*argv, "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main([str(log) if a == "runs/cia402.blf" else a for a in shlex.split(dec)[1:]]) == 0
+    printed = set(capsys.readouterr().out.splitlines())
+    excerpt = [
+        line[4:]
+        for line in README.splitlines()
+        if re.match(r"^ {4}\s+\d{1,3}\.\d{6}  0x[0-9A-F]{3}  ", line)  # simulated times, not wall-clock
+    ]
+    assert len(excerpt) >= 15
+    missing = [line for line in excerpt if line not in printed]
+    assert not missing, missing

@@ -210,6 +210,8 @@ def format_cia402_record(r: dict[str, Any]) -> str:
             shown = f"0x{value:08X}"
         if name == "abort_code":
             shown = f"0x{value:08X}"
+        if name == "register":
+            shown = f"0x{value:02X}"
         if name == "subindex":
             shown = f"{value:02X}"
         if isinstance(value, float):
