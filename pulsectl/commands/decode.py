@@ -21,6 +21,7 @@ import can
 from pulsectl.canbus.bus import read_log
 from pulsectl.canbus.canopen.traffic import VERDICTS, decode_cia402_frames, format_cia402_record
 from pulsectl.canbus.codec import REJECTIONS, MessageCodec
+from pulsectl.commands.options import node_id_option
 from pulsectl.files import dumps_json
 
 
@@ -119,8 +120,6 @@ def format_record(r: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     verdicts: Counter[str] = Counter()
     if args.profile == "cia402":
-        from pulsectl.commands.node import node_id_option
-
         records = decode_cia402_frames(read_log(args.log), node_id_option(args.node_id))
         fmt, reasons = format_cia402_record, VERDICTS
     else:

@@ -10,7 +10,7 @@ from pulsectl.canbus.canopen.drive import run_cia402_plant_node
 from pulsectl.canbus.canopen.master import MASTER_NODE_ID, make_master
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.realtime import run_controller_node, run_plant_node
-from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, time_option
+from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, node_id_option, time_option
 from pulsectl.errors import OptionError
 from pulsectl.files import dumps_json
 
@@ -77,25 +77,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                 help="CANopen node id of the drive the master commands with --profile cia402, 1-127",
             )
         p.set_defaults(run=run, node=name)
-
-
-def node_id_option(text: str, flag: str = "--node-id") -> int:
-    """The value of ``--node-id``: an integer 1-127 (decimal or 0x hex); a one-line OptionError.
-
-    >>> node_id_option("0x10")
-    16
-    >>> node_id_option("200")
-    Traceback (most recent call last):
-    ...
-    pulsectl.errors.OptionError: --node-id must be a CANopen node id 1-127, got "200"
-    """
-    try:
-        value = int(text, 0)
-    except ValueError:
-        value = 0
-    if not 1 <= value <= 127:
-        raise OptionError(f'{flag} must be a CANopen node id 1-127, got "{text}"')
-    return value
 
 
 def run(args: argparse.Namespace) -> int:
