@@ -120,3 +120,19 @@ def test_the_controller_command_commissions_the_drive_command_as_cia402_master(c
     assert stats["stop_reason_name"] == "none" and stats["phase"] == "operation"
     assert stats["sent"]["sdo_rx"] == stats["accepted"]["sdo_tx"] >= 10  # every SDO answered
     assert stats["rejected"] == {}
+
+
+def test_scenario_faults_of_the_dbc_are_refused_with_the_cia402_profile(capsys, tmp_path):
+    text = Path(RIG_A_160).read_text(encoding="utf-8")
+    assert "[can]" not in text
+    scenario = tmp_path / "faulty.toml"
+    scenario.write_text(text + '\n[can]\nfaults = ["DriveCommand:drop@5"]\n', encoding="utf-8")
+    for args in (
+        ["simulate", str(scenario), "--bus", "virtual", "--profile", "cia402", "--until", "1 s"],
+        ["controller", str(scenario), "--profile", "cia402", "-i", "virtual", "-c", "x", "--duration", "1 s"],
+        ["plant", str(scenario), "--profile", "cia402", "-i", "virtual", "-c", "x", "--duration", "1 s"],
+    ):
+        assert main(args) == EXIT_ERROR
+        assert "[can] faults act on the DBC's messages and do not apply with --profile cia402" in (
+            one_error_line(capsys)
+        )

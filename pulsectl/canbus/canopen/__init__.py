@@ -10,6 +10,9 @@ Velocities are in rpm of the motor shaft, i.e. the vibration frequency in Hz × 
 from __future__ import annotations
 
 from importlib.resources import files
+from typing import Any
+
+from pulsectl.errors import PulsectlError
 
 EDS_NAME = "drive.eds"
 #: rpm of the motor shaft per Hz of vibration (one unbalance revolution per vibration period).
@@ -24,3 +27,16 @@ def eds_path() -> str:
 def eds_text() -> str:
     """The EDS of the simulated drive, as ``pulsectl eds`` prints it."""
     return files(__package__).joinpath(EDS_NAME).read_text(encoding="utf-8")
+
+
+class ProfileError(PulsectlError, ValueError):
+    """A scenario asks for something the CiA 402 profile does not carry."""
+
+
+def refuse_dbc_faults(scenario: Any) -> None:
+    """``[can] faults`` name DBC messages: with the CiA 402 profile they are an error, not ignored."""
+    if scenario.can.faults:
+        raise ProfileError(
+            f"{scenario.source}: [can] faults act on the DBC's messages and do not apply with "
+            f"--profile cia402, got {list(scenario.can.faults)}"
+        )

@@ -39,7 +39,7 @@ import simpy.rt
 from canopen.sdo import SdoAbortedError
 
 from plant_model.plant import HopperPlant, Observation
-from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path
+from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path, refuse_dbc_faults
 from pulsectl.canbus.canopen.network import NodeNetwork, function_of
 from pulsectl.canbus.canopen.state_machine import (
     REMOTE,
@@ -549,6 +549,7 @@ def run_cia402_plant_node(
     report_every_s: float = 5.0,
 ) -> dict[str, Any]:
     """Run the simulated drive and hopper in real time as CANopen node ``node_id``; its statistics."""
+    refuse_dbc_faults(scenario)
     env = simpy.rt.RealtimeEnvironment(factor=1.0, strict=False)
     plant = HopperPlant(env, plant_config(scenario), record=False)
     drive = Cia402Drive(env, plant, bus, node_id, on_frame=on_frame)

@@ -25,6 +25,7 @@ import can
 import simpy
 
 from plant_model.plant import HopperPlant
+from pulsectl.canbus.canopen import refuse_dbc_faults
 from pulsectl.canbus.canopen.drive import Cia402Drive
 from pulsectl.canbus.canopen.master import Cia402Master, make_master
 from pulsectl.control.controller import PulseController
@@ -70,6 +71,7 @@ class Cia402Loop:
         self, env: simpy.Environment, plant: HopperPlant, controller: PulseController, scenario: Scenario
     ) -> None:
         """Make both nodes in ``env``; the drive boots at once, their processes start with ``env``."""
+        refuse_dbc_faults(scenario)
         self.plant_node = Cia402Drive(
             env, plant, self.buses[0], self.drive_node_id, on_frame=self.on_frame, realtime=False
         )

@@ -60,7 +60,7 @@ from canopen.sdo.constants import (
 )
 
 from plant_model.plant import Observation
-from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path
+from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path, refuse_dbc_faults
 from pulsectl.canbus.canopen.drive import default_ramp
 from pulsectl.canbus.canopen.network import NodeNetwork
 from pulsectl.canbus.nodes import (
@@ -549,6 +549,7 @@ class Cia402Master(ControllerNode):
 
 def make_master(scenario: Scenario, drive_node_id: int, **kwargs: Any):
     """A factory ``(env, controller, bus) -> Cia402Master`` with the scenario's ``[drive]`` and ``[can]``."""
+    refuse_dbc_faults(scenario)
     cfg, drive = scenario.can, scenario.drive
 
     def make(
