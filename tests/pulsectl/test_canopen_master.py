@@ -318,7 +318,7 @@ def test_a_refused_sdo_stops_the_boot_and_the_drive_never_runs(rig_a_160):
         bench.master._sdo_queue.insert(2, SdoAccess(0x6060, 0, 3))  # profile velocity: not supported
         bench.run(3.0)
     master = bench.master
-    assert "refused the SDO write of 3 0x6060:00" in master.reason and "0x06090030" in master.reason
+    assert "refused the SDO write 0x6060:00 = 3" in master.reason and "0x06090030" in master.reason
     assert master.stats()["stop_reason_name"] == "drive_fault"
     assert of(bench.frames, 0x000) == [] and of(bench.frames, 0x205) == []  # no NMT start, no RPDO
     assert bench.plant.discharged_kg == 0.0 and bench.drive.nmt_state == "PRE-OPERATIONAL"

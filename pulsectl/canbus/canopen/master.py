@@ -130,8 +130,8 @@ class SdoAccess:
     sent_s: float = -math.inf
 
     def describe(self) -> str:
-        what = "read" if self.value is None else f"write of {self.value}"
-        return f"SDO {what} 0x{self.index:04X}:{self.subindex:02X}"
+        where = f"0x{self.index:04X}:{self.subindex:02X}"
+        return f"SDO read of {where}" if self.value is None else f"SDO write {where} = {self.value}"
 
     def request(self, od: canopen.objectdictionary.ODVariable) -> bytes:
         if self.value is None:
@@ -257,7 +257,6 @@ class Cia402Master(ControllerNode):
         self._target_rpm = 0
         self._sent_rpdo: tuple[int, int] | None = None
         self._next_rpdo_s = 0.0
-        self._rpm = round(frequency_hz * RPM_PER_HZ)
 
     # -- the configuration ---------------------------------------------------------------
 
