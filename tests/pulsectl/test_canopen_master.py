@@ -359,3 +359,74 @@ def test_frames_that_are_not_what_the_eds_says_are_rejected_and_counted(rig_a_16
     assert master.status == before  # the short TPDO1 with a fault statusword was not read
     assert master.stats()["stop_reason_name"] == "drive_silent"  # bad frames do not keep it alive
     assert math.isfinite(master.stats()["start_sequence_s"])
+
+
+# -- the power state machine over the wire ----------------------------------------------------------
+
+#: (transition of CiA 402, controlword sent in RPDO1, state TPDO1 then shows), walked in one run.
+WALK = [
+    (2, 0x06, "READY TO SWITCH ON"),
+    (7, 0x02, "SWITCH ON DISABLED"),  # quick stop
+    (2, 0x06, "READY TO SWITCH ON"),
+    (7, 0x00, "SWITCH ON DISABLED"),  # disable voltage
+    (2, 0x06, "READY TO SWITCH ON"),
+    (3, 0x07, "SWITCHED ON"),
+    (6, 0x06, "READY TO SWITCH ON"),
+    (3, 0x07, "SWITCHED ON"),
+    (10, 0x00, "SWITCH ON DISABLED"),
+    (2, 0x06, "READY TO SWITCH ON"),
+    (3, 0x07, "SWITCHED ON"),
+    (10, 0x02, "SWITCH ON DISABLED"),
+    (2, 0x06, "READY TO SWITCH ON"),
+    (3, 0x07, "SWITCHED ON"),
+    (4, 0x0F, "OPERATION ENABLED"),
+    (5, 0x07, "SWITCHED ON"),
+    (4, 0x0F, "OPERATION ENABLED"),
+    (8, 0x06, "READY TO SWITCH ON"),
+    ("3+4", 0x0F, "OPERATION ENABLED"),
+    (9, 0x00, "SWITCH ON DISABLED"),
+    (2, 0x06, "READY TO SWITCH ON"),
+    ("3+4", 0x0F, "OPERATION ENABLED"),
+    (11, 0x02, "QUICK STOP ACTIVE"),  # 0x605A = 5 (set below): stop and stay
+    (16, 0x0F, "OPERATION ENABLED"),
+    (11, 0x02, "QUICK STOP ACTIVE"),
+    (12, 0x00, "SWITCH ON DISABLED"),
+    (2, 0x06, "READY TO SWITCH ON"),
+    ("3+4", 0x0F, "OPERATION ENABLED"),
+]
+
+
+def test_every_transition_of_the_power_state_machine_over_rpdo1_and_tpdo1(rig_a_160):
+    """The profile's transitions 1-16 as a master sees them: controlwords in RPDO1 frames, the state
+    read back from the statusword of TPDO1 with canopen's ``State402`` masks (1 at boot; 13-14 on NMT
+    stopped while enabled; 15 on the rising edge of bit 7)."""
+    with simulated_bus_pair() as (drive_bus, master_bus):
+        env = simpy.Environment()
+        plant = HopperPlant(env, plant_config(rig_a_160), record=False)
+        drive = Cia402Drive(env, plant, drive_bus, NODE_ID, realtime=False)
+        drive.start()
+        drive.node.sdo.download(0x605A, 0, struct.pack("<h", 5))
+
+        def step(frame_id, data):
+            master_bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+            env.run(until=env.now + 0.05)  # two TPDO1 periods: the answer to this command is in
+            states = []
+            while (msg := master_bus.recv(timeout=0)) is not None:
+                if msg.arbitration_id == 0x180 + NODE_ID:
+                    states.append(state_of(struct.unpack_from("<H", msg.data)[0]))
+            return states[-1] if states else None
+
+        assert step(0x000, bytes([0x01, NODE_ID])) == "SWITCH ON DISABLED"  # 1, then NMT start
+        for transition, controlword, want in WALK:
+            got = step(0x200 + NODE_ID, struct.pack("<Hh", controlword, 0))
+            assert got == want, (transition, hex(controlword), got)
+        # 13, 14: NMT stopped while operation is enabled (a reaction of 0x6007); no TPDO while stopped.
+        assert step(0x000, bytes([0x02, NODE_ID])) is None
+        assert drive.machine.state.name == "FAULT" and drive._get(0x603F) == 0x8100
+        assert step(0x000, bytes([0x01, NODE_ID])) == "FAULT"
+        assert step(0x200 + NODE_ID, struct.pack("<Hh", 0x0F, 0)) == "FAULT"  # no way out but 15
+        assert step(0x200 + NODE_ID, struct.pack("<Hh", 0x00, 0)) == "FAULT"
+        assert step(0x200 + NODE_ID, struct.pack("<Hh", 0x80, 0)) == "SWITCH ON DISABLED"  # 15
+        drive.close()
+    covered = {t for t, _, _ in WALK} | {1, 13, 14, 15}
+    assert covered == {*range(1, 17), "3+4"}
