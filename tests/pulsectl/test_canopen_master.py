@@ -26,6 +26,7 @@ from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.canopen.master import RPDO_CYCLE_S, SdoAccess, make_master, state_of
 from pulsectl.cli import main
 from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config
+from pulsectl.scenario.load import apply_overrides, parse_scenario
 from pulsectl.simulation.run import Simulation, simulate
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -430,3 +431,39 @@ def test_every_transition_of_the_power_state_machine_over_rpdo1_and_tpdo1(rig_a_
         drive.close()
     covered = {t for t, _, _ in WALK} | {1, 13, 14, 15}
     assert covered == {*range(1, 17), "3+4"}
+
+
+# -- level mode: a master that cannot see the level holds the drive ------------------------------------
+
+
+def test_a_level_mode_master_without_tpdo2_holds_the_drive_and_runs_again_on_fresh_data(rig_a_160):
+    """As the DBC controller with stale HopperSensors: TPDO2 (the sensors) lost from 2 s to 3 s; the
+    master commands 0 rpm within the sensor timeout (3 TPDO2 periods), says why, and runs again once
+    TPDO2 is back (Ψ is still below psi_high: the controller itself would run throughout)."""
+    level = parse_scenario(apply_overrides(rig_a_160.raw, {"control.mode": "level"}), source="variant")
+    with simulated_bus_pair() as buses:
+        bench = Bench(level, buses)
+        send = bench.drive.network.send_message
+
+        def lossy(can_id, data, remote=False):
+            if can_id == 0x280 + NODE_ID and 2.0 <= bench.env.now < 3.0:
+                return
+            send(can_id, data, remote)
+
+        bench.drive.network.send_message = lossy
+        bench.run(2.45)
+        master = bench.master
+        assert master.stats()["stop_reason_name"] == "sensors_stale" and master.stats()["sensors_stale"]
+        assert "TPDO2" in master.reason and "held stopped" in master.reason
+        bench.run(4.0)
+    timeout = master.sensor_timeout_s
+    assert timeout == pytest.approx(3 * 0.1)
+    stale_at = master.stats()["sensors_stale_at_s"]
+    # The last TPDO2 before the gap went out at 1.9 s or later: stale at most a timeout after it, plus a tick.
+    assert len(stale_at) == 1 and 1.9 + timeout < stale_at[0] <= 2.0 + timeout + RPDO_CYCLE_S + 1e-9
+    targets = [(m.timestamp, struct.unpack_from("<Hh", m.data)[1]) for m in of(bench.frames, 0x205)]
+    held = [v for t, v in targets if stale_at[0] + RPDO_CYCLE_S <= t < 3.0]
+    assert held and set(held) == {0}
+    again = [v for t, v in targets if 3.0 + 2 * 0.1 <= t]
+    assert again and set(again) == {RPM}
+    assert master.stats()["stop_reason_name"] == "none" and bench.controller.phase == "operation"
