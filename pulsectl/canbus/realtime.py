@@ -7,6 +7,7 @@ that falls behind keeps going, says so, and counts it).
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from collections.abc import Callable
@@ -48,6 +49,12 @@ def run_node(
 
     if report_every_s > 0:
         env.process(reporter())
+    # What start-up made (modules, the DBC, the scenario: some 90,000 objects) lives as long as the
+    # node: frozen out of the collector's reach, a full collection during the run scans only what
+    # the run made. Unfrozen, one took 40-50 ms on a loaded machine, and a controller that stalls
+    # that long misses the drive's 60 ms command timeout.
+    gc.collect()
+    gc.freeze()
     t0 = time.monotonic()
     env.sync()
     try:

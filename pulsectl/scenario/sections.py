@@ -159,9 +159,12 @@ def _check_sensors(v: SectionValues) -> None:
 
 def _build_sensors(v: SectionValues) -> dict[str, object]:
     """[sensors]; the hopper's load cells have the silo's noise and resolution unless given their own."""
-    hopper_noise, hopper_resolution = v["hopper_mass_noise"], v["hopper_mass_resolution"]
-    if not v["hopper_load_cells"]:
-        hopper_noise = hopper_resolution = 0.0  # no weighed hopper: nothing to be noisy
+
+    def own_or_silo(key: str, silo: str) -> float:
+        if not v["hopper_load_cells"]:
+            return 0.0  # no weighed hopper: nothing to be noisy
+        return v[silo] if v[key] is None else v[key]
+
     return {
         "sensors": SensorSettings(
             level_switches=v["level_switches"],
@@ -172,10 +175,8 @@ def _build_sensors(v: SectionValues) -> dict[str, object]:
             seed=v["seed"],
             level_probe=v["level_probe"],
             hopper_load_cells=v["hopper_load_cells"],
-            hopper_mass_noise_kg=v["mass_noise"] if hopper_noise is None else hopper_noise,
-            hopper_mass_resolution_kg=v["mass_resolution"]
-            if hopper_resolution is None
-            else hopper_resolution,
+            hopper_mass_noise_kg=own_or_silo("hopper_mass_noise", "mass_noise"),
+            hopper_mass_resolution_kg=own_or_silo("hopper_mass_resolution", "mass_resolution"),
         )
     }
 
