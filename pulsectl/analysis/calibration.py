@@ -45,6 +45,7 @@ error exceeds :data:`MAX_LOG_STD_ERROR` (the data hardly depend on it: known to 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime
 import math
 import os
@@ -492,7 +493,12 @@ class ReplayLoop:
 
 
 def trace_model(scenario: Scenario, ds: DataSet) -> dict[str, np.ndarray]:
-    """The load cells (silo + volume below the gap, kg) and Ψ at the measured instants, by the plant."""
+    """The load cells (silo + volume below the gap, kg) and Ψ at the measured instants, by the plant.
+
+    The plant of the model is the nominal scenario, the one whose keys are fitted: a ``[truth]``
+    (the simulated plant's own values) takes no part in a fit.
+    """
+    scenario = dataclasses.replace(scenario, truth=None)
     t = ds.columns["t_s"]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else max(float(t[0]), 1.0)
     if ds.drive_edges is not None:

@@ -26,13 +26,15 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from pulsectl.analysis.parallel import Interrupted, SerialRunner, make_runner
+from pulsectl.analysis.truths import format_truths, simulate_truths
 from pulsectl.canbus.bus import open_log, simulated_bus_pair
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.loop import CanLoop
 from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED, load_checked, time_option
 from pulsectl.errors import OptionError
-from pulsectl.files import dumps_json
+from pulsectl.files import atomic_write, dumps_json, write_csv
 from pulsectl.scenario.settings import Scenario
 from pulsectl.simulation.outputs import OutputSet, PlotStopped
 from pulsectl.simulation.run import STATUSES, Loop, Simulation, SimulationResult
@@ -92,6 +94,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="SPEC",
         help="with --bus virtual: inject MESSAGE:KIND[=VALUE][@START[-END]] (see pulsectl.canbus.faults)",
     )
+    truths = p.add_argument_group("a batch of truths drawn from [uncertainty]")
+    truths.add_argument(
+        "--truths",
+        type=int,
+        metavar="N",
+        help="run the scenario's controller (on its nominal design) on N plants drawn from [uncertainty] "
+        "and print one line a truth and the counts; --out DIR writes truths.csv and truths.json",
+    )
+    truths.add_argument(
+        "--seed", type=int, metavar="S", help="with --truths: seed of the draws (default [uncertainty] seed)"
+    )
+    truths.add_argument(
+        "--workers", type=int, metavar="N", help="with --truths: worker processes (default: one per core)"
+    )
+    truths.add_argument(
+        "--scheduler", metavar="URL", help="with --truths: an existing Dask scheduler, e.g. tcp://HOST:8786"
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON (SI units)")
     p.add_argument("--no-plot", action="store_true", help="do not write plot.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -101,6 +120,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     until_s = time_option("--until", args.until)
     sample_interval_s = time_option("--sample-interval", args.sample_interval)
+    if args.truths is None:
+        for flag in ("seed", "workers", "scheduler"):
+            if getattr(args, flag) is not None:
+                raise OptionError(f"--{flag} needs --truths")
+    else:
+        return run_truths(args, until_s)
     scenario = load_checked(args.scenario)
     progress = not args.no_progress and sys.stderr.isatty()
     if args.bus == "inprocess" and (args.can_log or args.fault or args.profile != "dbc"):
@@ -148,6 +173,54 @@ def run(args: argparse.Namespace) -> int:
     if result.status == "event_budget":
         print(f"pulsectl: error: {scenario.source}: {result.message}", file=sys.stderr)
         return EXIT_ERROR
+    return 0
+
+
+#: The files of ``simulate --truths --out DIR``.
+TRUTH_FILES = {"table": "truths.csv", "result": "truths.json"}
+#: Fewer truths than this run in this process: a pool's start-up would cost more than it saves.
+SMALL_BATCH = 16
+
+
+def run_truths(args: argparse.Namespace, until_s: float | None) -> int:
+    """``simulate --truths N``: the batch of :mod:`pulsectl.analysis.truths`, its table and its files."""
+    if args.truths < 1:
+        raise OptionError(f"--truths must be >= 1, got {args.truths}")
+    if args.workers is not None and args.workers < 1:
+        raise OptionError(f"--workers must be >= 1, got {args.workers}")
+    if args.seed is not None and args.seed < 0:
+        raise OptionError(f"--seed must be >= 0, got {args.seed}")
+    for flag, given in (
+        ("--bus virtual", args.bus != "inprocess"),
+        ("--can-log", args.can_log),
+        ("--fault", args.fault),
+        ("--sample-interval", args.sample_interval),
+    ):
+        if given:
+            raise OptionError(f"{flag} is for one run; --truths runs each truth in-process, keeping no trace")
+    scenario = load_checked(args.scenario)
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        if out.exists() and not out.is_dir():
+            raise OptionError(f"--out {args.out}: is a file, not a directory")
+        out.mkdir(parents=True, exist_ok=True)
+    small = args.truths < SMALL_BATCH and args.workers is None and not args.scheduler
+    with SerialRunner() if small else make_runner(args.workers, args.scheduler) as runner:
+        try:
+            batch = simulate_truths(scenario, args.truths, runner=runner, seed=args.seed, until_s=until_s)
+        except Interrupted:
+            print("pulsectl: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+    files = []
+    if out is not None:
+        write_csv(out / TRUTH_FILES["table"], batch.csv_columns(), batch.csv_rows())
+        with atomic_write(out / TRUTH_FILES["result"]) as f:
+            f.write(dumps_json(batch.to_dict(), indent=2) + "\n")
+        files = [out / name for name in TRUTH_FILES.values()]
+    if args.json:
+        sys.stdout.write(dumps_json(batch.to_dict(), indent=2) + "\n")
+    else:
+        sys.stdout.write(format_truths(batch, files))
     return 0
 
 
@@ -362,6 +435,7 @@ def format_summary(
         if design_mean > 0.0:
             line += f", {100.0 * (mean / design_mean - 1.0):+.1f} %"
     rows.append(line)
+    rows += _truth_rows(s)
     line = f"cycles           {s['cycles']} ({s['mode']}"
     if s.get("t_op_s") is not None:
         idle = s.get("t_idle_s")
@@ -405,6 +479,48 @@ def format_summary(
         for i, (_kind, path) in enumerate(files.items()):
             rows.append(f"{'files' if i == 0 else '':17}{path}")
     return "\n".join(rows) + "\n"
+
+
+def _truth_rows(s: Mapping[str, Any]) -> list[str]:
+    """The summary's lines on ``[truth]``: what it overrides, both designs, the run against the truth's ideal.
+
+    >>> flows = {"outlet_mass_flow_kg_s": 0.446, "mean_throughput_kg_s": 0.446}
+    >>> design = {"t_op_s": 19.6, "t_idle_s": 59.8, **flows}
+    >>> true = {"t_op_s": 26.5, "t_idle_s": 80.6, **flows}
+    >>> s = {"design": design, "mean_throughput_kg_s": 0.43, "max_psi": 0.6, "psi_max": 0.8,
+    ...      "truth": {"design": true, "overrides": {"hopper.volume_below_gap": "0.06 m^3"},
+    ...                "throughput_ratio": 0.43 / 0.446, "max_psi_margin": 0.2}}
+    >>> print("\\n".join(_truth_rows(s)))
+    truth            hopper.volume_below_gap = "0.06 m^3" (the plant's; design and controller nominal)
+    design nominal   t_op 19.6 s, t_idle 59.8 s, ṁ_II 0.446 kg/s, throughput 0.446 kg/s
+    design of truth  t_op 26.5 s, t_idle 80.6 s, ṁ_II 0.446 kg/s, throughput 0.446 kg/s
+    against truth    throughput 96.4 % of the true ṁ_II; max Ψ 0.600, margin +0.200 to Ψ_max 0.8
+    """
+    truth = s.get("truth")
+    if not truth:
+        return []
+    given = ", ".join(f"{k} = {dumps_json(v)}" for k, v in truth["overrides"].items())
+    rows = [f"truth            {given} (the plant's; design and controller nominal)"]
+    for label, d in (("design nominal  ", s["design"]), ("design of truth ", truth["design"])):
+        rows.append(
+            f"{label} t_op {_maybe_s(d['t_op_s'])}, t_idle {_maybe_s(d['t_idle_s'])}, "
+            f"ṁ_II {d['outlet_mass_flow_kg_s']:.3f} kg/s, throughput {_maybe_kg_s(d['mean_throughput_kg_s'])}"
+        )
+    ratio = truth["throughput_ratio"]
+    share = "no true ṁ_II" if ratio is None else f"{100.0 * ratio:.1f} % of the true ṁ_II"
+    rows.append(
+        f"against truth    throughput {share}; max Ψ {s['max_psi']:.3f}, "
+        f"margin {truth['max_psi_margin']:+.3f} to Ψ_max {s['psi_max']:g}"
+    )
+    return rows
+
+
+def _maybe_s(seconds: float | None) -> str:
+    return "none" if seconds is None else f"{seconds:.1f} s"
+
+
+def _maybe_kg_s(flow: float | None) -> str:
+    return "none" if flow is None else f"{flow:.3f} kg/s"
 
 
 def _time(seconds: float) -> str:
