@@ -575,6 +575,10 @@ class ControllerNode(CanNode):
     """
 
     name = "controller"
+    #: What the drive sends that shows it is there (the drive-silent reason names it).
+    silent_what = "DriveStatus"
+    #: What carries the sensors (the stale-sensor reasons name it).
+    sensors_what = "HopperSensors"
 
     def __init__(
         self,
@@ -628,6 +632,7 @@ class ControllerNode(CanNode):
         # The wire's facts, from the DBC: value tables by name, ranges and resolutions.
         codec = self.codec
         self._state_name = codec.choices("DriveStatus")["DS_State"]
+        self._stop_names = codec.choices("ControllerStatus")["CS_StopReason"]
         self._state_off = codec.value_of("DriveStatus", "DS_State", "off")
         self._state_fault = codec.value_of("DriveStatus", "DS_State", "fault")
         self._no_level = codec.named_value("HopperSensors", "HS_Level", NOT_AVAILABLE)
@@ -696,8 +701,9 @@ class ControllerNode(CanNode):
         if stale and not self.sensors_stale:
             self.stale_log.append(self.env.now)
             log.warning(
-                "controller: sensors stale at %.3f s: no valid HopperSensors%s within %g s%s",
+                "controller: sensors stale at %.3f s: no valid %s%s within %g s%s",
                 self.env.now,
+                self.sensors_what,
                 " since start" if self.sensors_time_s is None else "",
                 self.sensor_timeout_s,
                 "; the schedule keeps running on time" if self.controller.mode not in SENSOR_MODES else "",
@@ -724,7 +730,7 @@ class ControllerNode(CanNode):
             if silent > limit and self.stop_reason in (STOP_NONE, STOP_SENSORS_STALE):
                 self._end_hold()
                 self.stop_reason = STOP_DRIVE_SILENT
-                c.stop(f"drive silent: no valid DriveStatus {why}")
+                c.stop(f"drive silent: no valid {self.silent_what} {why}")
                 self.decisions.append((now, False))
                 log.warning("controller: %s at %.3f s", c.reason, now)
                 return
@@ -744,17 +750,22 @@ class ControllerNode(CanNode):
             self.decisions.append((now, command.run))
         elif resumed and c.command.run:
             self.decisions.append((now, True))  # the hold ended: run again (after the start sequence)
-            if c.phase == "stopped" and obs is not None and obs.drive_fault and self.stop_reason == STOP_NONE:
-                self.stop_reason = STOP_DRIVE_FAULT
-                log.warning("controller: %s at %.3f s", c.reason, now)
+        if c.phase == "stopped" and obs is not None and obs.drive_fault and self.stop_reason == STOP_NONE:
+            self.stop_reason = STOP_DRIVE_FAULT
+            self.on_drive_fault(obs)
+            log.warning("controller: %s at %.3f s", c.reason, now)
+
+    def on_drive_fault(self, obs: Observation) -> None:
+        """The controller stopped on the drive's fault (a profile may tell more of it)."""
 
     def _hold(self, now: float) -> None:
         if self.sensors_stale and self.stop_reason == STOP_NONE:
             self.stop_reason = STOP_SENSORS_STALE
         why = (
-            f"sensors stale: no valid HopperSensors within {self.sensor_timeout_s:g} s; drive held stopped"
+            f"sensors stale: no valid {self.sensors_what} within {self.sensor_timeout_s:g} s; "
+            "drive held stopped"
             if self.sensors_stale
-            else "waiting for the first valid HopperSensors; drive held stopped"
+            else f"waiting for the first valid {self.sensors_what}; drive held stopped"
         )
         if why == self.hold_reason:
             return
@@ -864,6 +875,7 @@ class ControllerNode(CanNode):
     def stats(self) -> dict[str, Any]:
         return super().stats() | {
             "stop_reason": self.stop_reason,
+            "stop_reason_name": self._stop_names.get(self.stop_reason, str(self.stop_reason)),
             "start_sequence_s": self.first_run_s - self.start_s,
             "sensors_stale": self.sensors_stale,
             "sensors_stale_at_s": list(self.stale_log),

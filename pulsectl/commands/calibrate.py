@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -15,7 +16,9 @@ from pulsectl.analysis.calibration import (
     calibration_figure,
     parse_fit,
     read_data,
+    trace_data,
 )
+from pulsectl.canbus.trace import read_sensor_trace
 from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked
 from pulsectl.errors import OutputError
 from pulsectl.files import atomic_write, dumps_json, save_png
@@ -32,13 +35,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "Fit scenario keys (as pulsectl sweep --vary names them) to measured data by weighted least "
             "squares: steady flows, cycle times and bridging observations through the closed form, a "
             "load-cell trace through the event-driven plant. Data files are CSV with a header; their "
-            "columns tell their kind (scenarios/README.md, Calibrating). Prints the fitted values, "
+            "columns tell their kind (scenarios/README.md, Calibrating); a CAN log (--can-log) is read "
+            "as a load-cell trace. Prints the fitted values, "
             "standard errors, correlation and whether the data can tell the keys apart."
         ),
     )
     p.add_argument("scenario", help="scenario file (TOML) to start from, e.g. scenarios/rig_a_gap160.toml")
+    p.add_argument("--data", action="append", default=[], metavar="FILE", help="a CSV data file (repeatable)")
     p.add_argument(
-        "--data", action="append", required=True, metavar="FILE", help="a CSV data file (repeatable)"
+        "--can-log",
+        action="append",
+        default=[],
+        metavar="FILE.blf|.asc",
+        help=(
+            "a CAN log of the project's DBC, read as a load-cell trace: HopperSensors (load cells, level) "
+            "and DriveStatus (drive on); frames a receiver rejects are skipped and counted (repeatable)"
+        ),
     )
     p.add_argument(
         "--fit",
@@ -52,6 +64,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--out", metavar="DIR", help="write calibrated.toml, calibration.json, calibration.png here"
     )
     p.add_argument("--json", action="store_true", help="print the result as JSON (SI units)")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar on stderr (drawn only where stderr is a terminal, never on stdout)",
+    )
     p.set_defaults(run=run)
 
 
@@ -59,20 +76,31 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_checked(args.scenario)
     keys = parse_fit(args.fit)
     datasets = [read_data(path, scenario) for path in args.data]
+    notes = []
+    for path in args.can_log:
+        trace = read_sensor_trace(path)
+        datasets.append(trace_data(path, trace.columns, scenario, drive_edges=trace.drive_edges))
+        if trace.rejected:
+            notes.append(f"{path}: skipped {trace.rejection_text()} that a receiver rejects")
+        notes += [f"{path}: {note}" for note in trace.notes]
     out = Path(args.out) if args.out else None
     if out is not None:
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise OutputError(f"--out {out}: cannot make the directory: {exc.strerror or exc}") from exc
-    progress = _progress if sys.stderr.isatty() and not args.json else None
-    result = calibrate(scenario, datasets, keys, loss=args.loss, on_progress=progress)
-    if progress is not None:
-        print(file=sys.stderr)
+    bar = ProgressBar() if not args.no_progress and sys.stderr.isatty() else None
+    try:
+        step = None if bar is None else bar.step
+        result = calibrate(scenario, datasets, keys, loss=args.loss, on_progress=step)
+    finally:
+        if bar is not None:
+            bar.close()
+    result.warnings[:0] = notes
     written = None
     if out is not None:
         written = os.fspath(out / FILE_NAMES["scenario"])
-        write_outputs(out, result, args.data)
+        write_outputs(out, result, [*args.data, *args.can_log])
     payload = result.to_dict(written)
     if args.json:
         sys.stdout.write(dumps_json(payload, indent=2) + "\n")
@@ -102,8 +130,34 @@ def write_outputs(out: Path, result: CalibrationResult, data_files: list[str]) -
         raise OutputError(f"--out {out}: cannot write: {exc.strerror or exc}") from exc
 
 
-def _progress(evaluations: int, cost: float) -> None:
-    print(f"\rcalibrate: {evaluations} model evaluations, cost {cost:.6g}", end="", file=sys.stderr)
+class ProgressBar:
+    """A tqdm bar on stderr for a fit: model evaluations so far and the best cost (Σ r², weighted).
+
+    The number of evaluations a fit needs is not known ahead, so the bar counts them (tqdm
+    redraws at most ten times a second); it is left off the screen when the fit ends.
+    """
+
+    def __init__(self, file=None) -> None:
+        from tqdm import tqdm
+
+        self.best = math.inf
+        self.bar = tqdm(
+            file=file or sys.stderr,
+            desc="calibrating",
+            unit=" evaluations",
+            leave=False,
+            bar_format="{desc}: {n} model evaluations{postfix} [{elapsed}, {rate_fmt}]",
+        )
+
+    def step(self, evaluations: int, cost: float) -> None:
+        """``on_progress`` of :func:`calibrate`: one more evaluation, at ``cost``."""
+        if cost < self.best:
+            self.best = cost
+            self.bar.set_postfix_str(f"best cost {cost:.6g}", refresh=False)
+        self.bar.update(evaluations - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def format_calibration(r: CalibrationResult, written: str | None) -> str:

@@ -38,14 +38,16 @@ import canopen
 import simpy.rt
 from canopen.sdo import SdoAbortedError
 
-from plant_model.plant import HopperPlant
-from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path
+from plant_model.plant import HopperPlant, Observation
+from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path, refuse_dbc_faults
+from pulsectl.canbus.canopen.network import NodeNetwork, function_of
 from pulsectl.canbus.canopen.state_machine import (
     REMOTE,
     TARGET_REACHED,
     PowerStateMachine,
     State,
 )
+from pulsectl.canbus.nodes import PollingSource
 from pulsectl.canbus.realtime import run_node
 from pulsectl.scenario.adapters import plant_config
 from pulsectl.scenario.settings import Scenario
@@ -95,43 +97,6 @@ def ramp_time_s(frequency_hz: float, delta_rpm: int, delta_s: int) -> float:
     return frequency_hz * RPM_PER_HZ * delta_s / delta_rpm
 
 
-class _CountingNetwork(canopen.Network):
-    """A canopen network that counts what it sends, by CANopen function, and hands each frame to a log.
-
-    The periodic heartbeat goes out through python-can's periodic task, past this count and the
-    log; "heartbeat" counts the boot-up messages (the same COB-ID, 0x700 + node id).
-    """
-
-    NOTIFIER_CYCLE = 0.1  # s: how long closing the node may wait for the receiving thread
-
-    def __init__(self, bus: can.BusABC, on_frame: Callable[[can.Message], None] | None) -> None:
-        super().__init__(bus)
-        self.sent: dict[str, int] = {}
-        self.on_frame = on_frame
-
-    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        super().send_message(can_id, data, remote)
-        kind = function_of(can_id)
-        self.sent[kind] = self.sent.get(kind, 0) + 1
-        if self.on_frame is not None:
-            self.on_frame(can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False))
-
-
-def function_of(can_id: int) -> str:
-    """The CANopen function of a COB-ID of the pre-defined connection set."""
-    code = can_id & 0x780
-    return {
-        0x000: "nmt",
-        0x080: "emcy",
-        0x180: "tpdo1",
-        0x200: "rpdo1",
-        0x280: "tpdo2",
-        0x580: "sdo_tx",
-        0x600: "sdo_rx",
-        0x700: "heartbeat",
-    }.get(code, f"0x{code:03X}")
-
-
 class Cia402Drive:
     """The vibrator drive of ``plant`` as CANopen node ``node_id`` on ``bus``.
 
@@ -144,10 +109,16 @@ class Cia402Drive:
         An open python-can bus; the node does not close it.
     node_id : int
         1-127.
-    clock : callable
-        Seconds of the monitoring (heartbeat and RPDO deadlines); default ``time.monotonic``.
+    clock : callable, optional
+        Seconds of the monitoring (heartbeat and RPDO deadlines); default ``time.monotonic`` in
+        real time, ``env.now`` in simulated time.
     on_frame : callable, optional
-        Called with each frame sent or received (a log).
+        Called with each frame sent, and in real time also each frame received (a log).
+    realtime : bool
+        True: python-can's receive thread dispatches the frames (canopen's notifier) and the
+        heartbeat is python-can's periodic task. False (simulated time): the node's tick drains
+        the bus (``recv(timeout=0)``) and the heartbeat is a SimPy process; nothing waits on the
+        wall clock.
     """
 
     name = "cia402-drive"
@@ -159,14 +130,19 @@ class Cia402Drive:
         bus: can.BusABC,
         node_id: int,
         *,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Callable[[], float] | None = None,
         on_frame: Callable[[can.Message], None] | None = None,
+        realtime: bool = True,
     ) -> None:
         if not 1 <= node_id <= 127:
             raise ValueError(f"node id must be 1-127, got {node_id!r}")
+        if clock is None:
+            clock = time.monotonic if realtime else (lambda: float(env.now))
         self.env, self.plant, self.node_id, self.clock = env, plant, node_id, clock
+        self.realtime = realtime
         self._lock = threading.RLock()
-        self.network = _CountingNetwork(bus, on_frame)
+        self.network = NodeNetwork(bus, env=None if realtime else env, on_frame=on_frame)
+        self.source = None if realtime else PollingSource(bus)
         self.node = canopen.LocalNode(node_id, canopen.objectdictionary.import_od(eds_path(), node_id))
         self.network.add_node(self.node)
         # SDO only outside STOPPED: put a guard in front of canopen's SDO server.
@@ -179,7 +155,9 @@ class Cia402Drive:
         self.rejected: dict[str, int] = {}
         self.fault_log: list[tuple[float, int]] = []
         self.late_ticks = 0
-        self._listener = _FrameLog(on_frame, self.received) if on_frame is not None else None
+        self._listener = (
+            _FrameLog(self.network.log_frame, self.received) if on_frame is not None and realtime else None
+        )
         if self._listener is not None:
             self.network.listeners.append(self._listener)
         self._heartbeat_cob: int | None = None
@@ -215,7 +193,8 @@ class Cia402Drive:
 
     def start(self) -> None:
         """Connect, boot (boot-up message, pre-operational, producer heartbeat) and start ticking."""
-        self.network.connect()
+        if self.realtime:
+            self.network.connect()
         self._boot()
         self.env.process(self._ticks())
 
@@ -423,6 +402,7 @@ class Cia402Drive:
 
     def tick(self) -> None:
         """One period of the drive: monitoring, the state machine, the plant, the TPDOs."""
+        obs = self.plant.observe()  # advances the plant to now: its frequency is that of now
         with self._lock:
             self._take_controlwords()
             if self.machine.state is State.OPERATION_ENABLED:
@@ -446,7 +426,7 @@ class Cia402Drive:
             self._stopped = self.plant.frequency_hz == 0.0
             self._target_reached = self.plant.rate_hz_s == 0.0
             self._publish_statusword()
-            self._publish_plant()
+            self._publish_plant(obs)
         if self.nmt_state == "OPERATIONAL":
             self._send_tpdos()
 
@@ -489,12 +469,11 @@ class Cia402Drive:
         statusword = self.machine.statusword | REMOTE | (TARGET_REACHED if self._target_reached else 0)
         self._store(0x6041, 0, statusword)
 
-    def _publish_plant(self) -> None:
-        """The velocities and the sensors, from the plant (the SimPy process only)."""
+    def _publish_plant(self, obs: Observation) -> None:
+        """The velocities and the sensors ``obs`` of the plant at this tick (the SimPy process only)."""
         rpm = round(self.plant.frequency_hz * RPM_PER_HZ)
         self._store(0x6043, 0, rpm)
         self._store(0x6044, 0, rpm)
-        obs = self.plant.observe()
         self._store(0x2100, 0, obs.mass_kg)
         level = LEVEL_NOT_AVAILABLE if obs.level_psi is None else round(obs.level_psi * 10000)
         self._store(0x2101, 0, level)
@@ -510,14 +489,26 @@ class Cia402Drive:
                 due = getattr(pdo_map, "_pulsectl_due", 0.0)
                 if now + 1e-9 < due:
                     continue
-                pdo_map._pulsectl_due = max(due + period_s, now)
+                # On the grid; a node that fell behind (or just started) lays it anew, without a burst.
+                pdo_map._pulsectl_due = due + period_s if due + period_s > now + 1e-9 else now + period_s
                 for var in pdo_map.map:
                     var.set_data(self.node.get_data(var.index, var.subindex))
                 pdo_map.transmit()
 
+    def receive(self) -> None:
+        """Simulated time: hand the frames waiting on the bus to canopen, as its notifier would."""
+        if self.source is None:
+            return
+        frames = self.source.drain()
+        if frames:
+            self.network.deliver(frames, self.clock())
+            for kind, n in self.network.received.items():
+                self.received[kind] = n
+
     def _ticks(self):
         t0 = time.monotonic()
         while True:
+            self.receive()
             self.tick()
             yield self.env.timeout(TICK_S)
             if isinstance(self.env, simpy.rt.RealtimeEnvironment):
@@ -528,7 +519,7 @@ class Cia402Drive:
         return {
             "sent": dict(self.network.sent),
             "accepted": dict(self.received),
-            "rejected": dict(self.rejected),
+            "rejected": dict(self.rejected) | dict(self.network.rejected),
             "late_ticks": self.late_ticks,
             "nmt_state": self.nmt_state,
             "power_state": self.machine.state.name.lower(),
@@ -561,6 +552,7 @@ def run_cia402_plant_node(
     report_every_s: float = 5.0,
 ) -> dict[str, Any]:
     """Run the simulated drive and hopper in real time as CANopen node ``node_id``; its statistics."""
+    refuse_dbc_faults(scenario)
     env = simpy.rt.RealtimeEnvironment(factor=1.0, strict=False)
     plant = HopperPlant(env, plant_config(scenario), record=False)
     drive = Cia402Drive(env, plant, bus, node_id, on_frame=on_frame)
