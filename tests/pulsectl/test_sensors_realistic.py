@@ -289,7 +289,7 @@ def test_the_cia402_drive_maps_no_level_probe_to_0xffff(probe):
         try:
             plant.command(True)
             env.run(until=10.0)
-            drive._publish_plant()
+            drive._publish_plant(plant.observe())
             level = drive.node.sdo[0x2101].raw
         finally:
             drive.close()
