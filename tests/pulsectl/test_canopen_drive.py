@@ -125,7 +125,7 @@ def test_plc_master_commissions_the_drive(commissioned_setup):
         for index, sub, value, code in [
             (0x6060, 0, 1, 0x06090030),  # profile position: not a mode this drive supports
             (0x6041, 0, 0, 0x06010002),  # statusword is read-only
-            (0x6007, 0, 7, 0x06090030),
+            (0x6007, 0, 7, 0x06090031),  # above the EDS's HighLimit (3)
             (0x1600, 1, 0x60410010, 0x06040041),  # an RPDO cannot map the statusword
         ]:
             with pytest.raises(SdoAbortedError) as info:

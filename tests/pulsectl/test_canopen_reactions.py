@@ -131,7 +131,11 @@ def test_a_fault_reset_needs_the_heartbeat_back(bench):
     ("nmt_command", "index", "sub", "fmt", "value", "code"),
     [
         (0x01, 0x6060, 0, "<b", 3, 0x06090030),  # profile velocity: not supported
-        (0x01, 0x605A, 0, "<h", 9, 0x06090030),
+        (0x01, 0x605A, 0, "<h", 9, 0x06090031),  # above the EDS's HighLimit (8)
+        (0x01, 0x605A, 0, "<h", -1, 0x06090032),  # below its LowLimit (manufacturer codes: none here)
+        (0x01, 0x6007, 0, "<h", 4, 0x06090031),
+        (0x01, 0x6007, 0, "<h", -1, 0x06090032),
+        (0x01, 0x6046, 1, "<I", 4000, 0x06090036),  # a min amount above the max amount (3600)
         (0x01, 0x6048, 1, "<I", 0, 0x06090032),  # a ramp of 0 rpm per time would never arrive
         (0x01, 0x1003, 0, "<B", 1, 0x06090030),  # only 0 may be written
         (0x80, 0x1600, 0, "<B", 9, 0x06040042),  # more than 8 mapped objects
@@ -141,6 +145,9 @@ def test_a_fault_reset_needs_the_heartbeat_back(bench):
         (0x01, 0x6041, 0, "<H", 0, 0x06010002),  # read-only
         (0x01, 0x6040, 0, "<I", 0, 0x06070010),  # a 16-bit object written with 32 bits
         (0x01, 0x6046, 3, "<I", 0, 0x06090011),  # no such subindex
+        (0x01, 0x1016, 2, "<I", 0, 0x06090011),  # one consumer heartbeat entry only (ARRAY)
+        (0x01, 0x7000, 0, "<I", 0, 0x06020000),  # no such object
+        (0x01, 0x6048, 3, "<I", 0, 0x06090011),  # no such subindex (RECORD)
     ],
 )
 def test_bad_sdo_writes_get_the_abort_code_of_cia_301(bench, nmt_command, index, sub, fmt, value, code):
@@ -150,6 +157,40 @@ def test_bad_sdo_writes_get_the_abort_code_of_cia_301(bench, nmt_command, index,
     with pytest.raises(SdoAbortedError) as info:
         drive.node.set_data(index, sub, struct.pack(fmt, value), check_writable=True)
     assert info.value.code == code
+
+
+@pytest.mark.parametrize(
+    ("index", "sub", "code"),
+    [(0x7000, 0, 0x06020000), (0x1016, 2, 0x06090011), (0x6046, 3, 0x06090011), (0x1018, 5, 0x06090011)],
+)
+def test_bad_sdo_reads_get_the_abort_code_of_cia_301(bench, index, sub, code):
+    with pytest.raises(SdoAbortedError) as info:
+        bench[0].node.sdo.upload(index, sub)
+    assert info.value.code == code
+
+
+def test_a_max_amount_below_the_min_amount_is_refused(bench):
+    drive, _plant, _clock, write, _heartbeat, _ = bench
+    write(0x6046, 1, "<I", 600)
+    with pytest.raises(SdoAbortedError) as info:
+        write(0x6046, 2, "<I", 599)
+    assert info.value.code == 0x06090036
+    write(0x6046, 2, "<I", 600)  # equal is a fixed speed: accepted
+    assert (drive._get(0x6046, 1), drive._get(0x6046, 2)) == (600, 600)
+
+
+def test_the_option_codes_the_eds_allows_are_those_the_drive_takes(bench):
+    """0x605A and 0x6007: every value within the EDS's limits is written and acts; none outside."""
+    drive, *_, write, _heartbeat, _ = bench
+    od = drive.node.object_dictionary
+    assert (od[0x605A].min, od[0x605A].max) == (0, 8)  # CiA 402: 0-4 stop then disable, 5-8 stay
+    assert (od[0x6007].min, od[0x6007].max) == (0, 3)  # CiA 402: none, fault, disable voltage, quick stop
+    for code in range(od[0x605A].min, od[0x605A].max + 1):
+        write(0x605A, 0, "<h", code)
+        assert drive.machine.quick_stop_option == code
+    for code in range(od[0x6007].min, od[0x6007].max + 1):
+        write(0x6007, 0, "<h", code)
+        assert drive._get(0x6007) == code
 
 
 def test_velocity_limits_and_ramps_follow_the_objects(bench):

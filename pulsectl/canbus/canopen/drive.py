@@ -64,12 +64,15 @@ ERR_GENERIC, ERR_COMMUNICATION = 0x01, 0x10
 #: SDO abort codes (CiA 301).
 ABORT_VALUE_RANGE = 0x06090030
 ABORT_NO_SUBINDEX = 0x06090011
+ABORT_VALUE_TOO_HIGH = 0x06090031
 ABORT_VALUE_TOO_LOW = 0x06090032
+ABORT_MAX_BELOW_MIN = 0x06090036
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_TOO_LONG = 0x06040042
 ABORT_DEVICE_STATE = 0x08000022
-#: Values the drive accepts for its option codes and modes (the others: ABORT_VALUE_RANGE).
-ACCEPTED = {0x6060: {2}, 0x6007: {0, 1, 2, 3}, 0x605A: set(range(9))}
+#: Values the drive accepts for its modes (the others: ABORT_VALUE_RANGE); the option codes have the
+#: LowLimit/HighLimit of the EDS (below: ABORT_VALUE_TOO_LOW, above: ABORT_VALUE_TOO_HIGH).
+ACCEPTED = {0x6060: {2}}
 TICK_S = 0.01
 
 
@@ -250,8 +253,16 @@ class Cia402Drive:
         """Check a written value (SDO or RPDO); raise SdoAbortedError with the CiA 301 code."""
         self._check_subindex(index, subindex)
         value = od.decode_raw(data)
+        if od.min is not None and value < od.min:
+            raise SdoAbortedError(ABORT_VALUE_TOO_LOW)
+        if od.max is not None and value > od.max:
+            raise SdoAbortedError(ABORT_VALUE_TOO_HIGH)
         if index in ACCEPTED and value not in ACCEPTED[index]:
             raise SdoAbortedError(ABORT_VALUE_RANGE)
+        if index == 0x6046 and subindex in (1, 2):
+            low, high = (value, self._get(0x6046, 2)) if subindex == 1 else (self._get(0x6046, 1), value)
+            if high < low:
+                raise SdoAbortedError(ABORT_MAX_BELOW_MIN)
         if index in (0x6048, 0x6049) and subindex == 1 and value == 0:
             raise SdoAbortedError(ABORT_VALUE_TOO_LOW)
         if 0x1400 <= index <= 0x1BFF and self.nmt_state == "OPERATIONAL":
