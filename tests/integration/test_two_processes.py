@@ -427,7 +427,6 @@ CIA402_ARGS = {
 }
 RUN_RPM = 1500  # 25 Hz × 60
 HEARTBEAT_ERROR = 0x8130  # EMCY / 0x603F: the drive lost the master's heartbeat (CiA 301)
-RPDO_TIMEOUT = 0x8250  # ... or its RPDO1
 
 
 def check_cia402_run(plant: NodeRun, controller: NodeRun, timing: Timing) -> dict[str, float]:
@@ -468,9 +467,10 @@ def check_cia402_run(plant: NodeRun, controller: NodeRun, timing: Timing) -> dic
         checked += 1
     assert checked >= (2 if T_OP_S - boot - 2 * slack >= 0.1 else 1)
     # The master gone, the drive lost its heartbeat and its RPDO1 (both deadlines are the command
-    # timeout; whichever passes first): reaction 1 of 0x6007, an EMCY, latched.
+    # timeout; whichever passes first, a master silent as a whole is a heartbeat error): reaction 1
+    # of 0x6007, an EMCY, latched.
     codes = [d["code"] for d in ps["drive_faults"]]
-    assert len(codes) == 1 and codes[0] in (HEARTBEAT_ERROR, RPDO_TIMEOUT), codes
+    assert codes == [HEARTBEAT_ERROR], [hex(c) for c in codes]
     assert ps["power_state"] == "fault" and ps["error_code"] == codes[0] and ps["frequency_hz"] == 0.0
     emcy = [struct.unpack_from("<HB", f.data) for f in plant.of(EMCY_DRIVE)]
     assert emcy == [(codes[0], 0x11)]

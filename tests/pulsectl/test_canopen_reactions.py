@@ -253,3 +253,84 @@ def test_nmt_stopped_while_enabled_stops_the_drive_without_an_emcy(bench):
     assert state_of(drive._get(0x6041)) == "SWITCH ON DISABLED" and drive._get(0x603F) == 0
     emcy = [m for m in sent(other_end) if m.arbitration_id == 0x80 + NODE_ID]
     assert [struct.unpack_from("<H", m.data)[0] for m in emcy] == [0x0000]
+
+
+def run_master(drive, clock, heartbeat, *, until_s, rpdo_until_s, hb_until_s, hb_phase_s, rpdo_phase_s):
+    """A master at 20 ms (heartbeat and RPDO1 0x000F, 1500 rpm, each with its phase) over a drive at 10 ms.
+
+    Its heartbeat stops at ``hb_until_s``, its RPDOs at ``rpdo_until_s``; the drive's first 0x6007
+    reaction is returned as (time, error code), or None.
+    """
+    step_s, period_s = 0.001, 0.020
+    rpdo = bytearray(struct.pack("<Hh", 0x0F, 1500))
+    for i in range(round(until_s / step_s)):
+        clock.now_s = t = i * step_s
+        if t < hb_until_s and round((t - hb_phase_s) / step_s) % round(period_s / step_s) == 0:
+            heartbeat()
+        if t < rpdo_until_s and round((t - rpdo_phase_s) / step_s) % round(period_s / step_s) == 0:
+            drive.network.notify(0x200 + NODE_ID, rpdo, t)
+        if i % 10 == 0:
+            drive.tick()
+            if drive.fault_log:
+                return t, drive.fault_log[0][1]
+    return None
+
+
+@pytest.fixture
+def watched(bench):
+    """The bench drive with a consumer heartbeat and an RPDO deadline of 60 ms each (the master's boot)."""
+    drive, _plant, clock, write, heartbeat, _ = bench
+    nmt(drive, 0x80)
+    write(0x1400, 5, "<H", 60)
+    write(0x1016, 1, "<I", (MASTER_ID << 16) | 60)
+    nmt(drive, 0x01)
+    heartbeat()
+    for controlword in (0x06, 0x07, 0x0F):
+        write(0x6040, 0, "<H", controlword)
+        drive.tick()
+    assert state_of(drive._get(0x6041)) == "OPERATION ENABLED"
+    return drive, clock, heartbeat
+
+
+@pytest.mark.parametrize("hb_phase_ms", [0, 3, 7, 10, 13, 19])
+@pytest.mark.parametrize("rpdo_phase_ms", [0, 9, 18])
+def test_a_master_that_falls_silent_is_a_heartbeat_error_whatever_the_phase(
+    watched, hb_phase_ms, rpdo_phase_ms
+):
+    """Heartbeat and RPDOs stop together: 0x8130 (never 0x8250), within a drive tick of a deadline."""
+    drive, clock, heartbeat = watched
+    death_s = 1.0
+    reaction = run_master(
+        drive,
+        clock,
+        heartbeat,
+        until_s=2.0,
+        rpdo_until_s=death_s,
+        hb_until_s=death_s,
+        hb_phase_s=hb_phase_ms / 1000,
+        rpdo_phase_s=rpdo_phase_ms / 1000,
+    )
+    assert reaction is not None
+    t_s, code = reaction
+    assert code == 0x8130
+    assert drive._get(0x603F) == 0x8130 and drive._get(0x1003, 1) == 0x8130
+    # The last frame came at most 20 ms before the death; the deadline is 60 ms; the tick 10 ms.
+    assert death_s - 0.020 + 0.060 - 1e-9 <= t_s <= death_s + 0.060 + 0.010
+
+
+@pytest.mark.parametrize("hb_phase_ms", [0, 7, 19])
+def test_rpdos_lost_while_the_heartbeat_comes_are_an_rpdo_timeout(watched, hb_phase_ms):
+    drive, clock, heartbeat = watched
+    reaction = run_master(
+        drive,
+        clock,
+        heartbeat,
+        until_s=2.0,
+        rpdo_until_s=1.0,
+        hb_until_s=2.0,
+        hb_phase_s=hb_phase_ms / 1000,
+        rpdo_phase_s=0.0,
+    )
+    assert reaction is not None and reaction[1] == 0x8250
+    assert drive._get(0x603F) == 0x8250
+    assert 1.0 - 0.020 + 0.060 - 1e-9 <= reaction[0] <= 1.0 + 0.060 + 0.010

@@ -13,7 +13,9 @@ packing. What it lacks is here:
   first frame received; a loss while operation is enabled, or NMT stopped then (as CiA 402 lists
   for 0x6007), takes the reaction of 0x6007 (0 none,
   1 fault: ramp to stop, latched; 2 disable voltage; 3 quick stop), with the error code in 0x603F,
-  0x1001, 0x1003 and an EMCY frame;
+  0x1001, 0x1003 and an EMCY frame: 0x8130 for a lost heartbeat, and for a master that falls silent
+  as a whole whichever of its deadlines passes first; 0x8250 for RPDOs lost while its heartbeat
+  still comes (:meth:`Cia402Drive._master_going`);
 - range checks of the written values, answered with the SDO abort code of CiA 301;
 - the vl velocity: 0x6042 limited by 0x6046 commands the plant's drive (rpm / 60 = Hz), 0x6048/0x6049
   set the plant's ramps; 0x6043/0x6044 report the plant's frequency × 60.
@@ -374,6 +376,20 @@ class Cia402Drive:
             return None  # off, or not started: monitoring begins with the first heartbeat
         return True if self.clock() - self._last_heartbeat > period_ms / 1000.0 else None
 
+    def _master_going(self) -> bool:
+        """At an RPDO deadline: the master's heartbeat, consumed, is older than half its consumer time.
+
+        A master that falls silent as a whole stops its RPDOs and its heartbeat together; which of
+        the two deadlines passes first is chance (the phase of its last frames). Its heartbeat is
+        then already half late, where a master that still runs but sends no RPDO has sent one
+        within its producer period: so the error is 0x8130 whichever deadline passes first, and
+        0x8250 only for a master whose heartbeat still comes.
+        """
+        period_ms = self._get(0x1016, 1) & 0xFFFF
+        if not period_ms or self._last_heartbeat is None:
+            return False
+        return self.clock() - self._last_heartbeat > period_ms / 2000.0
+
     def _rpdo_lost(self) -> bool | None:
         timer_ms = self._get(0x1400, 5)
         if not timer_ms or self._last_rpdo is None or self.nmt_state != "OPERATIONAL":
@@ -420,7 +436,7 @@ class Cia402Drive:
                     self._communication_lost(HEARTBEAT_ERROR)
                 elif self._rpdo_lost():
                     self._last_rpdo = None
-                    self._communication_lost(RPDO_TIMEOUT)
+                    self._communication_lost(HEARTBEAT_ERROR if self._master_going() else RPDO_TIMEOUT)
                 elif self.nmt_state == "STOPPED" and not self._stop_reacted:
                     self._stop_reacted = True
                     self._communication_lost(NMT_STOPPED_ERROR)
