@@ -478,7 +478,7 @@ def check_cia402_run(plant: NodeRun, controller: NodeRun, timing: Timing) -> dic
     consumer_s = timing.command_timeout_s
     # Under emulation a tick of the drive may come a second late (the module's notes): there only the order.
     late_s = 0.05 if timing.check_inter_arrival else 1.0
-    assert consumer_s - 0.02 <= t_trip <= consumer_s + slack + ps["late_ticks"] * 0.01 + late_s, t_trip
+    assert consumer_s - 0.02 <= t_trip <= consumer_s + slack + ps["max_lateness_s"] + late_s, t_trip
     tpdo = np.diff([f.t for f in controller.of(TPDO1)])
     figures = {
         "boot_s": boot,

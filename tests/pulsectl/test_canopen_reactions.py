@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+import time
 
 import pytest
 import simpy
+import simpy.rt
 from canopen.profiles.p402 import State402
 from canopen.sdo import SdoAbortedError
 from numpy.testing import assert_allclose
@@ -334,3 +336,35 @@ def test_rpdos_lost_while_the_heartbeat_comes_are_an_rpdo_timeout(watched, hb_ph
     assert reaction is not None and reaction[1] == 0x8250
     assert drive._get(0x603F) == 0x8250
     assert 1.0 - 0.020 + 0.060 - 1e-9 <= reaction[0] <= 1.0 + 0.060 + 0.010
+
+
+def test_the_drive_reports_how_late_its_ticks_came_in_real_time(rig_a_160, virtual_pair, caplog):
+    """A SimPy process that blocks 0.2 s holds every tick back: the drive says so (a lower bound only)."""
+    env = simpy.rt.RealtimeEnvironment(factor=1.0, strict=False)
+    drive = Cia402Drive(
+        env, HopperPlant(env, plant_config(rig_a_160), record=False), virtual_pair[0], NODE_ID
+    )
+
+    def stall(env):
+        yield env.timeout(0.05)
+        time.sleep(0.2)  # the interpreter busy elsewhere, as a slow machine is
+
+    try:
+        drive.start()
+        env.process(stall(env))
+        env.sync()
+        env.run(until=0.1)
+    finally:
+        drive.close()
+    stats = drive.stats()
+    # The tick due at 0.06 s ran at 0.25 s or later: 0.19 s late at least.
+    assert stats["max_lateness_s"] >= 0.19 and stats["late_ticks"] >= 1
+    assert "cia402-drive is falling behind real time" in caplog.text
+    simulated = simpy.Environment()
+    plant = HopperPlant(simulated, plant_config(rig_a_160), record=False)
+    drive = Cia402Drive(simulated, plant, virtual_pair[0], NODE_ID, realtime=False)
+    drive.start()
+    simulated.process(stall(simulated))
+    simulated.run(until=0.1)
+    drive.close()
+    assert drive.stats()["max_lateness_s"] is None  # simulated time is never late, however slow

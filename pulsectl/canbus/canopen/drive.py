@@ -158,6 +158,9 @@ class Cia402Drive:
         self.rejected: dict[str, int] = {}
         self.fault_log: list[tuple[float, int]] = []
         self.late_ticks = 0
+        #: The most a tick came after its time on the wall clock, in s (None in simulated time).
+        self.max_lateness_s: float | None = None
+        self._last_late_log = -math.inf
         self._listener = (
             _FrameLog(self.network.log_frame, self.received) if on_frame is not None and realtime else None
         )
@@ -530,14 +533,25 @@ class Cia402Drive:
                 self.received[kind] = n
 
     def _ticks(self):
-        t0 = time.monotonic()
+        env = self.env
+        realtime = isinstance(env, simpy.rt.RealtimeEnvironment)
         while True:
             self.receive()
             self.tick()
-            yield self.env.timeout(TICK_S)
-            if isinstance(self.env, simpy.rt.RealtimeEnvironment):
-                if time.monotonic() - t0 - self.env.now > 2 * TICK_S:
+            yield env.timeout(TICK_S)
+            if realtime:  # how far the wall clock is past this tick (the env maps its time from sync())
+                lag = time.monotonic() - (env.real_start + (env.now - env.env_start) * env.factor)
+                self.max_lateness_s = max(self.max_lateness_s or 0.0, lag)
+                if lag > 2 * TICK_S:
                     self.late_ticks += 1
+                    if time.monotonic() - self._last_late_log > 10.0:  # as the DBC nodes say it
+                        self._last_late_log = time.monotonic()
+                        log.warning(
+                            "%s is falling behind real time: %.1f ms late (%d late ticks)",
+                            self.name,
+                            lag * 1e3,
+                            self.late_ticks,
+                        )
 
     def stats(self) -> dict[str, Any]:
         return {
@@ -545,6 +559,7 @@ class Cia402Drive:
             "accepted": dict(self.received),
             "rejected": dict(self.rejected) | dict(self.network.rejected),
             "late_ticks": self.late_ticks,
+            "max_lateness_s": self.max_lateness_s,
             "nmt_state": self.nmt_state,
             "power_state": self.machine.state.name.lower(),
             "error_code": self._get(0x603F),
