@@ -338,6 +338,44 @@ def test_without_a_drive_the_master_stops_after_the_startup_timeout(rig_a_160):
     assert master.stats()["boot"] == "waiting for the drive"
 
 
+def test_the_drive_nmt_state_is_what_its_heartbeat_says_not_what_the_master_commanded(rig_a_160):
+    """A drive deaf to NMT stays pre-operational after "start": the master reports that, and stops."""
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        drive = bench.drive
+        drive.network.unsubscribe(0, drive._on_nmt)
+        drive.network.unsubscribe(0, drive.node.nmt.on_command)
+        master = bench.master
+        send, after_start = master.drive.nmt.send_command, []
+
+        def send_and_look(command):
+            send(command)
+            after_start.append(master.drive_nmt_state)  # before any heartbeat could answer
+
+        master.drive.nmt.send_command = send_and_look
+        bench.run(2.0)
+    stats = master.stats()
+    assert stats["sent"]["nmt"] == 1  # the start was sent...
+    assert after_start == ["PRE-OPERATIONAL"]  # ...and the state stays the drive's last word
+    assert stats["drive_nmt_state"] == "PRE-OPERATIONAL"
+    assert stats["stop_reason_name"] == "drive_silent"  # no TPDO1 from a node not operational
+    assert bench.plant.frequency_hz == 0.0
+
+
+def test_a_drive_stopped_by_another_node_stops_the_master_with_its_reason(rig_a_160):
+    """NMT "stop remote node" from elsewhere while running: the drive's heartbeat says stopped."""
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        bench.at(1.0, lambda: bench.drive.network.notify(0x000, bytearray([0x02, NODE_ID]), 1.0))
+        bench.run(1.5)
+    master = bench.master
+    assert master.stats()["drive_nmt_state"] == "STOPPED"
+    assert "left NMT operational (stopped)" in master.reason
+    assert master.stats()["stop_reason_name"] == "drive_fault"
+
+
 def test_frames_that_are_not_what_the_eds_says_are_rejected_and_counted(rig_a_160):
     """A TPDO1 a byte short, a 29-bit frame on the heartbeat's id, a 2-byte heartbeat: none is taken."""
     scenario = with_schedule(rig_a_160, 30.0, 5.0)

@@ -64,6 +64,7 @@ RPDO_TIMEOUT = 0x8250
 #: 0x1001 bits: generic error, communication error.
 ERR_GENERIC, ERR_COMMUNICATION = 0x01, 0x10
 #: SDO abort codes (CiA 301).
+ABORT_NO_OBJECT = 0x06020000
 ABORT_VALUE_RANGE = 0x06090030
 ABORT_NO_SUBINDEX = 0x06090011
 ABORT_VALUE_TOO_HIGH = 0x06090031
@@ -247,9 +248,7 @@ class Cia402Drive:
 
     def _check_subindex(self, index: int, subindex: int) -> None:
         """canopen makes up any subindex of an ARRAY; this one has those of its EDS only."""
-        obj = self.node.object_dictionary[index]
-        if isinstance(obj, canopen.objectdictionary.ODArray) and subindex not in obj.subindices:
-            raise SdoAbortedError(ABORT_NO_SUBINDEX)
+        self._entry(index, subindex)
 
     def _on_read(self, index: int, subindex: int, od: Any) -> None:
         self._check_subindex(index, subindex)
@@ -292,7 +291,7 @@ class Cia402Drive:
     def _check_mappable(self, entry: int, *, rpdo: bool) -> None:
         index, sub, length = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
         try:
-            var = self.node._find_object(index, sub)
+            var = self._entry(index, sub)
         except SdoAbortedError:
             raise SdoAbortedError(ABORT_NOT_MAPPABLE) from None
         if not var.pdo_mappable or len(var) != length or (rpdo and not var.writable):
@@ -345,17 +344,30 @@ class Cia402Drive:
 
     # -- the object dictionary ------------------------------------------------------------
 
+    def _entry(self, index: int, sub: int = 0) -> canopen.objectdictionary.ODVariable:
+        """The entry of the EDS at ``index``:``sub``, else the SDO abort of CiA 301 (no object, no subindex).
+
+        By the object dictionary's public tables: an ARRAY has the subindices of its EDS only (canopen's
+        own lookup would make up any other from the first).
+        """
+        od = self.node.object_dictionary
+        if index not in od:
+            raise SdoAbortedError(ABORT_NO_OBJECT)
+        obj = od[index]
+        if isinstance(obj, canopen.objectdictionary.ODVariable):
+            return obj
+        if sub not in obj.subindices:
+            raise SdoAbortedError(ABORT_NO_SUBINDEX)
+        return obj.subindices[sub]
+
     def _od_default(self, index: int, sub: int = 0) -> int:
-        obj = self.node.object_dictionary[index]
-        return (obj if isinstance(obj, canopen.objectdictionary.ODVariable) else obj[sub]).default
+        return self._entry(index, sub).default
 
     def _get(self, index: int, sub: int = 0) -> int:
-        obj = self.node._find_object(index, sub)
-        return obj.decode_raw(self.node.get_data(index, sub))
+        return self._entry(index, sub).decode_raw(self.node.get_data(index, sub))
 
     def _store(self, index: int, sub: int, value: int) -> None:
-        obj = self.node._find_object(index, sub)
-        self.node.data_store.setdefault(index, {})[sub] = obj.encode_raw(value)
+        self.node.data_store.setdefault(index, {})[sub] = self._entry(index, sub).encode_raw(value)
 
     # -- the drive (SimPy) ------------------------------------------------------------------
 

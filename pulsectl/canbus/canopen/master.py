@@ -244,6 +244,9 @@ class Cia402Master(ControllerNode):
         }
         self.emcy_log: list[tuple[float, int, int]] = []
         self.drive.emcy.add_callback(self._on_emcy)
+        #: The NMT state of the drive's last heartbeat (0 its boot-up), None before the first one.
+        self.drive_nmt_received: int | None = None
+        self.drive.nmt.add_heartbeat_callback(self._on_drive_heartbeat)
         # The boot, as a list of steps; the reset masking of the base class lasts until it is done.
         self.reset_until_s = math.inf
         self.first_run_s = math.inf
@@ -316,9 +319,13 @@ class Cia402Master(ControllerNode):
                 "controller: EMCY 0x%04X from drive node %d: %s", entry.code, self.drive_node_id, entry
             )
 
+    def _on_drive_heartbeat(self, state: int) -> None:
+        """canopen's heartbeat callback: the state the drive sent (not what the master last commanded)."""
+        self.drive_nmt_received = state
+
     @property
     def drive_nmt_state(self) -> str | None:
-        state = self.drive.nmt._state_received if self.drive.nmt.timestamp is not None else None
+        state = self.drive_nmt_received
         return None if state is None else NMT_STATES.get(state & 0x7F, f"0x{state:02X}")
 
     @property
