@@ -66,15 +66,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                 "--profile",
                 choices=("dbc", "cia402"),
                 default="dbc",
-                help="the message set: dbc, the DBC of `pulsectl dbc`; cia402, a CANopen master (node id "
-                f"{MASTER_NODE_ID}) that commissions a CiA 402 drive of the EDS of `pulsectl eds` and "
-                "commands its vl target velocity",
+                help="the message set: dbc, the DBC of `pulsectl dbc`; cia402, a CANopen master that "
+                "commissions a CiA 402 drive of the EDS of `pulsectl eds` and commands its vl target "
+                "velocity",
             )
             p.add_argument(
                 "--drive-node-id",
                 default="5",
                 metavar="N",
                 help="CANopen node id of the drive the master commands with --profile cia402, 1-127",
+            )
+            p.add_argument(
+                "--node-id",
+                default=str(MASTER_NODE_ID),
+                metavar="N",
+                help="the master's own CANopen node id with --profile cia402, 1-127: its heartbeat 0x700+N, "
+                "the one it sets the drive to watch (0x1016:01)",
             )
         p.set_defaults(run=run, node=name)
 
@@ -95,9 +102,10 @@ def run(args: argparse.Namespace) -> int:
             node_id = node_id_option(args.node_id)
         else:
             node_id = node_id_option(args.drive_node_id, "--drive-node-id")
-            if node_id == MASTER_NODE_ID:
+            master_node_id = node_id_option(args.node_id)
+            if node_id == master_node_id:
                 raise OptionError(
-                    f"--drive-node-id must not be the master's own node id {MASTER_NODE_ID}, "
+                    f"--drive-node-id must not be the master's own node id {master_node_id} (--node-id), "
                     f'got "{args.drive_node_id}"'
                 )
     logger = open_log(args.can_log)
@@ -120,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
                     duration_s=duration,
                     on_frame=logger,
                     report_every_s=report_every or 0.0,
-                    make_node=make_master(scenario, node_id),
+                    make_node=make_master(scenario, node_id, master_node_id=master_node_id),
                 )
             else:
                 stats = runner(

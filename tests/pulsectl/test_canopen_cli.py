@@ -99,6 +99,19 @@ def test_a_bad_drive_node_id_of_the_master_is_one_line(capsys, node_id, why):
     assert f"--drive-node-id {why}" in one_error_line(capsys)
 
 
+@pytest.mark.parametrize(
+    ("node_id", "why"),
+    [
+        ("128", '--node-id must be a CANopen node id 1-127, got "128"'),
+        ("5", "--drive-node-id must not be the master's own node id 5 (--node-id)"),
+    ],
+)
+def test_a_bad_node_id_of_the_master_is_one_line(capsys, node_id, why):
+    args = ["controller", RIG_A_160, "--profile", "cia402", "--node-id", node_id, "-i", "virtual", "-c", "x"]
+    assert main(args) == EXIT_ERROR
+    assert why in one_error_line(capsys)
+
+
 def test_the_controller_command_commissions_the_drive_command_as_cia402_master(capsys):
     """Both commands in this process on one virtual channel, in real time: the master boots node 9."""
     channel = f"pulsectl-test-{uuid.uuid4().hex}"
@@ -109,13 +122,13 @@ def test_the_controller_command_commissions_the_drive_command_as_cia402_master(c
     )
     runner.start()
     time.sleep(0.5)  # the drive first: the master waits for its heartbeat either way
-    args = ["controller", RIG_A_160, "--profile", "cia402", "--drive-node-id", "9", "-i", "virtual"]
-    assert main([*args, "-c", channel, "--duration", "2 s", "--json"]) == 0
+    args = ["controller", RIG_A_160, "--profile", "cia402", "--drive-node-id", "9", "--node-id", "3"]
+    assert main([*args, "-i", "virtual", "-c", channel, "--duration", "2 s", "--json"]) == 0
     runner.join(timeout=20)
     assert not runner.is_alive() and result["code"] == 0
     out = capsys.readouterr().out
     stats = json.loads(out[out.index("{") : out.rindex("}") + 1])
-    assert stats["drive_node_id"] == 9 and stats["boot"] == "done"
+    assert stats["drive_node_id"] == 9 and stats["node_id"] == 3 and stats["boot"] == "done"
     assert stats["drive_power_state"] == "operation enabled" and stats["drive_nmt_state"] == "OPERATIONAL"
     assert stats["stop_reason_name"] == "none" and stats["phase"] == "operation"
     assert stats["sent"]["sdo_rx"] == stats["accepted"]["sdo_tx"] >= 10  # every SDO answered

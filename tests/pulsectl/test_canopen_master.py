@@ -376,6 +376,31 @@ def test_a_drive_stopped_by_another_node_stops_the_master_with_its_reason(rig_a_
     assert master.stats()["stop_reason_name"] == "drive_fault"
 
 
+def test_the_master_takes_its_own_node_id_and_the_drive_watches_that_heartbeat(rig_a_160):
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    env = simpy.Environment()
+    frames: list[can.Message] = []
+    with simulated_bus_pair() as buses:
+        plant = HopperPlant(env, plant_config(scenario), record=False)
+        drive = Cia402Drive(env, plant, buses[0], NODE_ID, on_frame=frames.append, realtime=False)
+        drive.start()
+        controller = make_controller(scenario, design_scenario(scenario))
+        master = make_master(scenario, NODE_ID, master_node_id=0x20)(
+            env, controller, buses[1], realtime=False, on_frame=frames.append
+        )
+        env.run(until=1.0)
+        assert (
+            master.stats()["node_id"] == 0x20 and master.stats()["drive_power_state"] == "operation enabled"
+        )
+        assert plant.frequency_hz > 0.0
+        assert of(frames, 0x720) and not of(frames, 0x700 + MASTER_ID)
+        assert drive._get(0x1016, 1) >> 16 == 0x20  # the consumer heartbeat the master configured
+        drop_sent(master.network, 0x720, 1.0, env)  # its heartbeat alone falls silent
+        env.run(until=1.5)
+    assert [code for _, code in drive.fault_log] == [0x8130]
+    assert "EMCY 0x8130" in master.reason
+
+
 def test_frames_that_are_not_what_the_eds_says_are_rejected_and_counted(rig_a_160):
     """A TPDO1 a byte short, a 29-bit frame on the heartbeat's id, a 2-byte heartbeat: none is taken."""
     scenario = with_schedule(rig_a_160, 30.0, 5.0)

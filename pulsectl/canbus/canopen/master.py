@@ -544,6 +544,7 @@ class Cia402Master(ControllerNode):
             "sent": dict(self.network.sent),
             "accepted": dict(self.network.received),
             "rejected": dict(self.network.rejected),
+            "node_id": self.master_node_id,
             "drive_node_id": self.drive_node_id,
             "drive_nmt_state": self.drive_nmt_state,
             "drive_power_state": None if self.power_state is None else self.power_state.lower(),
