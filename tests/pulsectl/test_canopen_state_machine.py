@@ -127,3 +127,25 @@ def test_statusword_bits_follow_the_profile():
 def test_a_bad_quick_stop_option_is_refused():
     with pytest.raises(ValueError, match="quick stop option code must be 0-8, got 9"):
         PowerStateMachine(quick_stop_option=9)
+
+
+@pytest.mark.parametrize(
+    ("start", "end"),
+    [pair for pair in State402.TRANSITIONTABLE if pair[0] != "START"],
+    ids=lambda s: s.lower().replace(" ", "_"),
+)
+def test_every_transition_of_canopens_own_master_table(start, end):
+    """The controlword python-canopen's CiA 402 master sends for each (from, to) gets there here.
+
+    An oracle apart from the table above: ``State402.TRANSITIONTABLE``, with the states read back
+    through ``State402.SW_MASK``. Quick stop active is held (option 5, motor turning) so that only the
+    controlword moves it; the fault reaction ends once the motor stands still (transition 14).
+    """
+    option = 5 if start == "QUICK STOP ACTIVE" else 1
+    machine = reach(start, option)
+    fault = start == "FAULT REACTION ACTIVE"
+    if start == "FAULT":
+        machine.step(0x00)  # bit 7 low first, so that the table's 0x80 is a rising edge
+    stopped = start not in ("OPERATION ENABLED", "QUICK STOP ACTIVE")
+    statusword = machine.step(State402.TRANSITIONTABLE[(start, end)], fault=fault, stopped=stopped)
+    assert state_of(statusword) == end
