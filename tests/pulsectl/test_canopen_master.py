@@ -25,6 +25,7 @@ from pulsectl.canbus.canopen.drive import TICK_S, Cia402Drive
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.canopen.master import RPDO_CYCLE_S, SdoAccess, make_master, state_of
 from pulsectl.cli import main
+from pulsectl.control.controller import MODES
 from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config
 from pulsectl.scenario.load import apply_overrides, parse_scenario
 from pulsectl.simulation.run import Simulation, simulate
@@ -161,6 +162,27 @@ def test_the_cia402_loop_gives_the_in_process_run_within_the_drive_tick(rig_a_16
     rpdo = of(frames, 0x200 + NODE_ID)
     assert until / RPDO_CYCLE_S - 2 <= len(rpdo) <= until / RPDO_CYCLE_S + len(edges) + 20
     assert abs(len(of(frames, 0x700 + MASTER_ID)) - until / RPDO_CYCLE_S) <= 2
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_every_control_mode_runs_the_in_process_cycles_over_cia402(rig_a_160, mode):
+    """Any ``[control] mode`` through the master: the in-process run's decisions, cycle for cycle.
+
+    The level and continuous modes decide on Ψ, which the master reads from TPDO2 (every 100 ms),
+    so their edges may come later than in-process; the decisions, their order and the cycles are
+    the same, and no stop reason is raised.
+    """
+    scenario = parse_scenario(apply_overrides(rig_a_160.raw, {"control.mode": mode}), source="variant")
+    until = 120.0
+    ref = simulate(scenario, until_s=until)
+    _sim, run, _frames = cia402_run(scenario, until)
+    edges_ref = [(e["t_s"], e["run"]) for e in ref.events if e["event"] == "command"]
+    edges = [(e["t_s"], e["run"]) for e in run.events if e["event"] == "command"]
+    assert edges_ref and [r for _, r in edges] == [r for _, r in edges_ref]
+    assert all(t >= t_ref for (t, _), (t_ref, _) in zip(edges, edges_ref, strict=True))
+    assert run.summary["cycles"] == ref.summary["cycles"]
+    assert run.summary["can"]["controller"]["stop_reason_name"] == "none"
+    assert run.summary["discharged_kg"] > 0.0
 
 
 def test_the_simulate_command_runs_the_cia402_pair(capsys, tmp_path, monkeypatch):
