@@ -129,6 +129,30 @@ def test_a_fault_reset_needs_the_heartbeat_back(bench):
     assert drive._get(0x1003, 0) == 0
 
 
+def test_a_fault_reset_is_the_rising_edge_of_bit_7_and_no_held_bit(bench):
+    """An edge while the heartbeat is still missing does nothing; bit 7 held high then resets nothing
+    either, once the heartbeat is back; a new edge does, even with 0x00 and 0x80 between two ticks."""
+    drive, _plant, clock, write, heartbeat, _ = bench
+    enable(drive, write, heartbeat)
+    clock.now_s += 1.0
+    drive.tick()
+    drive.tick()
+    assert state_of(drive._get(0x6041)) == "FAULT"
+    for controlword in (0x00, 0x80):  # the edge, without the heartbeat: the fault is still there
+        write(0x6040, 0, "<H", controlword)
+        drive.tick()
+    assert state_of(drive._get(0x6041)) == "FAULT" and drive._get(0x603F) == 0x8130
+    heartbeat()
+    for _ in range(3):  # bit 7 held: no edge
+        write(0x6040, 0, "<H", 0x80)
+        drive.tick()
+    assert state_of(drive._get(0x6041)) == "FAULT" and drive._get(0x603F) == 0x8130
+    write(0x6040, 0, "<H", 0x00)
+    write(0x6040, 0, "<H", 0x80)  # the edge between two ticks is not lost
+    drive.tick()
+    assert state_of(drive._get(0x6041)) == "SWITCH ON DISABLED" and drive._get(0x603F) == 0
+
+
 @pytest.mark.parametrize(
     ("nmt_command", "index", "sub", "fmt", "value", "code"),
     [

@@ -184,6 +184,8 @@ class Cia402Drive:
             self._comm_fault = 0  # the latched error code of a communication loss, 0 if none
             self._last_heartbeat: float | None = None
             self._last_rpdo: float | None = None
+            # A loss taken stays until its frames come again: no fault reset clears it before.
+            self._heartbeat_missing = self._rpdo_missing = False
             self._stop_reacted = False  # the 0x6007 reaction to NMT stopped is taken once per stop
             self._stopped = True
             drive = self.plant.config.drive
@@ -304,12 +306,14 @@ class Cia402Drive:
             if self._heartbeat_cob is not None:
                 self.network.unsubscribe(self._heartbeat_cob, self._on_heartbeat)
             self._heartbeat_cob, self._last_heartbeat = cob, None
+            self._heartbeat_missing = False  # a new configuration: monitoring begins anew
             if cob is not None:
                 self.network.subscribe(cob, self._on_heartbeat)
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         with self._lock:
             self._last_heartbeat = self.clock()
+            self._heartbeat_missing = False
 
     def _subscribe_pdos(self) -> None:
         """(Re)read the PDO configuration from the object dictionary as it is now."""
@@ -332,6 +336,7 @@ class Cia402Drive:
             return
         with self._lock:
             self._last_rpdo = self.clock()
+            self._rpdo_missing = False
             for var in pdo_map.map:
                 try:
                     self.node.set_data(var.index, var.subindex, var.get_data())
@@ -383,6 +388,9 @@ class Cia402Drive:
         self._publish_statusword()
 
     def _comm_ok(self) -> bool:
+        """No loss of the master's heartbeat or RPDOs now, nor one taken whose frames have not come again."""
+        if self._heartbeat_missing or self._rpdo_missing:
+            return False
         return self._heartbeat_lost() is None and self._rpdo_lost() is None
 
     def _heartbeat_lost(self) -> bool | None:
@@ -448,9 +456,11 @@ class Cia402Drive:
             if self.machine.state is State.OPERATION_ENABLED:
                 if self._heartbeat_lost():
                     self._last_heartbeat = None  # one reaction per loss; a new heartbeat arms it again
+                    self._heartbeat_missing = True
                     self._communication_lost(HEARTBEAT_ERROR)
                 elif self._rpdo_lost():
                     self._last_rpdo = None
+                    self._rpdo_missing = True
                     self._communication_lost(HEARTBEAT_ERROR if self._master_going() else RPDO_TIMEOUT)
                 elif self.nmt_state == "STOPPED" and not self._stop_reacted:
                     self._stop_reacted = True
