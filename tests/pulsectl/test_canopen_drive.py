@@ -13,6 +13,7 @@ import dataclasses
 import threading
 import time
 
+import can
 import canopen
 import pytest
 import simpy.rt
@@ -237,3 +238,24 @@ def test_node_id_is_checked(rig_a_160, virtual_pair):
     plant = HopperPlant(env, plant_config(rig_a_160), record=False)
     with pytest.raises(ValueError, match="node id must be 1-127, got 128"):
         Cia402Drive(env, plant, virtual_pair[0], 128)
+
+
+def test_in_real_time_a_29_bit_or_short_rpdo_is_rejected_and_counted(commissioned_setup):
+    """canopen's own listener would hand the drive a 29-bit frame on 0x205; the drive's reads none."""
+    sim, network, master = commissioned_setup
+    sim.start()
+    master.nmt.wait_for_heartbeat(timeout=5)
+    master.nmt.state = "OPERATIONAL"
+    master.tpdo.read()
+    master.tpdo[1].wait_for_reception(timeout=2)
+    bus = network.bus
+    bus.send(can.Message(arbitration_id=0x200 + NODE_ID, data=[0x06, 0, 0, 0], is_extended_id=True))
+    bus.send(can.Message(arbitration_id=0x200 + NODE_ID, data=[0x06, 0, 0], is_extended_id=False))
+    bus.send(can.Message(arbitration_id=0x600 + NODE_ID, data=[0x40, 0x00], is_extended_id=False))
+    rejected = lambda: sim.drive.stats()["rejected"]  # noqa: E731
+    wait_for(
+        lambda: rejected().get("wrong_length", 0) == 2 and rejected().get("wrong_format") == 1, 5, "rejects"
+    )
+    assert master.sdo[0x6040].raw == 0  # no controlword of the three acted
+    assert master.sdo[0x6041].raw & 0x4F == 0x40  # switch on disabled
+    assert "rpdo1" not in sim.drive.stats()["accepted"]

@@ -11,6 +11,7 @@ import dataclasses
 import struct
 import time
 
+import can
 import pytest
 import simpy
 import simpy.rt
@@ -392,3 +393,38 @@ def test_the_drive_reports_how_late_its_ticks_came_in_real_time(rig_a_160, virtu
     simulated.run(until=0.1)
     drive.close()
     assert drive.stats()["max_lateness_s"] is None  # simulated time is never late, however slow
+
+
+@pytest.mark.parametrize(
+    ("cob_id", "data", "extended"),
+    [
+        (0x205, struct.pack("<H", 0x06) + b"\x00", False),  # RPDO1 a byte short: its controlword too
+        (0x205, struct.pack("<Hh", 0x06, 0) + b"\x00", False),  # a byte long
+        (0x205, struct.pack("<Hh", 0x06, 0), True),  # right length, 29-bit identifier
+        (0x605, bytes([0x40, 0x00, 0x10]), False),  # an SDO request of 3 bytes (would crash canopen)
+        (0x000, bytes([0x02, NODE_ID, 0x00]), False),  # NMT stop, 3 bytes
+        (0x000, bytes([0x02]), False),  # NMT stop, 1 byte
+    ],
+    ids=["rpdo-short", "rpdo-long", "rpdo-29-bit", "sdo-3-bytes", "nmt-3-bytes", "nmt-1-byte"],
+)
+def test_frames_not_as_the_eds_and_cia_301_say_are_rejected_counted_and_never_read(
+    rig_a_160, virtual_pair, cob_id, data, extended
+):
+    """Simulated time, through the drive's own receiving (its tick drains the bus)."""
+    env = simpy.Environment()
+    drive = Cia402Drive(
+        env, HopperPlant(env, plant_config(rig_a_160), record=False), virtual_pair[0], NODE_ID, realtime=False
+    )
+    master = virtual_pair[1]
+    drive.start()
+    master.send(can.Message(arbitration_id=0x000, data=[0x01, NODE_ID], is_extended_id=False))
+    env.run(until=0.05)
+    assert drive.nmt_state == "OPERATIONAL"
+    master.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=extended))
+    env.run(until=0.1)
+    stats = drive.stats()
+    assert stats["rejected"] == {"wrong_format" if extended else "wrong_length": 1}
+    assert stats["accepted"] == {"nmt": 1}
+    assert drive._get(0x6040) == 0 and state_of(drive._get(0x6041)) == "SWITCH ON DISABLED"
+    assert drive.nmt_state == "OPERATIONAL"
+    drive.close()

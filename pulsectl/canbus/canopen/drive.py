@@ -42,7 +42,7 @@ from canopen.sdo import SdoAbortedError
 
 from plant_model.plant import HopperPlant, Observation
 from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path, refuse_dbc_faults
-from pulsectl.canbus.canopen.network import NodeNetwork, function_of
+from pulsectl.canbus.canopen.network import NodeNetwork
 from pulsectl.canbus.canopen.state_machine import (
     REMOTE,
     TARGET_REACHED,
@@ -145,7 +145,7 @@ class Cia402Drive:
         self.env, self.plant, self.node_id, self.clock = env, plant, node_id, clock
         self.realtime = realtime
         self._lock = threading.RLock()
-        self.network = NodeNetwork(bus, env=None if realtime else env, on_frame=on_frame)
+        self.network = NodeNetwork(bus, env=None if realtime else env, on_frame=on_frame, accept=self._judge)
         self.source = None if realtime else PollingSource(bus)
         self.node = canopen.LocalNode(node_id, canopen.objectdictionary.import_od(eds_path(), node_id))
         self.network.add_node(self.node)
@@ -155,16 +155,13 @@ class Cia402Drive:
         self.network.subscribe(0, self._on_nmt)
         self.node.add_write_callback(self._on_write)
         self.node.add_read_callback(self._on_read)
-        self.received: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
         self.fault_log: list[tuple[float, int]] = []
         self.late_ticks = 0
         #: The most a tick came after its time on the wall clock, in s (None in simulated time).
         self.max_lateness_s: float | None = None
         self._last_late_log = -math.inf
-        self._listener = (
-            _FrameLog(self.network.log_frame, self.received) if on_frame is not None and realtime else None
-        )
+        self._listener = _FrameLog(self.network.log_frame) if on_frame is not None and realtime else None
         if self._listener is not None:
             self.network.listeners.append(self._listener)
         self._heartbeat_cob: int | None = None
@@ -228,6 +225,25 @@ class Cia402Drive:
     @property
     def nmt_state(self) -> str:
         return self.node.nmt.state
+
+    def _judge(self, msg: can.Message) -> str | None:
+        """None for a frame of the length CiA 301 and the EDS give it, else why it is rejected.
+
+        NMT 2 bytes, an SDO request 8, the consumed heartbeat 1, an RPDO its mapping's length:
+        a frame a byte short or long is not read at all (no controlword of a short RPDO acts).
+        """
+        cob, length = msg.arbitration_id, len(msg.data)
+        if cob == 0x000:
+            want = 2
+        elif cob == self.node.sdo.rx_cobid:
+            want = 8
+        elif cob == self._heartbeat_cob:
+            want = 1
+        else:
+            want = next(
+                (m.length // 8 for m in self.node.rpdo.map.values() if m.enabled and m.cob_id == cob), None
+            )
+        return None if want is None or length == want else "wrong_length"
 
     def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.nmt_state == "STOPPED":
@@ -551,8 +567,6 @@ class Cia402Drive:
         frames = self.source.drain()
         if frames:
             self.network.deliver(frames, self.clock())
-            for kind, n in self.network.received.items():
-                self.received[kind] = n
 
     def _ticks(self):
         env = self.env
@@ -578,7 +592,7 @@ class Cia402Drive:
     def stats(self) -> dict[str, Any]:
         return {
             "sent": dict(self.network.sent),
-            "accepted": dict(self.received),
+            "accepted": dict(self.network.received),
             "rejected": dict(self.rejected) | dict(self.network.rejected),
             "late_ticks": self.late_ticks,
             "max_lateness_s": self.max_lateness_s,
@@ -589,14 +603,12 @@ class Cia402Drive:
 
 
 class _FrameLog(can.Listener):
-    """Counts the frames received by CANopen function and hands them to the log."""
+    """Hands every frame received, accepted or not, to the log (the network counts what it accepts)."""
 
-    def __init__(self, on_frame: Callable[[can.Message], None], counts: dict[str, int]) -> None:
-        self.on_frame, self.counts = on_frame, counts
+    def __init__(self, on_frame: Callable[[can.Message], None]) -> None:
+        self.on_frame = on_frame
 
     def on_message_received(self, msg: can.Message) -> None:
-        kind = function_of(msg.arbitration_id)
-        self.counts[kind] = self.counts.get(kind, 0) + 1
         self.on_frame(msg)
 
     def on_error(self, exc: Exception) -> None:

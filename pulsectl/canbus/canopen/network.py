@@ -13,7 +13,9 @@ on top of it, in real time and in simulated time alike:
   which drains the bus (:class:`pulsectl.canbus.nodes.PollingSource`) into :meth:`NodeNetwork.deliver`;
 - :meth:`NodeNetwork.deliver` hands canopen only frames of the format CANopen's pre-defined
   connection set uses (11-bit identifier, classic CAN, data frame): the others are counted as
-  ``wrong_format`` and dropped, as the DBC nodes do.
+  ``wrong_format`` and dropped, as the DBC nodes do; a node's ``accept`` judges further (the
+  length its EDS gives a frame). In real time canopen's notifier hands its frames to
+  :meth:`NodeNetwork.deliver` too (not straight to the subscribers, as canopen's own listener does).
 
 The network never opens or shuts the bus: it belongs to the caller.
 """
@@ -148,10 +150,13 @@ class NodeNetwork(canopen.Network):
         *,
         env: simpy.Environment | None = None,
         on_frame: Callable[[can.Message], None] | None = None,
+        accept: Callable[[can.Message], str | None] | None = None,
     ) -> None:
         super().__init__(bus)
         self.env = env
         self.on_frame = on_frame
+        self.accept = accept
+        self.listeners = [_CheckedListener(self)]  # in place of canopen's, which checks no format
         self.sent: dict[str, int] = {}
         self.received: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
@@ -203,9 +208,10 @@ class NodeNetwork(canopen.Network):
     ) -> None:
         """Hand received frames to canopen's subscribers, each with its arrival (``now`` where None).
 
-        ``accept`` may judge a frame further: it returns None to accept it, else the reason it is
-        rejected (counted, not delivered).
+        ``accept`` (default: the network's own) may judge a frame further: it returns None to accept
+        it, else the reason it is rejected (counted, not delivered).
         """
+        accept = accept if accept is not None else self.accept
         for arrival, msg in frames:
             if msg.is_extended_id or msg.is_fd or msg.is_remote_frame or msg.is_error_frame:
                 self.reject("wrong_format")
@@ -217,3 +223,20 @@ class NodeNetwork(canopen.Network):
             kind = function_of(msg.arbitration_id)
             self.received[kind] = self.received.get(kind, 0) + 1
             self.notify(msg.arbitration_id, bytearray(msg.data), now if arrival is None else arrival)
+
+
+class _CheckedListener(can.Listener):
+    """canopen's notifier listener, through :meth:`NodeNetwork.deliver` (format, ``accept``, counts)."""
+
+    def __init__(self, network: NodeNetwork) -> None:
+        self.network = network
+
+    def on_message_received(self, msg: can.Message) -> None:
+        try:
+            self.network.deliver([(msg.timestamp, msg)], msg.timestamp)
+        except Exception as exc:  # a callback's error must not stop the receiving thread (canopen's rule)
+            log.error("frame 0x%03X: %s", msg.arbitration_id, exc)
+            self.network.reject("callback_error")
+
+    def on_error(self, exc: Exception) -> None:
+        log.error("CANopen receive: %s", exc)
