@@ -6,6 +6,7 @@ objects) and issue 13, not from the EDS: index, data type, access and the defaul
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -143,3 +144,27 @@ def test_an_independent_eds_checker_finds_nothing_to_fix(tmp_path):
     broken.write_text(text, encoding="utf-8")
     _, errors = read_eds(str(broken))
     assert any("wrong mapped object size" in e for e in errors), errors
+
+
+def test_the_default_mappings_documented_at_the_top_of_the_eds_are_the_eds_own(od):
+    """The comment a PLC engineer reads first (``pulsectl eds | head``) names each PDO's objects,
+    in order, its COB-ID and its period: the same as the objects below it."""
+    documented = {
+        m["pdo"]: m
+        for m in re.finditer(
+            r"^;\s+(?P<pdo>[RT]PDO\d) 0x(?P<base>[0-9A-F]{3})\+node: (?P<objects>.*?)"
+            r"(?:; every (?P<ms>\d+) ms)?$",
+            eds_text(),
+            flags=re.MULTILINE,
+        )
+    }
+    channels = {"RPDO1": (0x1400, 0x1600), "TPDO1": (0x1800, 0x1A00), "TPDO2": (0x1801, 0x1A01)}
+    assert set(documented) == set(channels)
+    for pdo, (comm, mapping) in channels.items():
+        doc = documented[pdo]
+        assert [int(i, 16) for i in re.findall(r"0x([0-9A-F]{4})", doc["objects"])] == [
+            e >> 16 for e in mapped(od, mapping)
+        ], pdo
+        assert od[comm][1].default == int(doc["base"], 16) + NODE_ID, pdo
+        if doc["ms"] is not None:
+            assert od[comm][5].default == int(doc["ms"]), pdo
