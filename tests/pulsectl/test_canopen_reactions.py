@@ -163,6 +163,8 @@ def test_a_fault_reset_is_the_rising_edge_of_bit_7_and_no_held_bit(bench):
         (0x01, 0x6007, 0, "<h", 4, 0x06090031),
         (0x01, 0x6007, 0, "<h", -1, 0x06090032),
         (0x01, 0x6046, 1, "<I", 4000, 0x06090036),  # a min amount above the max amount (3600)
+        (0x80, 0x1800, 2, "<B", 1, 0x06090032),  # synchronous TPDO: no SYNC here, event-driven only
+        (0x80, 0x1400, 2, "<B", 240, 0x06090032),
         (0x01, 0x6048, 1, "<I", 0, 0x06090032),  # a ramp of 0 rpm per time would never arrive
         (0x01, 0x1003, 0, "<B", 1, 0x06090030),  # only 0 may be written
         (0x80, 0x1600, 0, "<B", 9, 0x06040042),  # more than 8 mapped objects
