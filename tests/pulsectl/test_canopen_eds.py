@@ -134,8 +134,9 @@ def test_pulsectl_eds_prints_the_shipped_file(tmp_path):
 
 def test_an_independent_eds_checker_finds_nothing_to_fix(tmp_path):
     """eds-utils (an EDS editor's reader) parses the file its own way and lists what it would fix."""
-    reader = pytest.importorskip("eds_utils.core.file_io.read_eds", reason="eds-utils is not installed")
-    read_eds = reader.read_eds
+    # A test dependency (pyproject's [test]): missing is a failure, not a skip.
+    from eds_utils.core.file_io.read_eds import read_eds
+
     _, errors = read_eds(eds_path())
     assert errors == []
     # The checker is not blind: a mapping of the wrong length is reported.
