@@ -230,9 +230,14 @@ def test_velocity_limits_and_ramps_follow_the_objects(bench):
     enable(drive, write, heartbeat)
     assert plant.target_hz == 20.0
     assert plant.rate_hz_s == pytest.approx(600 / 60 / 2, rel=1e-12)
+    assert drive._get(0x6041) & 0x0800, "bit 11 internal limit active: 1500 rpm held to 1200"
     write(0x6042, 0, "<h", -600)  # reverse: the unbalance turns the other way, same frequency
     drive.tick()
     assert plant.target_hz == 10.0
+    assert not drive._get(0x6041) & 0x0800  # within the limits
+    write(0x6046, 1, "<I", 900)  # min amount 900 rpm: 600 is raised to it
+    drive.tick()
+    assert plant.target_hz == 15.0 and drive._get(0x6041) & 0x0800
 
 
 def test_tpdo2_carries_the_hopper_sensors(rig_a_160, virtual_pair):

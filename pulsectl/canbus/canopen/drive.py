@@ -44,6 +44,7 @@ from plant_model.plant import HopperPlant, Observation
 from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path, refuse_dbc_faults
 from pulsectl.canbus.canopen.network import NodeNetwork
 from pulsectl.canbus.canopen.state_machine import (
+    INTERNAL_LIMIT,
     REMOTE,
     TARGET_REACHED,
     PowerStateMachine,
@@ -194,6 +195,7 @@ class Cia402Drive:
             if needed > self._od_default(0x6046, 2):
                 self._store(0x6046, 2, needed)
             self._target_reached = True
+            self._internal_limit = False  # statusword bit 11: 0x6046 limits the target velocity
             self.machine.step(0)  # transition 1: the self-test is done
             self._publish_statusword()
 
@@ -487,6 +489,7 @@ class Cia402Drive:
             self.machine.step(self._controlword, fault=bool(self._comm_fault), stopped=self._stopped)
             enabled = self.machine.drive_enabled
             target_rpm = self._limited_target()
+            self._internal_limit = target_rpm != abs(self._get(0x6042))
         self._command_plant(enabled, target_rpm)
         with self._lock:
             self._stopped = self.plant.frequency_hz == 0.0
@@ -531,8 +534,10 @@ class Cia402Drive:
             self.plant.command(self.plant.run_requested, self.plant.commanded_hz)  # re-plan the ramp
 
     def _publish_statusword(self) -> None:
-        """0x6041 from the state machine (any thread): bit 9 remote, bit 10 the drive is not ramping."""
+        """0x6041 from the state machine (any thread): bit 9 remote, bit 10 the drive is not ramping,
+        bit 11 internal limit active (vl: 0x6046 holds the target velocity to its min or max amount)."""
         statusword = self.machine.statusword | REMOTE | (TARGET_REACHED if self._target_reached else 0)
+        statusword |= INTERNAL_LIMIT if self._internal_limit else 0
         self._store(0x6041, 0, statusword)
 
     def _publish_plant(self, obs: Observation) -> None:

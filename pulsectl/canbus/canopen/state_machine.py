@@ -46,6 +46,7 @@ QUICK_STOP = 1 << 5  # set while quick stop is NOT active
 SWITCH_ON_DISABLED = 1 << 6
 REMOTE = 1 << 9
 TARGET_REACHED = 1 << 10
+INTERNAL_LIMIT = 1 << 11
 
 #: Controlword bits.
 CW_SWITCH_ON = 1 << 0
