@@ -435,3 +435,34 @@ def test_frames_not_as_the_eds_and_cia_301_say_are_rejected_counted_and_never_re
     assert drive._get(0x6040) == 0 and state_of(drive._get(0x6041)) == "SWITCH ON DISABLED"
     assert drive.nmt_state == "OPERATIONAL"
     drive.close()
+
+
+@pytest.mark.parametrize(
+    ("request_", "code"),
+    [
+        (bytes([0xE0, 0x00, 0x10, 0x00, 0, 0, 0, 0]), 0x05040001),  # no such command specifier
+        (bytes([0x00, 0x00, 0x10, 0x00, 0, 0, 0, 0]), 0x05040001),  # a download segment, no transfer begun
+        (bytes([0x60, 0x00, 0x10, 0x00, 0, 0, 0, 0]), 0x05040001),  # an upload segment, no transfer begun
+    ],
+    ids=["ccs-7", "download-segment", "upload-segment"],
+)
+def test_an_sdo_request_without_sense_is_aborted_and_the_drive_goes_on(
+    rig_a_160, virtual_pair, request_, code
+):
+    """canopen's SDO server raises on these before any transfer; the drive answers the abort itself."""
+    env = simpy.Environment()
+    drive = Cia402Drive(
+        env, HopperPlant(env, plant_config(rig_a_160), record=False), virtual_pair[0], NODE_ID, realtime=False
+    )
+    master = virtual_pair[1]
+    drive.start()
+    master.send(can.Message(arbitration_id=0x600 + NODE_ID, data=request_, is_extended_id=False))
+    env.run(until=0.05)
+    upload = struct.pack("<BHB", 0x40, 0x1000, 0) + bytes(4)
+    master.send(can.Message(arbitration_id=0x600 + NODE_ID, data=upload, is_extended_id=False))
+    env.run(until=0.1)
+    answers = [m.data for m in sent(master) if m.arbitration_id == 0x580 + NODE_ID]
+    assert len(answers) == 2
+    assert answers[0][0] == 0x80 and struct.unpack_from("<HBL", answers[0], 1) == (0x1000, 0, code)
+    assert struct.unpack_from("<HBL", answers[1], 1) == (0x1000, 0, 0x00010192)  # and it still serves
+    drive.close()

@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -65,6 +66,8 @@ RPDO_TIMEOUT = 0x8250
 #: 0x1001 bits: generic error, communication error.
 ERR_GENERIC, ERR_COMMUNICATION = 0x01, 0x10
 #: SDO abort codes (CiA 301).
+ABORT_COMMAND_SPECIFIER = 0x05040001
+ABORT_GENERAL = 0x08000000
 ABORT_NO_OBJECT = 0x06020000
 ABORT_VALUE_RANGE = 0x06090030
 ABORT_NO_SUBINDEX = 0x06090011
@@ -251,8 +254,23 @@ class Cia402Drive:
         if self.nmt_state == "STOPPED":
             self._reject("sdo_stopped")
             return
+        command = data[0] & 0xE0
         with self._lock:
-            self.node.sdo.on_request(can_id, data, timestamp)
+            if command == 0xE0:  # no such command specifier (CiA 301)
+                self._sdo_abort(data, ABORT_COMMAND_SPECIFIER)
+                return
+            try:
+                self.node.sdo.on_request(can_id, data, timestamp)
+            except Exception as exc:  # canopen aborts with the index of a transfer begun; there is none
+                log.warning("drive node %d: SDO request %s: %s", self.node_id, bytes(data).hex(), exc)
+                segment = command in (0x00, 0x60)  # a download or upload segment without its initiate
+                self._sdo_abort(data, ABORT_COMMAND_SPECIFIER if segment else ABORT_GENERAL)
+
+    def _sdo_abort(self, request: bytearray, code: int) -> None:
+        """An SDO abort transfer to ``request``, with the index and subindex the request gives."""
+        index, subindex = struct.unpack_from("<HB", request, 1)
+        self.node.sdo.send_response(struct.pack("<BHBL", 0x80, index, subindex, code))
+        self._reject("sdo_invalid")
 
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) < 2 or data[1] not in (0, self.node_id):
