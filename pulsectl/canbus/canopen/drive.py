@@ -15,10 +15,15 @@ packing. What it lacks is here:
   1 fault: ramp to stop, latched; 2 disable voltage; 3 quick stop), with the error code in 0x603F,
   0x1001, 0x1003 and an EMCY frame: 0x8130 for a lost heartbeat, and for a master that falls silent
   as a whole whichever of its deadlines passes first; 0x8250 for RPDOs lost while its heartbeat
-  still comes (:meth:`Cia402Drive._master_going`);
-- range checks of the written values, answered with the SDO abort code of CiA 301;
-- the vl velocity: 0x6042 limited by 0x6046 commands the plant's drive (rpm / 60 = Hz), 0x6048/0x6049
-  set the plant's ramps; 0x6043/0x6044 report the plant's frequency × 60.
+  still comes (:meth:`Cia402Drive._master_going`); a fault reset clears it only once the lost
+  frames come again;
+- range checks of the written values (the EDS's LowLimit/HighLimit among them), answered with the
+  SDO abort code of CiA 301, and the abort of SDO requests canopen's server cannot answer;
+- frames of the wrong length for their COB-ID (NMT, SDO request, consumed heartbeat, RPDO) or
+  format are rejected and counted, never read (:meth:`Cia402Drive._judge`), in real time too;
+- the vl velocity: 0x6042 limited by 0x6046 commands the plant's drive (rpm / 60 = Hz; statusword
+  bit 11 while limited), 0x6048/0x6049 set the plant's ramps; 0x6043/0x6044 report the plant's
+  frequency × 60.
 
 The plant (:class:`plant_model.plant.HopperPlant`) lives in SimPy and is touched only from the
 SimPy process of :meth:`Cia402Drive.tick`; the bus thread only steps the state machine and the
