@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+import time
 
+import can
 import pytest
 import simpy
+import simpy.rt
 from canopen.profiles.p402 import State402
 from canopen.sdo import SdoAbortedError
 from numpy.testing import assert_allclose
@@ -127,11 +130,41 @@ def test_a_fault_reset_needs_the_heartbeat_back(bench):
     assert drive._get(0x1003, 0) == 0
 
 
+def test_a_fault_reset_is_the_rising_edge_of_bit_7_and_no_held_bit(bench):
+    """An edge while the heartbeat is still missing does nothing; bit 7 held high then resets nothing
+    either, once the heartbeat is back; a new edge does, even with 0x00 and 0x80 between two ticks."""
+    drive, _plant, clock, write, heartbeat, _ = bench
+    enable(drive, write, heartbeat)
+    clock.now_s += 1.0
+    drive.tick()
+    drive.tick()
+    assert state_of(drive._get(0x6041)) == "FAULT"
+    for controlword in (0x00, 0x80):  # the edge, without the heartbeat: the fault is still there
+        write(0x6040, 0, "<H", controlword)
+        drive.tick()
+    assert state_of(drive._get(0x6041)) == "FAULT" and drive._get(0x603F) == 0x8130
+    heartbeat()
+    for _ in range(3):  # bit 7 held: no edge
+        write(0x6040, 0, "<H", 0x80)
+        drive.tick()
+    assert state_of(drive._get(0x6041)) == "FAULT" and drive._get(0x603F) == 0x8130
+    write(0x6040, 0, "<H", 0x00)
+    write(0x6040, 0, "<H", 0x80)  # the edge between two ticks is not lost
+    drive.tick()
+    assert state_of(drive._get(0x6041)) == "SWITCH ON DISABLED" and drive._get(0x603F) == 0
+
+
 @pytest.mark.parametrize(
     ("nmt_command", "index", "sub", "fmt", "value", "code"),
     [
         (0x01, 0x6060, 0, "<b", 3, 0x06090030),  # profile velocity: not supported
-        (0x01, 0x605A, 0, "<h", 9, 0x06090030),
+        (0x01, 0x605A, 0, "<h", 9, 0x06090031),  # above the EDS's HighLimit (8)
+        (0x01, 0x605A, 0, "<h", -1, 0x06090032),  # below its LowLimit (manufacturer codes: none here)
+        (0x01, 0x6007, 0, "<h", 4, 0x06090031),
+        (0x01, 0x6007, 0, "<h", -1, 0x06090032),
+        (0x01, 0x6046, 1, "<I", 4000, 0x06090036),  # a min amount above the max amount (3600)
+        (0x80, 0x1800, 2, "<B", 1, 0x06090032),  # synchronous TPDO: no SYNC here, event-driven only
+        (0x80, 0x1400, 2, "<B", 240, 0x06090032),
         (0x01, 0x6048, 1, "<I", 0, 0x06090032),  # a ramp of 0 rpm per time would never arrive
         (0x01, 0x1003, 0, "<B", 1, 0x06090030),  # only 0 may be written
         (0x80, 0x1600, 0, "<B", 9, 0x06040042),  # more than 8 mapped objects
@@ -141,6 +174,9 @@ def test_a_fault_reset_needs_the_heartbeat_back(bench):
         (0x01, 0x6041, 0, "<H", 0, 0x06010002),  # read-only
         (0x01, 0x6040, 0, "<I", 0, 0x06070010),  # a 16-bit object written with 32 bits
         (0x01, 0x6046, 3, "<I", 0, 0x06090011),  # no such subindex
+        (0x01, 0x1016, 2, "<I", 0, 0x06090011),  # one consumer heartbeat entry only (ARRAY)
+        (0x01, 0x7000, 0, "<I", 0, 0x06020000),  # no such object
+        (0x01, 0x6048, 3, "<I", 0, 0x06090011),  # no such subindex (RECORD)
     ],
 )
 def test_bad_sdo_writes_get_the_abort_code_of_cia_301(bench, nmt_command, index, sub, fmt, value, code):
@@ -152,6 +188,40 @@ def test_bad_sdo_writes_get_the_abort_code_of_cia_301(bench, nmt_command, index,
     assert info.value.code == code
 
 
+@pytest.mark.parametrize(
+    ("index", "sub", "code"),
+    [(0x7000, 0, 0x06020000), (0x1016, 2, 0x06090011), (0x6046, 3, 0x06090011), (0x1018, 5, 0x06090011)],
+)
+def test_bad_sdo_reads_get_the_abort_code_of_cia_301(bench, index, sub, code):
+    with pytest.raises(SdoAbortedError) as info:
+        bench[0].node.sdo.upload(index, sub)
+    assert info.value.code == code
+
+
+def test_a_max_amount_below_the_min_amount_is_refused(bench):
+    drive, _plant, _clock, write, _heartbeat, _ = bench
+    write(0x6046, 1, "<I", 600)
+    with pytest.raises(SdoAbortedError) as info:
+        write(0x6046, 2, "<I", 599)
+    assert info.value.code == 0x06090036
+    write(0x6046, 2, "<I", 600)  # equal is a fixed speed: accepted
+    assert (drive._get(0x6046, 1), drive._get(0x6046, 2)) == (600, 600)
+
+
+def test_the_option_codes_the_eds_allows_are_those_the_drive_takes(bench):
+    """0x605A and 0x6007: every value within the EDS's limits is written and acts; none outside."""
+    drive, *_, write, _heartbeat, _ = bench
+    od = drive.node.object_dictionary
+    assert (od[0x605A].min, od[0x605A].max) == (0, 8)  # CiA 402: 0-4 stop then disable, 5-8 stay
+    assert (od[0x6007].min, od[0x6007].max) == (0, 3)  # CiA 402: none, fault, disable voltage, quick stop
+    for code in range(od[0x605A].min, od[0x605A].max + 1):
+        write(0x605A, 0, "<h", code)
+        assert drive.machine.quick_stop_option == code
+    for code in range(od[0x6007].min, od[0x6007].max + 1):
+        write(0x6007, 0, "<h", code)
+        assert drive._get(0x6007) == code
+
+
 def test_velocity_limits_and_ramps_follow_the_objects(bench):
     drive, plant, _clock, write, heartbeat, _ = bench
     write(0x6046, 2, "<I", 1200)  # max amount 1200 rpm = 20 Hz
@@ -160,9 +230,14 @@ def test_velocity_limits_and_ramps_follow_the_objects(bench):
     enable(drive, write, heartbeat)
     assert plant.target_hz == 20.0
     assert plant.rate_hz_s == pytest.approx(600 / 60 / 2, rel=1e-12)
+    assert drive._get(0x6041) & 0x0800, "bit 11 internal limit active: 1500 rpm held to 1200"
     write(0x6042, 0, "<h", -600)  # reverse: the unbalance turns the other way, same frequency
     drive.tick()
     assert plant.target_hz == 10.0
+    assert not drive._get(0x6041) & 0x0800  # within the limits
+    write(0x6046, 1, "<I", 900)  # min amount 900 rpm: 600 is raised to it
+    drive.tick()
+    assert plant.target_hz == 15.0 and drive._get(0x6041) & 0x0800
 
 
 def test_tpdo2_carries_the_hopper_sensors(rig_a_160, virtual_pair):
@@ -212,3 +287,182 @@ def test_nmt_stopped_while_enabled_stops_the_drive_without_an_emcy(bench):
     assert state_of(drive._get(0x6041)) == "SWITCH ON DISABLED" and drive._get(0x603F) == 0
     emcy = [m for m in sent(other_end) if m.arbitration_id == 0x80 + NODE_ID]
     assert [struct.unpack_from("<H", m.data)[0] for m in emcy] == [0x0000]
+
+
+def run_master(drive, clock, heartbeat, *, until_s, rpdo_until_s, hb_until_s, hb_phase_s, rpdo_phase_s):
+    """A master at 20 ms (heartbeat and RPDO1 0x000F, 1500 rpm, each with its phase) over a drive at 10 ms.
+
+    Its heartbeat stops at ``hb_until_s``, its RPDOs at ``rpdo_until_s``; the drive's first 0x6007
+    reaction is returned as (time, error code), or None.
+    """
+    step_s, period_s = 0.001, 0.020
+    rpdo = bytearray(struct.pack("<Hh", 0x0F, 1500))
+    for i in range(round(until_s / step_s)):
+        clock.now_s = t = i * step_s
+        if t < hb_until_s and round((t - hb_phase_s) / step_s) % round(period_s / step_s) == 0:
+            heartbeat()
+        if t < rpdo_until_s and round((t - rpdo_phase_s) / step_s) % round(period_s / step_s) == 0:
+            drive.network.notify(0x200 + NODE_ID, rpdo, t)
+        if i % 10 == 0:
+            drive.tick()
+            if drive.fault_log:
+                return t, drive.fault_log[0][1]
+    return None
+
+
+@pytest.fixture
+def watched(bench):
+    """The bench drive with a consumer heartbeat and an RPDO deadline of 60 ms each (the master's boot)."""
+    drive, _plant, clock, write, heartbeat, _ = bench
+    nmt(drive, 0x80)
+    write(0x1400, 5, "<H", 60)
+    write(0x1016, 1, "<I", (MASTER_ID << 16) | 60)
+    nmt(drive, 0x01)
+    heartbeat()
+    for controlword in (0x06, 0x07, 0x0F):
+        write(0x6040, 0, "<H", controlword)
+        drive.tick()
+    assert state_of(drive._get(0x6041)) == "OPERATION ENABLED"
+    return drive, clock, heartbeat
+
+
+@pytest.mark.parametrize("hb_phase_ms", [0, 3, 7, 10, 13, 19])
+@pytest.mark.parametrize("rpdo_phase_ms", [0, 9, 18])
+def test_a_master_that_falls_silent_is_a_heartbeat_error_whatever_the_phase(
+    watched, hb_phase_ms, rpdo_phase_ms
+):
+    """Heartbeat and RPDOs stop together: 0x8130 (never 0x8250), within a drive tick of a deadline."""
+    drive, clock, heartbeat = watched
+    death_s = 1.0
+    reaction = run_master(
+        drive,
+        clock,
+        heartbeat,
+        until_s=2.0,
+        rpdo_until_s=death_s,
+        hb_until_s=death_s,
+        hb_phase_s=hb_phase_ms / 1000,
+        rpdo_phase_s=rpdo_phase_ms / 1000,
+    )
+    assert reaction is not None
+    t_s, code = reaction
+    assert code == 0x8130
+    assert drive._get(0x603F) == 0x8130 and drive._get(0x1003, 1) == 0x8130
+    # The last frame came at most 20 ms before the death; the deadline is 60 ms; the tick 10 ms.
+    assert death_s - 0.020 + 0.060 - 1e-9 <= t_s <= death_s + 0.060 + 0.010
+
+
+@pytest.mark.parametrize("hb_phase_ms", [0, 7, 19])
+def test_rpdos_lost_while_the_heartbeat_comes_are_an_rpdo_timeout(watched, hb_phase_ms):
+    drive, clock, heartbeat = watched
+    reaction = run_master(
+        drive,
+        clock,
+        heartbeat,
+        until_s=2.0,
+        rpdo_until_s=1.0,
+        hb_until_s=2.0,
+        hb_phase_s=hb_phase_ms / 1000,
+        rpdo_phase_s=0.0,
+    )
+    assert reaction is not None and reaction[1] == 0x8250
+    assert drive._get(0x603F) == 0x8250
+    assert 1.0 - 0.020 + 0.060 - 1e-9 <= reaction[0] <= 1.0 + 0.060 + 0.010
+
+
+def test_the_drive_reports_how_late_its_ticks_came_in_real_time(rig_a_160, virtual_pair, caplog):
+    """A SimPy process that blocks 0.2 s holds every tick back: the drive says so (a lower bound only)."""
+    env = simpy.rt.RealtimeEnvironment(factor=1.0, strict=False)
+    drive = Cia402Drive(
+        env, HopperPlant(env, plant_config(rig_a_160), record=False), virtual_pair[0], NODE_ID
+    )
+
+    def stall(env):
+        yield env.timeout(0.05)
+        time.sleep(0.2)  # the interpreter busy elsewhere, as a slow machine is
+
+    try:
+        drive.start()
+        env.process(stall(env))
+        env.sync()
+        env.run(until=0.1)
+    finally:
+        drive.close()
+    stats = drive.stats()
+    # The tick due at 0.06 s ran at 0.25 s or later: 0.19 s late at least.
+    assert stats["max_lateness_s"] >= 0.19 and stats["late_ticks"] >= 1
+    assert "cia402-drive is falling behind real time" in caplog.text
+    simulated = simpy.Environment()
+    plant = HopperPlant(simulated, plant_config(rig_a_160), record=False)
+    drive = Cia402Drive(simulated, plant, virtual_pair[0], NODE_ID, realtime=False)
+    drive.start()
+    simulated.process(stall(simulated))
+    simulated.run(until=0.1)
+    drive.close()
+    assert drive.stats()["max_lateness_s"] is None  # simulated time is never late, however slow
+
+
+@pytest.mark.parametrize(
+    ("cob_id", "data", "extended"),
+    [
+        (0x205, struct.pack("<H", 0x06) + b"\x00", False),  # RPDO1 a byte short: its controlword too
+        (0x205, struct.pack("<Hh", 0x06, 0) + b"\x00", False),  # a byte long
+        (0x205, struct.pack("<Hh", 0x06, 0), True),  # right length, 29-bit identifier
+        (0x605, bytes([0x40, 0x00, 0x10]), False),  # an SDO request of 3 bytes (would crash canopen)
+        (0x000, bytes([0x02, NODE_ID, 0x00]), False),  # NMT stop, 3 bytes
+        (0x000, bytes([0x02]), False),  # NMT stop, 1 byte
+    ],
+    ids=["rpdo-short", "rpdo-long", "rpdo-29-bit", "sdo-3-bytes", "nmt-3-bytes", "nmt-1-byte"],
+)
+def test_frames_not_as_the_eds_and_cia_301_say_are_rejected_counted_and_never_read(
+    rig_a_160, virtual_pair, cob_id, data, extended
+):
+    """Simulated time, through the drive's own receiving (its tick drains the bus)."""
+    env = simpy.Environment()
+    drive = Cia402Drive(
+        env, HopperPlant(env, plant_config(rig_a_160), record=False), virtual_pair[0], NODE_ID, realtime=False
+    )
+    master = virtual_pair[1]
+    drive.start()
+    master.send(can.Message(arbitration_id=0x000, data=[0x01, NODE_ID], is_extended_id=False))
+    env.run(until=0.05)
+    assert drive.nmt_state == "OPERATIONAL"
+    master.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=extended))
+    env.run(until=0.1)
+    stats = drive.stats()
+    assert stats["rejected"] == {"wrong_format" if extended else "wrong_length": 1}
+    assert stats["accepted"] == {"nmt": 1}
+    assert drive._get(0x6040) == 0 and state_of(drive._get(0x6041)) == "SWITCH ON DISABLED"
+    assert drive.nmt_state == "OPERATIONAL"
+    drive.close()
+
+
+@pytest.mark.parametrize(
+    ("request_", "code"),
+    [
+        (bytes([0xE0, 0x00, 0x10, 0x00, 0, 0, 0, 0]), 0x05040001),  # no such command specifier
+        (bytes([0x00, 0x00, 0x10, 0x00, 0, 0, 0, 0]), 0x05040001),  # a download segment, no transfer begun
+        (bytes([0x60, 0x00, 0x10, 0x00, 0, 0, 0, 0]), 0x05040001),  # an upload segment, no transfer begun
+    ],
+    ids=["ccs-7", "download-segment", "upload-segment"],
+)
+def test_an_sdo_request_without_sense_is_aborted_and_the_drive_goes_on(
+    rig_a_160, virtual_pair, request_, code
+):
+    """canopen's SDO server raises on these before any transfer; the drive answers the abort itself."""
+    env = simpy.Environment()
+    drive = Cia402Drive(
+        env, HopperPlant(env, plant_config(rig_a_160), record=False), virtual_pair[0], NODE_ID, realtime=False
+    )
+    master = virtual_pair[1]
+    drive.start()
+    master.send(can.Message(arbitration_id=0x600 + NODE_ID, data=request_, is_extended_id=False))
+    env.run(until=0.05)
+    upload = struct.pack("<BHB", 0x40, 0x1000, 0) + bytes(4)
+    master.send(can.Message(arbitration_id=0x600 + NODE_ID, data=upload, is_extended_id=False))
+    env.run(until=0.1)
+    answers = [m.data for m in sent(master) if m.arbitration_id == 0x580 + NODE_ID]
+    assert len(answers) == 2
+    assert answers[0][0] == 0x80 and struct.unpack_from("<HBL", answers[0], 1) == (0x1000, 0, code)
+    assert struct.unpack_from("<HBL", answers[1], 1) == (0x1000, 0, 0x00010192)  # and it still serves
+    drive.close()
