@@ -25,6 +25,7 @@ from pulsectl.canbus.canopen.drive import TICK_S, Cia402Drive
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.canopen.master import RPDO_CYCLE_S, SdoAccess, make_master, state_of
 from pulsectl.cli import main
+from pulsectl.control.controller import MODES
 from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config
 from pulsectl.scenario.load import apply_overrides, parse_scenario
 from pulsectl.simulation.run import Simulation, simulate
@@ -161,6 +162,27 @@ def test_the_cia402_loop_gives_the_in_process_run_within_the_drive_tick(rig_a_16
     rpdo = of(frames, 0x200 + NODE_ID)
     assert until / RPDO_CYCLE_S - 2 <= len(rpdo) <= until / RPDO_CYCLE_S + len(edges) + 20
     assert abs(len(of(frames, 0x700 + MASTER_ID)) - until / RPDO_CYCLE_S) <= 2
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_every_control_mode_runs_the_in_process_cycles_over_cia402(rig_a_160, mode):
+    """Any ``[control] mode`` through the master: the in-process run's decisions, cycle for cycle.
+
+    The level and continuous modes decide on Ψ, which the master reads from TPDO2 (every 100 ms),
+    so their edges may come later than in-process; the decisions, their order and the cycles are
+    the same, and no stop reason is raised.
+    """
+    scenario = parse_scenario(apply_overrides(rig_a_160.raw, {"control.mode": mode}), source="variant")
+    until = 120.0
+    ref = simulate(scenario, until_s=until)
+    _sim, run, _frames = cia402_run(scenario, until)
+    edges_ref = [(e["t_s"], e["run"]) for e in ref.events if e["event"] == "command"]
+    edges = [(e["t_s"], e["run"]) for e in run.events if e["event"] == "command"]
+    assert edges_ref and [r for _, r in edges] == [r for _, r in edges_ref]
+    assert all(t >= t_ref for (t, _), (t_ref, _) in zip(edges, edges_ref, strict=True))
+    assert run.summary["cycles"] == ref.summary["cycles"]
+    assert run.summary["can"]["controller"]["stop_reason_name"] == "none"
+    assert run.summary["discharged_kg"] > 0.0
 
 
 def test_the_simulate_command_runs_the_cia402_pair(capsys, tmp_path, monkeypatch):
@@ -336,6 +358,69 @@ def test_without_a_drive_the_master_stops_after_the_startup_timeout(rig_a_160):
     stop = [t for t, r in master.decisions if not r]
     assert stop and 1.0 < stop[0] <= 1.0 + RPDO_CYCLE_S
     assert master.stats()["boot"] == "waiting for the drive"
+
+
+def test_the_drive_nmt_state_is_what_its_heartbeat_says_not_what_the_master_commanded(rig_a_160):
+    """A drive deaf to NMT stays pre-operational after "start": the master reports that, and stops."""
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        drive = bench.drive
+        drive.network.unsubscribe(0, drive._on_nmt)
+        drive.network.unsubscribe(0, drive.node.nmt.on_command)
+        master = bench.master
+        send, after_start = master.drive.nmt.send_command, []
+
+        def send_and_look(command):
+            send(command)
+            after_start.append(master.drive_nmt_state)  # before any heartbeat could answer
+
+        master.drive.nmt.send_command = send_and_look
+        bench.run(2.0)
+    stats = master.stats()
+    assert stats["sent"]["nmt"] == 1  # the start was sent...
+    assert after_start == ["PRE-OPERATIONAL"]  # ...and the state stays the drive's last word
+    assert stats["drive_nmt_state"] == "PRE-OPERATIONAL"
+    assert stats["stop_reason_name"] == "drive_silent"  # no TPDO1 from a node not operational
+    assert bench.plant.frequency_hz == 0.0
+
+
+def test_a_drive_stopped_by_another_node_stops_the_master_with_its_reason(rig_a_160):
+    """NMT "stop remote node" from elsewhere while running: the drive's heartbeat says stopped."""
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        bench.at(1.0, lambda: bench.drive.network.notify(0x000, bytearray([0x02, NODE_ID]), 1.0))
+        bench.run(1.5)
+    master = bench.master
+    assert master.stats()["drive_nmt_state"] == "STOPPED"
+    assert "left NMT operational (stopped)" in master.reason
+    assert master.stats()["stop_reason_name"] == "drive_fault"
+
+
+def test_the_master_takes_its_own_node_id_and_the_drive_watches_that_heartbeat(rig_a_160):
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    env = simpy.Environment()
+    frames: list[can.Message] = []
+    with simulated_bus_pair() as buses:
+        plant = HopperPlant(env, plant_config(scenario), record=False)
+        drive = Cia402Drive(env, plant, buses[0], NODE_ID, on_frame=frames.append, realtime=False)
+        drive.start()
+        controller = make_controller(scenario, design_scenario(scenario))
+        master = make_master(scenario, NODE_ID, master_node_id=0x20)(
+            env, controller, buses[1], realtime=False, on_frame=frames.append
+        )
+        env.run(until=1.0)
+        assert (
+            master.stats()["node_id"] == 0x20 and master.stats()["drive_power_state"] == "operation enabled"
+        )
+        assert plant.frequency_hz > 0.0
+        assert of(frames, 0x720) and not of(frames, 0x700 + MASTER_ID)
+        assert drive._get(0x1016, 1) >> 16 == 0x20  # the consumer heartbeat the master configured
+        drop_sent(master.network, 0x720, 1.0, env)  # its heartbeat alone falls silent
+        env.run(until=1.5)
+    assert [code for _, code in drive.fault_log] == [0x8130]
+    assert "EMCY 0x8130" in master.reason
 
 
 def test_frames_that_are_not_what_the_eds_says_are_rejected_and_counted(rig_a_160):

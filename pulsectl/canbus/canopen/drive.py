@@ -13,10 +13,17 @@ packing. What it lacks is here:
   first frame received; a loss while operation is enabled, or NMT stopped then (as CiA 402 lists
   for 0x6007), takes the reaction of 0x6007 (0 none,
   1 fault: ramp to stop, latched; 2 disable voltage; 3 quick stop), with the error code in 0x603F,
-  0x1001, 0x1003 and an EMCY frame;
-- range checks of the written values, answered with the SDO abort code of CiA 301;
-- the vl velocity: 0x6042 limited by 0x6046 commands the plant's drive (rpm / 60 = Hz), 0x6048/0x6049
-  set the plant's ramps; 0x6043/0x6044 report the plant's frequency × 60.
+  0x1001, 0x1003 and an EMCY frame: 0x8130 for a lost heartbeat, and for a master that falls silent
+  as a whole whichever of its deadlines passes first; 0x8250 for RPDOs lost while its heartbeat
+  still comes (:meth:`Cia402Drive._master_going`); a fault reset clears it only once the lost
+  frames come again;
+- range checks of the written values (the EDS's LowLimit/HighLimit among them), answered with the
+  SDO abort code of CiA 301, and the abort of SDO requests canopen's server cannot answer;
+- frames of the wrong length for their COB-ID (NMT, SDO request, consumed heartbeat, RPDO) or
+  format are rejected and counted, never read (:meth:`Cia402Drive._judge`), in real time too;
+- the vl velocity: 0x6042 limited by 0x6046 commands the plant's drive (rpm / 60 = Hz; statusword
+  bit 11 while limited), 0x6048/0x6049 set the plant's ramps; 0x6043/0x6044 report the plant's
+  frequency × 60.
 
 The plant (:class:`plant_model.plant.HopperPlant`) lives in SimPy and is touched only from the
 SimPy process of :meth:`Cia402Drive.tick`; the bus thread only steps the state machine and the
@@ -28,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -40,8 +48,9 @@ from canopen.sdo import SdoAbortedError
 
 from plant_model.plant import HopperPlant, Observation
 from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path, refuse_dbc_faults
-from pulsectl.canbus.canopen.network import NodeNetwork, function_of
+from pulsectl.canbus.canopen.network import NodeNetwork
 from pulsectl.canbus.canopen.state_machine import (
+    INTERNAL_LIMIT,
     REMOTE,
     TARGET_REACHED,
     PowerStateMachine,
@@ -64,14 +73,20 @@ LEVEL_NOT_AVAILABLE = 0xFFFF
 #: 0x1001 bits: generic error, communication error.
 ERR_GENERIC, ERR_COMMUNICATION = 0x01, 0x10
 #: SDO abort codes (CiA 301).
+ABORT_COMMAND_SPECIFIER = 0x05040001
+ABORT_GENERAL = 0x08000000
+ABORT_NO_OBJECT = 0x06020000
 ABORT_VALUE_RANGE = 0x06090030
 ABORT_NO_SUBINDEX = 0x06090011
+ABORT_VALUE_TOO_HIGH = 0x06090031
 ABORT_VALUE_TOO_LOW = 0x06090032
+ABORT_MAX_BELOW_MIN = 0x06090036
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_TOO_LONG = 0x06040042
 ABORT_DEVICE_STATE = 0x08000022
-#: Values the drive accepts for its option codes and modes (the others: ABORT_VALUE_RANGE).
-ACCEPTED = {0x6060: {2}, 0x6007: {0, 1, 2, 3}, 0x605A: set(range(9))}
+#: Values the drive accepts for its modes (the others: ABORT_VALUE_RANGE); the option codes have the
+#: LowLimit/HighLimit of the EDS (below: ABORT_VALUE_TOO_LOW, above: ABORT_VALUE_TOO_HIGH).
+ACCEPTED = {0x6060: {2}}
 TICK_S = 0.01
 
 
@@ -141,7 +156,7 @@ class Cia402Drive:
         self.env, self.plant, self.node_id, self.clock = env, plant, node_id, clock
         self.realtime = realtime
         self._lock = threading.RLock()
-        self.network = NodeNetwork(bus, env=None if realtime else env, on_frame=on_frame)
+        self.network = NodeNetwork(bus, env=None if realtime else env, on_frame=on_frame, accept=self._judge)
         self.source = None if realtime else PollingSource(bus)
         self.node = canopen.LocalNode(node_id, canopen.objectdictionary.import_od(eds_path(), node_id))
         self.network.add_node(self.node)
@@ -151,13 +166,13 @@ class Cia402Drive:
         self.network.subscribe(0, self._on_nmt)
         self.node.add_write_callback(self._on_write)
         self.node.add_read_callback(self._on_read)
-        self.received: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
         self.fault_log: list[tuple[float, int]] = []
         self.late_ticks = 0
-        self._listener = (
-            _FrameLog(self.network.log_frame, self.received) if on_frame is not None and realtime else None
-        )
+        #: The most a tick came after its time on the wall clock, in s (None in simulated time).
+        self.max_lateness_s: float | None = None
+        self._last_late_log = -math.inf
+        self._listener = _FrameLog(self.network.log_frame) if on_frame is not None and realtime else None
         if self._listener is not None:
             self.network.listeners.append(self._listener)
         self._heartbeat_cob: int | None = None
@@ -177,6 +192,8 @@ class Cia402Drive:
             self._comm_fault = 0  # the latched error code of a communication loss, 0 if none
             self._last_heartbeat: float | None = None
             self._last_rpdo: float | None = None
+            # A loss taken stays until its frames come again: no fault reset clears it before.
+            self._heartbeat_missing = self._rpdo_missing = False
             self._stop_reacted = False  # the 0x6007 reaction to NMT stopped is taken once per stop
             self._stopped = True
             drive = self.plant.config.drive
@@ -188,6 +205,7 @@ class Cia402Drive:
             if needed > self._od_default(0x6046, 2):
                 self._store(0x6046, 2, needed)
             self._target_reached = True
+            self._internal_limit = False  # statusword bit 11: 0x6046 limits the target velocity
             self.machine.step(0)  # transition 1: the self-test is done
             self._publish_statusword()
 
@@ -220,12 +238,46 @@ class Cia402Drive:
     def nmt_state(self) -> str:
         return self.node.nmt.state
 
+    def _judge(self, msg: can.Message) -> str | None:
+        """None for a frame of the length CiA 301 and the EDS give it, else why it is rejected.
+
+        NMT 2 bytes, an SDO request 8, the consumed heartbeat 1, an RPDO its mapping's length:
+        a frame a byte short or long is not read at all (no controlword of a short RPDO acts).
+        """
+        cob, length = msg.arbitration_id, len(msg.data)
+        if cob == 0x000:
+            want = 2
+        elif cob == self.node.sdo.rx_cobid:
+            want = 8
+        elif cob == self._heartbeat_cob:
+            want = 1
+        else:
+            want = next(
+                (m.length // 8 for m in self.node.rpdo.map.values() if m.enabled and m.cob_id == cob), None
+            )
+        return None if want is None or length == want else "wrong_length"
+
     def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.nmt_state == "STOPPED":
             self._reject("sdo_stopped")
             return
+        command = data[0] & 0xE0
         with self._lock:
-            self.node.sdo.on_request(can_id, data, timestamp)
+            if command == 0xE0:  # no such command specifier (CiA 301)
+                self._sdo_abort(data, ABORT_COMMAND_SPECIFIER)
+                return
+            try:
+                self.node.sdo.on_request(can_id, data, timestamp)
+            except Exception as exc:  # canopen aborts with the index of a transfer begun; there is none
+                log.warning("drive node %d: SDO request %s: %s", self.node_id, bytes(data).hex(), exc)
+                segment = command in (0x00, 0x60)  # a download or upload segment without its initiate
+                self._sdo_abort(data, ABORT_COMMAND_SPECIFIER if segment else ABORT_GENERAL)
+
+    def _sdo_abort(self, request: bytearray, code: int) -> None:
+        """An SDO abort transfer to ``request``, with the index and subindex the request gives."""
+        index, subindex = struct.unpack_from("<HB", request, 1)
+        self.node.sdo.send_response(struct.pack("<BHBL", 0x80, index, subindex, code))
+        self._reject("sdo_invalid")
 
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) < 2 or data[1] not in (0, self.node_id):
@@ -241,9 +293,7 @@ class Cia402Drive:
 
     def _check_subindex(self, index: int, subindex: int) -> None:
         """canopen makes up any subindex of an ARRAY; this one has those of its EDS only."""
-        obj = self.node.object_dictionary[index]
-        if isinstance(obj, canopen.objectdictionary.ODArray) and subindex not in obj.subindices:
-            raise SdoAbortedError(ABORT_NO_SUBINDEX)
+        self._entry(index, subindex)
 
     def _on_read(self, index: int, subindex: int, od: Any) -> None:
         self._check_subindex(index, subindex)
@@ -252,8 +302,16 @@ class Cia402Drive:
         """Check a written value (SDO or RPDO); raise SdoAbortedError with the CiA 301 code."""
         self._check_subindex(index, subindex)
         value = od.decode_raw(data)
+        if od.min is not None and value < od.min:
+            raise SdoAbortedError(ABORT_VALUE_TOO_LOW)
+        if od.max is not None and value > od.max:
+            raise SdoAbortedError(ABORT_VALUE_TOO_HIGH)
         if index in ACCEPTED and value not in ACCEPTED[index]:
             raise SdoAbortedError(ABORT_VALUE_RANGE)
+        if index == 0x6046 and subindex in (1, 2):
+            low, high = (value, self._get(0x6046, 2)) if subindex == 1 else (self._get(0x6046, 1), value)
+            if high < low:
+                raise SdoAbortedError(ABORT_MAX_BELOW_MIN)
         if index in (0x6048, 0x6049) and subindex == 1 and value == 0:
             raise SdoAbortedError(ABORT_VALUE_TOO_LOW)
         if 0x1400 <= index <= 0x1BFF and self.nmt_state == "OPERATIONAL":
@@ -278,7 +336,7 @@ class Cia402Drive:
     def _check_mappable(self, entry: int, *, rpdo: bool) -> None:
         index, sub, length = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
         try:
-            var = self.node._find_object(index, sub)
+            var = self._entry(index, sub)
         except SdoAbortedError:
             raise SdoAbortedError(ABORT_NOT_MAPPABLE) from None
         if not var.pdo_mappable or len(var) != length or (rpdo and not var.writable):
@@ -291,12 +349,14 @@ class Cia402Drive:
             if self._heartbeat_cob is not None:
                 self.network.unsubscribe(self._heartbeat_cob, self._on_heartbeat)
             self._heartbeat_cob, self._last_heartbeat = cob, None
+            self._heartbeat_missing = False  # a new configuration: monitoring begins anew
             if cob is not None:
                 self.network.subscribe(cob, self._on_heartbeat)
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         with self._lock:
             self._last_heartbeat = self.clock()
+            self._heartbeat_missing = False
 
     def _subscribe_pdos(self) -> None:
         """(Re)read the PDO configuration from the object dictionary as it is now."""
@@ -319,6 +379,7 @@ class Cia402Drive:
             return
         with self._lock:
             self._last_rpdo = self.clock()
+            self._rpdo_missing = False
             for var in pdo_map.map:
                 try:
                     self.node.set_data(var.index, var.subindex, var.get_data())
@@ -331,17 +392,30 @@ class Cia402Drive:
 
     # -- the object dictionary ------------------------------------------------------------
 
+    def _entry(self, index: int, sub: int = 0) -> canopen.objectdictionary.ODVariable:
+        """The entry of the EDS at ``index``:``sub``, else the SDO abort of CiA 301 (no object, no subindex).
+
+        By the object dictionary's public tables: an ARRAY has the subindices of its EDS only (canopen's
+        own lookup would make up any other from the first).
+        """
+        od = self.node.object_dictionary
+        if index not in od:
+            raise SdoAbortedError(ABORT_NO_OBJECT)
+        obj = od[index]
+        if isinstance(obj, canopen.objectdictionary.ODVariable):
+            return obj
+        if sub not in obj.subindices:
+            raise SdoAbortedError(ABORT_NO_SUBINDEX)
+        return obj.subindices[sub]
+
     def _od_default(self, index: int, sub: int = 0) -> int:
-        obj = self.node.object_dictionary[index]
-        return (obj if isinstance(obj, canopen.objectdictionary.ODVariable) else obj[sub]).default
+        return self._entry(index, sub).default
 
     def _get(self, index: int, sub: int = 0) -> int:
-        obj = self.node._find_object(index, sub)
-        return obj.decode_raw(self.node.get_data(index, sub))
+        return self._entry(index, sub).decode_raw(self.node.get_data(index, sub))
 
     def _store(self, index: int, sub: int, value: int) -> None:
-        obj = self.node._find_object(index, sub)
-        self.node.data_store.setdefault(index, {})[sub] = obj.encode_raw(value)
+        self.node.data_store.setdefault(index, {})[sub] = self._entry(index, sub).encode_raw(value)
 
     # -- the drive (SimPy) ------------------------------------------------------------------
 
@@ -357,6 +431,9 @@ class Cia402Drive:
         self._publish_statusword()
 
     def _comm_ok(self) -> bool:
+        """No loss of the master's heartbeat or RPDOs now, nor one taken whose frames have not come again."""
+        if self._heartbeat_missing or self._rpdo_missing:
+            return False
         return self._heartbeat_lost() is None and self._rpdo_lost() is None
 
     def _heartbeat_lost(self) -> bool | None:
@@ -364,6 +441,20 @@ class Cia402Drive:
         if not period_ms or self._last_heartbeat is None:
             return None  # off, or not started: monitoring begins with the first heartbeat
         return True if self.clock() - self._last_heartbeat > period_ms / 1000.0 else None
+
+    def _master_going(self) -> bool:
+        """At an RPDO deadline: the master's heartbeat, consumed, is older than half its consumer time.
+
+        A master that falls silent as a whole stops its RPDOs and its heartbeat together; which of
+        the two deadlines passes first is chance (the phase of its last frames). Its heartbeat is
+        then already half late, where a master that still runs but sends no RPDO has sent one
+        within its producer period: so the error is 0x8130 whichever deadline passes first, and
+        0x8250 only for a master whose heartbeat still comes.
+        """
+        period_ms = self._get(0x1016, 1) & 0xFFFF
+        if not period_ms or self._last_heartbeat is None:
+            return False
+        return self.clock() - self._last_heartbeat > period_ms / 2000.0
 
     def _rpdo_lost(self) -> bool | None:
         timer_ms = self._get(0x1400, 5)
@@ -408,10 +499,12 @@ class Cia402Drive:
             if self.machine.state is State.OPERATION_ENABLED:
                 if self._heartbeat_lost():
                     self._last_heartbeat = None  # one reaction per loss; a new heartbeat arms it again
+                    self._heartbeat_missing = True
                     self._communication_lost(HEARTBEAT_ERROR)
                 elif self._rpdo_lost():
                     self._last_rpdo = None
-                    self._communication_lost(RPDO_TIMEOUT)
+                    self._rpdo_missing = True
+                    self._communication_lost(HEARTBEAT_ERROR if self._master_going() else RPDO_TIMEOUT)
                 elif self.nmt_state == "STOPPED" and not self._stop_reacted:
                     self._stop_reacted = True
                     self._communication_lost(NMT_STOPPED_ERROR)
@@ -421,6 +514,7 @@ class Cia402Drive:
             self.machine.step(self._controlword, fault=bool(self._comm_fault), stopped=self._stopped)
             enabled = self.machine.drive_enabled
             target_rpm = self._limited_target()
+            self._internal_limit = target_rpm != abs(self._get(0x6042))
         self._command_plant(enabled, target_rpm)
         with self._lock:
             self._stopped = self.plant.frequency_hz == 0.0
@@ -465,8 +559,10 @@ class Cia402Drive:
             self.plant.command(self.plant.run_requested, self.plant.commanded_hz)  # re-plan the ramp
 
     def _publish_statusword(self) -> None:
-        """0x6041 from the state machine (any thread): bit 9 remote, bit 10 the drive is not ramping."""
+        """0x6041 from the state machine (any thread): bit 9 remote, bit 10 the drive is not ramping,
+        bit 11 internal limit active (vl: 0x6046 holds the target velocity to its min or max amount)."""
         statusword = self.machine.statusword | REMOTE | (TARGET_REACHED if self._target_reached else 0)
+        statusword |= INTERNAL_LIMIT if self._internal_limit else 0
         self._store(0x6041, 0, statusword)
 
     def _publish_plant(self, obs: Observation) -> None:
@@ -502,25 +598,35 @@ class Cia402Drive:
         frames = self.source.drain()
         if frames:
             self.network.deliver(frames, self.clock())
-            for kind, n in self.network.received.items():
-                self.received[kind] = n
 
     def _ticks(self):
-        t0 = time.monotonic()
+        env = self.env
+        realtime = isinstance(env, simpy.rt.RealtimeEnvironment)
         while True:
             self.receive()
             self.tick()
-            yield self.env.timeout(TICK_S)
-            if isinstance(self.env, simpy.rt.RealtimeEnvironment):
-                if time.monotonic() - t0 - self.env.now > 2 * TICK_S:
+            yield env.timeout(TICK_S)
+            if realtime:  # how far the wall clock is past this tick (the env maps its time from sync())
+                lag = time.monotonic() - (env.real_start + (env.now - env.env_start) * env.factor)
+                self.max_lateness_s = max(self.max_lateness_s or 0.0, lag)
+                if lag > 2 * TICK_S:
                     self.late_ticks += 1
+                    if time.monotonic() - self._last_late_log > 10.0:  # as the DBC nodes say it
+                        self._last_late_log = time.monotonic()
+                        log.warning(
+                            "%s is falling behind real time: %.1f ms late (%d late ticks)",
+                            self.name,
+                            lag * 1e3,
+                            self.late_ticks,
+                        )
 
     def stats(self) -> dict[str, Any]:
         return {
             "sent": dict(self.network.sent),
-            "accepted": dict(self.received),
+            "accepted": dict(self.network.received),
             "rejected": dict(self.rejected) | dict(self.network.rejected),
             "late_ticks": self.late_ticks,
+            "max_lateness_s": self.max_lateness_s,
             "nmt_state": self.nmt_state,
             "power_state": self.machine.state.name.lower(),
             "error_code": self._get(0x603F),
@@ -528,14 +634,12 @@ class Cia402Drive:
 
 
 class _FrameLog(can.Listener):
-    """Counts the frames received by CANopen function and hands them to the log."""
+    """Hands every frame received, accepted or not, to the log (the network counts what it accepts)."""
 
-    def __init__(self, on_frame: Callable[[can.Message], None], counts: dict[str, int]) -> None:
-        self.on_frame, self.counts = on_frame, counts
+    def __init__(self, on_frame: Callable[[can.Message], None]) -> None:
+        self.on_frame = on_frame
 
     def on_message_received(self, msg: can.Message) -> None:
-        kind = function_of(msg.arbitration_id)
-        self.counts[kind] = self.counts.get(kind, 0) + 1
         self.on_frame(msg)
 
     def on_error(self, exc: Exception) -> None:
