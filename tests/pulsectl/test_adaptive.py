@@ -8,6 +8,7 @@ noise, 0.1 kg resolution, one switch at Ψ = 0.4); the plant from a truth that d
 from __future__ import annotations
 
 import importlib.util
+import json
 import math
 import sys
 from pathlib import Path
@@ -23,6 +24,7 @@ from pulsectl.canbus.loop import CanLoop
 from pulsectl.control.adaptive import ALARMS, AdaptiveController, AdaptiveSettings, NominalModel, _hinge
 from pulsectl.control.link import InProcessLink, control_loop
 from pulsectl.errors import ControllerError, ScenarioError
+from pulsectl.files import dumps_toml
 from pulsectl.scenario.adapters import plant_config
 from pulsectl.scenario.load import apply_overrides, parse_scenario
 from pulsectl.simulation.run import Simulation
@@ -295,3 +297,26 @@ def test_every_alarm_is_on_the_dbc():
     codec = MessageCodec()
     assert [codec.value_of("ControllerStatus", "CS_Alarm", a) for a in ALARMS] == list(range(len(ALARMS)))
     assert codec.value_of("ControllerStatus", "CS_Mode", "adaptive") == 3
+
+
+def test_simulate_reports_what_it_learnt_in_strict_json_and_in_the_table(nominal, tmp_path, capsys):
+    from pulsectl.cli import main
+    from pulsectl.files import dumps_json
+
+    scenario = parse_scenario(
+        apply_overrides(
+            nominal.raw, {"control.mode": "adaptive", "truth.hopper.volume_below_gap": "0.035 m^3"}
+        )
+    )
+    summary = Simulation(scenario, until_s=600.0).run().summary
+    a = summary["adaptive"]
+    assert a["alarm"] == "none" and len(a["cycles"]) >= 4
+    # The controller had the nominal volume (33.3 kg) and learnt the truth's (0.035 m³ x 751 kg/m³).
+    assert a["volume_capacity_kg"] == pytest.approx(0.035 * 751.0, rel=0.05)
+    json.loads(dumps_json(summary))  # strict JSON: no NaN or Infinity in what it learnt
+    path = tmp_path / "adaptive.toml"
+    path.write_text(dumps_toml(scenario.raw), encoding="utf-8")
+    assert main(["simulate", str(path), "--until", "600 s", "--no-progress"]) in (0, None)
+    out = capsys.readouterr().out
+    assert "cycles           " in out and "(adaptive)" in out
+    assert "alarm            none" in out and "learnt ṁ_II" in out
