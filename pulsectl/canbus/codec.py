@@ -298,6 +298,11 @@ class MessageCodec:
         self._seen: dict[int, dict[bytes, dict[str, float]]] = {
             m.frame_id: {} for m in self._by_name.values()
         }
+        #: Protected payloads encoded before, by message: (counter mod 16, the values as given) ->
+        #: (frame id, payload). The bytes are a function of the two alone, and a cyclic sender
+        #: repeats its values (at most SEEN_PAYLOADS kept per message); only values that passed
+        #: the range check are kept, so a value out of range is refused every time.
+        self._packed: dict[str, dict[tuple, tuple[int, bytes]]] = {name: {} for name in self._by_name}
         self.rejected: Counter[str] = Counter()
         self.accepted: Counter[str] = Counter()
 
@@ -367,6 +372,23 @@ class MessageCodec:
         self, name: str, signals: dict[str, float], counter: int | None = None
     ) -> tuple[int, bytes]:
         """:meth:`encode` of a dict of physical values (the nodes' path: the dict is not copied)."""
+        step = counter is None
+        if step:
+            counter = self._counters[name]
+        packed = self._packed.get(name)
+        if packed is not None and type(counter) is int:
+            # Keyed by names and values: equal values (1 and 1.0 and True) give equal bytes.
+            memo = (counter % COUNTER_MODULO, *signals.items())
+            try:
+                frame = packed.get(memo)
+            except TypeError:  # an unhashable value: the checks below name it
+                frame = memo = None
+            if frame is not None:
+                if step:
+                    self._counters[name] = counter + 1
+                return frame
+        else:
+            memo = None
         layout = self._by_name.get(name) or self.layout(name)
         if signals.keys() != layout.payload_names:
             names = layout.payload_names
@@ -379,16 +401,18 @@ class MessageCodec:
                     f"cannot encode {name}: {key} must be in [{low:g}, {high:g}] "
                     f"(the DBC's range), got {value!r}"
                 )
-        step = counter is None
-        if step:
-            counter = self._counters[name]
         try:
             data = layout.pack_protected(signals, counter)
         except (cantools.database.EncodeError, KeyError, ValueError, TypeError, OverflowError) as exc:
             raise CodecError(f"cannot encode {name}: {' '.join(str(exc).split())}") from exc
         if step:
-            self._counters[name] += 1
-        return layout.frame_id, data
+            self._counters[name] = counter + 1
+        frame = layout.frame_id, data
+        if memo is not None:
+            if len(packed) >= SEEN_PAYLOADS:
+                packed.clear()
+            packed[memo] = frame
+        return frame
 
     def receive(
         self,

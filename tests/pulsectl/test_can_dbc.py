@@ -21,8 +21,16 @@ from hypothesis import strategies as st
 
 from plant_model.plant import DRIVE_STATES, HopperPlant
 from pulsectl.canbus import nodes
-from pulsectl.canbus.codec import REJECTIONS, DbcError, MessageCodec, MessageLayout, dbc_text, load_database
-from pulsectl.canbus.e2e import E2EReceiver, frame_crc
+from pulsectl.canbus.codec import (
+    REJECTIONS,
+    CodecError,
+    DbcError,
+    MessageCodec,
+    MessageLayout,
+    dbc_text,
+    load_database,
+)
+from pulsectl.canbus.e2e import E2EReceiver, frame_crc, protect
 from pulsectl.control.controller import MODES, PHASES
 from pulsectl.scenario.adapters import plant_config
 
@@ -271,3 +279,42 @@ def test_a_payload_received_again_is_judged_as_the_first_time():
             assert got.signals == {k: float(v) for k, v in decoded.items()}
             got.signals["DC_TargetFrequency"] = -1.0
     assert reasons.count("counter_repeated") == 1 and reasons.count("counter_jump") == 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_a_payload_encoded_again_is_the_one_cantools_and_e2e_give(data):
+    """The send path's memo (values and counter -> bytes) gives, on every encode, what cantools'
+    encoding protected by e2e.protect gives, whatever was encoded before: repeated values at
+    other counters, keys in another order, 1.0 for 1 and True for 1; and a value out of range
+    is refused however often its in-range neighbours went out.
+
+    Oracle: cantools' ``Message.encode`` and :func:`pulsectl.canbus.e2e.protect`, no memo."""
+    name = data.draw(st.sampled_from([m.name for m in shipped().messages]))
+    msg = shipped().get_message_by_name(name)
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    pool = [physical_values(msg, rng) for _ in range(3)]
+    tx = MessageCodec()
+    expected_counter = 0
+    for _ in range(60):
+        values = dict(pool[data.draw(st.integers(0, len(pool) - 1))])
+        if data.draw(st.booleans()):
+            values = dict(reversed(values.items()))
+        if data.draw(st.booleans()):  # equal numbers of another type
+            values = {k: float(v) if isinstance(v, int) else v for k, v in values.items()}
+        given_counter = data.draw(st.one_of(st.none(), st.integers(0, 40)))
+        frame_id, payload = tx.encode(name, counter=given_counter, **values)
+        counter = expected_counter if given_counter is None else given_counter
+        if given_counter is None:
+            expected_counter += 1
+        crc, alive = msg.signals[0].name, msg.signals[1].name
+        want = protect(msg.frame_id, msg.encode({crc: 0, alive: 0, **values}, strict=False), counter)
+        assert (frame_id, payload) == (msg.frame_id, want), (values, counter)
+    # The counter steps on hits as on misses: the next stepping frame carries expected_counter.
+    _, payload = tx.encode(name, **pool[0])
+    assert payload[1] & 0x0F == expected_counter % 16
+    sig = msg.signals[-1]
+    too_high = {**pool[0], sig.name: sig.maximum + abs(sig.scale) * 10}
+    for _ in range(3):
+        with pytest.raises(CodecError, match=rf"{sig.name} must be in"):
+            tx.encode(name, **too_high)
