@@ -83,6 +83,35 @@ def virtual_bus_pair() -> Iterator[tuple[can.BusABC, can.BusABC]]:
             bus.shutdown()
 
 
+class SimulatedFrame(can.Message):
+    """A :class:`can.Message` made with no checks and its payload kept as given (bytes).
+
+    The simulated-time nodes send one per frame where nothing records the frames:
+    python-can's constructor (defaults, a bytearray copy) was a tenth of a frame's
+    cost there. Every attribute of a data frame is set as ``can.Message`` sets it,
+    but ``data`` is the (immutable) bytes the codec made. A ``--can-log`` run gets
+    ``can.Message`` itself.
+    """
+
+    __slots__ = ()
+
+    def __init__(
+        self, timestamp: float, arbitration_id: int, is_extended_id: bool, is_fd: bool, data: bytes
+    ) -> None:
+        self.timestamp = timestamp
+        self.arbitration_id = arbitration_id
+        self.is_extended_id = is_extended_id
+        self.is_remote_frame = False
+        self.is_error_frame = False
+        self.channel = None
+        self.is_fd = is_fd
+        self.is_rx = True
+        self.bitrate_switch = False
+        self.error_state_indicator = False
+        self.data = data
+        self.dlc = len(data)
+
+
 class SimulatedBus(can.BusABC):
     """One end of an in-process bus for a simulated-time loop: a frame sent is queued at the other end.
 
@@ -131,6 +160,17 @@ class SimulatedBus(can.BusABC):
                 raise can.CanOperationError(f"{self.channel_info} is shut down")
             return self._queue.popleft() if self._queue else None
         return super().recv(timeout)
+
+    def take_all(self) -> list[can.Message]:
+        """Every frame waiting at this end, in order, taken at once: what ``recv(timeout=0)`` until
+        None gives (filters applied). The simulated-time nodes drain so once a tick."""
+        if self._is_shutdown:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+        if self._filters is not None:
+            return list(iter(lambda: self.recv(timeout=0.0), None))
+        frames = list(self._queue)
+        self._queue.clear()
+        return frames
 
 
 @contextlib.contextmanager

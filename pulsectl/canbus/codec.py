@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 
 import cantools
 
-from pulsectl.canbus.e2e import COUNTER_MODULO, E2EReceiver, frame_crc, protect
+from pulsectl.canbus.e2e import COUNTER_MASK, COUNTER_MODULO, E2EReceiver, frame_crc, protect
 from pulsectl.errors import PulsectlError
 
 DBC_NAME = "hopper.dbc"
@@ -106,6 +106,10 @@ class Received(NamedTuple):
     @property
     def accepted(self) -> bool:
         return self.reason is None
+
+
+#: A :class:`Received` from a tuple of its fields, without the Python frame of its ``__new__``.
+_received = functools.partial(tuple.__new__, Received)
 
 
 @dataclass(frozen=True)
@@ -480,12 +484,17 @@ class MessageCodec:
                             seen.clear()
                         seen[data] = dict(signals)
                 if reason is None:
-                    reason = self._receivers[frame_id].check(data, crc_checked=True)
+                    rx = self._receivers[frame_id]
+                    last, counter = rx.last_counter, data[1] & COUNTER_MASK
+                    if last is not None and not rx.sync_left and counter == (last + 1) % COUNTER_MODULO:
+                        rx.last_counter = counter  # in sync, the next counter: what check() accepts
+                    else:
+                        reason = rx.check(data, crc_checked=True)
                     if reason is None:
                         self.accepted[name] += 1
-                        return Received(name, signals, None, float(timestamp))
+                        return _received((name, signals, None, float(timestamp)))
         self.rejected[reason] += 1
-        return Received(name, None, reason, float(timestamp))
+        return _received((name, None, reason, float(timestamp)))
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Accepted frames by message and rejected ones by reason (every reason listed)."""

@@ -15,6 +15,8 @@ from collections import Counter
 #: Largest counter step still accepted (a step of 2 means one frame was lost).
 MAX_DELTA_COUNTER = 2
 COUNTER_MODULO = 16
+#: The alive counter's bits in byte 1.
+COUNTER_MASK = COUNTER_MODULO - 1
 #: In-step frames a receiver rejects after a counter jump before it accepts again.
 #: The jumping frame only gives the new reference; a run of frames that step on
 #: from it must follow, so that one or two frames recorded earlier and replayed
@@ -71,7 +73,7 @@ def protect(data_id: int, payload: bytes, counter: int) -> bytes:
 
 
 def counter_of(payload: bytes) -> int:
-    return payload[1] & 0x0F
+    return payload[1] & COUNTER_MASK
 
 
 class E2EReceiver:

@@ -55,6 +55,7 @@ import can
 import simpy
 
 from plant_model.plant import DRIVE_STATES, HopperPlant, Observation
+from pulsectl.canbus.bus import SimulatedBus, SimulatedFrame
 from pulsectl.canbus.codec import Decoded, MessageCodec, Received
 from pulsectl.canbus.faults import FaultInjector
 from pulsectl.control.controller import MODES, PHASES, PulseController
@@ -107,9 +108,15 @@ class PollingSource:
 
     def __init__(self, bus: can.BusABC) -> None:
         self.bus = bus
+        self._take_all = bus.take_all if isinstance(bus, SimulatedBus) else None
 
     def drain(self) -> list[tuple[float | None, can.Message]]:
         """Frames waiting now, each with None for its arrival (it arrived at the drain's time)."""
+        if self._take_all is not None:  # the simulated-time bus hands them over at once
+            try:
+                return [(None, msg) for msg in self._take_all()]
+            except can.CanError as exc:
+                raise BusError(f"cannot receive from {self.bus.channel_info}: {exc}") from exc
         out = []
         while True:
             try:
@@ -225,14 +232,17 @@ class CanNode:
 
     def _transmit(self, name: str, frame_id: int, data: bytes) -> None:
         fmt = self._formats.get(name) or self._formats.setdefault(name, self.codec.frame_format(name))
-        msg = can.Message(
-            arbitration_id=frame_id,
-            data=data,
-            is_extended_id=fmt.is_extended_id,
-            is_fd=fmt.is_fd,
-            timestamp=time.time() if self.realtime else float(self.env.now),
-            check=self.realtime,  # in simulated time the frames come from the DBC's codec alone
-        )
+        if self.realtime or self.on_frame is not None:
+            msg = can.Message(
+                arbitration_id=frame_id,
+                data=data,
+                is_extended_id=fmt.is_extended_id,
+                is_fd=fmt.is_fd,
+                timestamp=time.time() if self.realtime else float(self.env.now),
+                check=self.realtime,  # in simulated time the frames come from the DBC's codec alone
+            )
+        else:  # simulated time, nothing records the frame: the light one
+            msg = SimulatedFrame(float(self.env.now), frame_id, fmt.is_extended_id, fmt.is_fd, data)
         try:
             self.bus.send(msg)
         except can.CanError as exc:
@@ -265,7 +275,7 @@ class CanNode:
                 msg.is_extended_id,
                 msg.is_fd,
             )
-            if verdict.accepted:
+            if verdict.reason is None:  # accepted
                 self.on_decoded(verdict)
             else:
                 self.on_rejected(msg, verdict)

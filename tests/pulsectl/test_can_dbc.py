@@ -318,3 +318,31 @@ def test_a_payload_encoded_again_is_the_one_cantools_and_e2e_give(data):
     for _ in range(3):
         with pytest.raises(CodecError, match=rf"{sig.name} must be in"):
             tx.encode(name, **too_high)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    counters=st.lists(st.integers(0, 15), min_size=1, max_size=60),
+    repeat=st.lists(st.booleans(), min_size=60, max_size=60),
+)
+def test_every_counter_sequence_is_judged_as_the_e2e_receiver_judges_it(counters, repeat):
+    """The receive path's shortcut for the in-step counter gives E2EReceiver's verdict, its
+    state (last counter, frames lost, resync) included, on any sequence of counters: in step,
+    repeated, lost frames, jumps and resyncs, with payloads seen before and new ones.
+
+    Oracle: an E2EReceiver of its own, fed the same payloads."""
+    tx, rx = MessageCodec(), MessageCodec()
+    msg = load_database().get_message_by_name("DriveCommand")
+    e2e = E2EReceiver(msg.frame_id)
+    for i, counter in enumerate(counters):
+        frequency = 25.0 if repeat[i] else 10.0 + 0.01 * i
+        values = {"DC_RunRequest": 1, "DC_FaultReset": 0, "DC_TargetFrequency": frequency}
+        frame_id, data = tx.encode("DriveCommand", counter=counter, **values)
+        got = rx.receive(frame_id, data, timestamp=float(i))
+        assert got.reason == e2e.check(data), (i, counters[: i + 1])
+        state = rx._receivers[frame_id]
+        assert (state.last_counter, state.lost, state.sync_left) == (
+            e2e.last_counter,
+            e2e.lost,
+            e2e.sync_left,
+        )

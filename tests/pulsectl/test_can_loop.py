@@ -9,6 +9,7 @@ discharge is compared by ``benchmarks/bench_can_loop.py``, which runs it anyway.
 
 from __future__ import annotations
 
+import collections
 import json
 from pathlib import Path
 
@@ -64,6 +65,86 @@ def test_a_frame_sent_reaches_the_other_end_only_in_order_with_its_timestamp():
         assert [m.timestamp for m in got] == [0.0, 0.5, 1.0]  # the sender's (simulated) time kept
         assert b.recv(timeout=0) is None  # nothing of its own comes back
         assert a.recv(timeout=0).arbitration_id == 0x107 and a.recv(timeout=0) is None
+
+
+def test_taking_all_frames_at_once_gives_what_receiving_one_by_one_gives():
+    with simulated_bus_pair() as (a, b), simulated_bus_pair() as (c, d):
+        for bus in (a, c):
+            for i in range(5):
+                bus.send(frame(i))
+        one_by_one = list(iter(lambda: d.recv(timeout=0), None))
+        taken = b.take_all()
+        assert [(m.arbitration_id, m.timestamp) for m in taken] == [
+            (m.arbitration_id, m.timestamp) for m in one_by_one
+        ] and len(taken) == 5
+        assert b.take_all() == [] and b.recv(timeout=0) is None  # taken means gone
+        # With filters, as recv(timeout=0) until None: a frame filtered out ends the drain.
+        for bus in (b, d):
+            bus.set_filters([{"can_id": 0x100, "can_mask": 0x7FE, "extended": False}])
+        for bus in (a, c):
+            for i in (0, 1, 2, 1):
+                bus.send(frame(i))
+        drains = [[m.arbitration_id for m in b.take_all()] for _ in range(3)]
+        assert drains == [[0x100, 0x101], [0x101], []]
+        assert drains[:2] == [[m.arbitration_id for m in iter(lambda: d.recv(timeout=0), None)] for _ in "ab"]
+    with pytest.raises(can.CanOperationError, match="is shut down"):
+        b.take_all()
+
+
+def test_the_nodes_light_frame_is_the_can_message_python_can_would_make():
+    """Where nothing records the frames, the simulated-time nodes send SimulatedFrame; every field a
+    receiver, a filter or python-can's own code reads is the one of ``can.Message``'s constructor."""
+    from pulsectl.canbus.bus import SimulatedFrame
+
+    for is_extended_id, is_fd, data in [(False, False, bytes(range(4))), (True, True, bytes(12))]:
+        light = SimulatedFrame(2.5, 0x181, is_extended_id, is_fd, data)
+        full = can.Message(
+            timestamp=2.5, arbitration_id=0x181, is_extended_id=is_extended_id, is_fd=is_fd, data=data
+        )
+        assert isinstance(light, can.Message)
+        assert {k: getattr(light, k) for k in can.Message.__slots__ if k != "__weakref__"} == {
+            k: getattr(full, k) for k in can.Message.__slots__ if k != "__weakref__"
+        }
+        assert light.equals(full) and full.equals(light)
+
+
+def test_a_logged_run_records_python_cans_own_messages(rig_a_160):
+    """``--can-log`` (any ``on_frame``) gets ``can.Message`` itself with the simulated send times; the
+    run without a logger (light frames) sends the same frames at the same times."""
+    from pulsectl.canbus.bus import SimulatedFrame
+    from pulsectl.canbus.loop import CanLoop
+    from pulsectl.simulation.run import Simulation
+
+    logged = []
+    with simulated_bus_pair() as pair:
+        loop = CanLoop(pair, on_frame=logged.append)
+        Simulation(rig_a_160, until_s=2.0, loop=loop).run()
+    assert logged and all(type(m) is can.Message for m in logged)
+    sniffed = []
+    with simulated_bus_pair() as pair:
+        for end in pair:  # what each end sends is queued at the other: record it on the way
+            peer = end._peers[0]
+            peer._queue = RecordingQueue(sniffed)
+        loop = CanLoop(pair)
+        Simulation(rig_a_160, until_s=2.0, loop=loop).run()
+    assert sniffed and all(type(m) is SimulatedFrame for m in sniffed)
+    assert [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in logged] == [
+        (m.timestamp, m.arbitration_id, bytes(m.data)) for m in sniffed
+    ]
+    stamps = [m.timestamp for m in logged]
+    assert stamps == sorted(stamps) and 0.0 == stamps[0] and 1.9 < stamps[-1] <= 2.0  # simulated time
+
+
+class RecordingQueue(collections.deque):
+    """A receive queue that also notes every frame put in it."""
+
+    def __init__(self, record: list) -> None:
+        super().__init__()
+        self.record = record
+
+    def append(self, msg) -> None:
+        self.record.append(msg)
+        super().append(msg)
 
 
 def test_a_wait_for_a_frame_that_never_comes_ends_at_its_timeout():
