@@ -526,11 +526,16 @@ class HopperPlant:
             return q_out, q_out
         return q_in, q_out
 
-    def _masses(self, dt: float) -> tuple[float, float]:
-        """Mass (into the volume, out of it) over the next dt in the present regime, no event inside."""
+    def _masses(self, dt: float, f1: float | None = None) -> tuple[float, float]:
+        """Mass (into the volume, out of it) over the next dt in the present regime, no event inside.
+
+        ``f1``: the frequency after dt where the caller has it (:meth:`_frequency_after`).
+        """
         if dt <= 0.0:
             return 0.0, 0.0
-        f0, f1 = self.frequency_hz, self._frequency_after(dt)
+        f0 = self.frequency_hz
+        if f1 is None:
+            f1 = self._frequency_after(dt)
         factor = self.config.consolidation.outlet_flow_factor if self.consolidated else 1.0
         if f0 == f1:
             q_in, q_out = self._available(f0)
@@ -554,8 +559,10 @@ class HopperPlant:
         if dt <= 0.0:
             return
         vibrating = self.frequency_hz > 0.0 or self.rate_hz_s > 0.0
-        psi0 = self.psi
-        m_in, m_out = self._masses(dt)
+        psi0 = self.hopper_kg / self.capacity_kg  # self.psi, inline: this runs at every frame of a CAN loop
+        # The drive's frequency after dt, once: moving the masses leaves the drive alone.
+        f1 = self._frequency_after(dt)
+        m_in, m_out = self._masses(dt, f1)
         m_in = min(m_in, self.silo_kg)
         new_hopper = self.hopper_kg + m_in - m_out
         # Round-off at the bounds: keep Ψ in [0, 1] and the mass balance closed.
@@ -574,7 +581,7 @@ class HopperPlant:
             self.silo_kg = 0.0
         self.hopper_kg = new_hopper
         self.discharged_kg += m_out
-        psi1 = self.psi
+        psi1 = new_hopper / self.capacity_kg
         self._note_psi(psi1)
         # Integrals over the interval: Ψ is monotone within it, levels are events.
         above = min(psi0, psi1) >= self.config.psi_max - PSI_TOL and max(psi0, psi1) > self.config.psi_max
@@ -584,10 +591,10 @@ class HopperPlant:
                 self.exposure_s += dt
         if vibrating and min(psi0, psi1) >= 1.0 - PSI_TOL:
             self.time_full_vibrating_s += dt
-        f1 = self._frequency_after(dt)
         # Openings are events, so the interval is bridged or not throughout: judge at its middle,
-        # which round-off at the opening frequency cannot move to the wrong side.
-        if self._bridged_at(self._frequency_after(0.5 * dt)):
+        # which round-off at the opening frequency cannot move to the wrong side. (At a constant
+        # frequency the middle's is f1: f + 0 * dt either way.)
+        if self._bridged_at(f1 if self.rate_hz_s == 0.0 else self._frequency_after(0.5 * dt)):
             self.gap_bridged_time_s += dt
         self.frequency_hz = f1
         if self.rate_hz_s != 0.0 and f1 == self.target_hz:

@@ -458,7 +458,8 @@ class MessageCodec:
             name, reason = None, "unknown_id"
         else:
             name = layout.name
-            data = bytes(data)
+            if type(data) is not bytes:  # a bytearray of python-can's Message (a dict key must be bytes)
+                data = bytes(data)
             fmt = layout.format
             if is_remote or is_extended_id != fmt.is_extended_id or is_fd != fmt.is_fd:
                 reason = "wrong_format"

@@ -257,12 +257,15 @@ class Simulation:
         end = env.timeout(max(self.horizon_s - env.now, 0.0))
         until = env.any_of([self.plant.done, end])
         try:
-            # env.run(until=...) by hand, to ask for a stop between every two events.
-            while not until.processed:
+            # env.run(until=...) by hand, to ask for a stop between every two events. The loop runs
+            # once per event (near a million over a CAN loop): SimPy's step bound once, and
+            # ``until.processed`` read as what it is (no callbacks left).
+            step = env.step
+            while until.callbacks is not None:
                 if stop is not None and stop():
                     self.status = "interrupted"
                     break
-                env.step()
+                step()
             else:
                 if self.plant.done.triggered:
                     self.status = "empty"
