@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 
 import cantools
 
-from pulsectl.canbus.e2e import COUNTER_MODULO, E2EReceiver, frame_crc, protect
+from pulsectl.canbus.e2e import COUNTER_MASK, COUNTER_MODULO, E2EReceiver, frame_crc, protect
 from pulsectl.errors import PulsectlError
 
 DBC_NAME = "hopper.dbc"
@@ -109,6 +109,10 @@ class Received(NamedTuple):
     @property
     def accepted(self) -> bool:
         return self.reason is None
+
+
+#: A :class:`Received` from a tuple of its fields, without the Python frame of its ``__new__``.
+_received = functools.partial(tuple.__new__, Received)
 
 
 @dataclass(frozen=True)
@@ -312,6 +316,11 @@ class MessageCodec:
         self._seen: dict[int, dict[bytes, dict[str, float]]] = {
             m.frame_id: {} for m in self._by_name.values()
         }
+        #: Protected payloads encoded before, by message: (counter mod 16, the values as given) ->
+        #: (frame id, payload). The bytes are a function of the two alone, and a cyclic sender
+        #: repeats its values (at most SEEN_PAYLOADS kept per message); only values that passed
+        #: the range check are kept, so a value out of range is refused every time.
+        self._packed: dict[str, dict[tuple, tuple[int, bytes]]] = {name: {} for name in self._by_name}
         self.rejected: Counter[str] = Counter()
         self.accepted: Counter[str] = Counter()
 
@@ -386,6 +395,23 @@ class MessageCodec:
         self, name: str, signals: dict[str, float], counter: int | None = None
     ) -> tuple[int, bytes]:
         """:meth:`encode` of a dict of physical values (the nodes' path: the dict is not copied)."""
+        step = counter is None
+        if step:
+            counter = self._counters[name]
+        packed = self._packed.get(name)
+        if packed is not None and type(counter) is int:
+            # Keyed by names and values: equal values (1 and 1.0 and True) give equal bytes.
+            memo = (counter % COUNTER_MODULO, *signals.items())
+            try:
+                frame = packed.get(memo)
+            except TypeError:  # an unhashable value: the checks below name it
+                frame = memo = None
+            if frame is not None:
+                if step:
+                    self._counters[name] = counter + 1
+                return frame
+        else:
+            memo = None
         layout = self._by_name.get(name) or self.layout(name)
         if signals.keys() != layout.payload_names:
             names = layout.payload_names
@@ -398,16 +424,18 @@ class MessageCodec:
                     f"cannot encode {name}: {key} must be in [{low:g}, {high:g}] "
                     f"(the DBC's range), got {value!r}"
                 )
-        step = counter is None
-        if step:
-            counter = self._counters[name]
         try:
             data = layout.pack_protected(signals, counter)
         except (cantools.database.EncodeError, KeyError, ValueError, TypeError, OverflowError) as exc:
             raise CodecError(f"cannot encode {name}: {' '.join(str(exc).split())}") from exc
         if step:
-            self._counters[name] += 1
-        return layout.frame_id, data
+            self._counters[name] = counter + 1
+        frame = layout.frame_id, data
+        if memo is not None:
+            if len(packed) >= SEEN_PAYLOADS:
+                packed.clear()
+            packed[memo] = frame
+        return frame
 
     def receive(
         self,
@@ -449,7 +477,8 @@ class MessageCodec:
             name, reason = None, "unknown_id"
         else:
             name = layout.name
-            data = bytes(data)
+            if type(data) is not bytes:  # a bytearray of python-can's Message (a dict key must be bytes)
+                data = bytes(data)
             fmt = layout.format
             if is_remote or is_extended_id != fmt.is_extended_id or is_fd != fmt.is_fd:
                 reason = "wrong_format"
@@ -476,12 +505,17 @@ class MessageCodec:
                             seen.clear()
                         seen[data] = dict(signals)
                 if reason is None:
-                    reason = self._receivers[frame_id].check(data, crc_checked=True)
+                    rx = self._receivers[frame_id]
+                    last, counter = rx.last_counter, data[1] & COUNTER_MASK
+                    if last is not None and not rx.sync_left and counter == (last + 1) % COUNTER_MODULO:
+                        rx.last_counter = counter  # in sync, the next counter: what check() accepts
+                    else:
+                        reason = rx.check(data, crc_checked=True)
                     if reason is None:
                         self.accepted[name] += 1
-                        return Received(name, signals, None, float(timestamp))
+                        return _received((name, signals, None, float(timestamp)))
         self.rejected[reason] += 1
-        return Received(name, None, reason, float(timestamp))
+        return _received((name, None, reason, float(timestamp)))
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Accepted frames by message and rejected ones by reason (every reason listed)."""
