@@ -168,11 +168,15 @@ def test_the_cia402_loop_gives_the_in_process_run_within_the_drive_tick(rig_a_16
 def test_every_control_mode_runs_the_in_process_cycles_over_cia402(rig_a_160, mode):
     """Any ``[control] mode`` through the master: the in-process run's decisions, cycle for cycle.
 
-    The level and continuous modes decide on Ψ, which the master reads from TPDO2 (every 100 ms),
+    The level and continuous modes decide on Ψ, the adaptive mode on a level switch and the load
+    cells, all of which the master reads from TPDO2 (every 100 ms),
     so their edges may come later than in-process; the decisions, their order and the cycles are
     the same, and no stop reason is raised.
     """
-    scenario = parse_scenario(apply_overrides(rig_a_160.raw, {"control.mode": mode}), source="variant")
+    overrides = {"control.mode": mode}
+    if mode == "adaptive":  # it times its pulses on a level switch (and reads no level probe)
+        overrides |= {"sensors.level_switches": [0.4], "sensors.level_probe": False}
+    scenario = parse_scenario(apply_overrides(rig_a_160.raw, overrides), source="variant")
     until = 120.0
     ref = simulate(scenario, until_s=until)
     _sim, run, _frames = cia402_run(scenario, until)
