@@ -223,3 +223,49 @@ def test_bridged_outlet_prints_no_negative_zero(tmp_path, capsys):
     assert not negative_zero.search(text), text
     assert not negative_zero.search(out), out
     assert re.search(r"discharged\s+0\.0 of", text), text
+
+
+class _InterruptImport:
+    """A meta-path finder that raises KeyboardInterrupt on importing one module, as a Ctrl-C would."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.asked = 0
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname == self.name:
+            self.asked += 1
+            raise KeyboardInterrupt
+        return None
+
+
+def _console_script_target():
+    """The function the installed ``pulsectl`` command calls, as pyproject.toml names it."""
+    import importlib
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    module, _, function = project["scripts"]["pulsectl"].partition(":")
+    return getattr(importlib.import_module(module), function)
+
+
+def test_ctrl_c_while_the_command_imports_is_one_line_and_status_130(monkeypatch, capsys):
+    target = _console_script_target()
+    finder = _InterruptImport("pulsectl.cli")
+    monkeypatch.delitem(sys.modules, "pulsectl.cli")
+    monkeypatch.setattr(sys, "meta_path", [finder, *sys.meta_path])
+    from pulsectl.commands.options import EXIT_INTERRUPTED
+
+    assert target() == EXIT_INTERRUPTED
+    assert finder.asked == 1  # the import was really attempted, and interrupted
+    assert capsys.readouterr().err == "pulsectl: interrupted\n"
+
+
+def test_the_console_script_runs_the_command_line(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["pulsectl", "design", str(RIG_A_160), "--json"])
+    assert _console_script_target()() == 0
+    design = json.loads(capsys.readouterr().out)
+    # Eq. 33 for rig A at 160 mm, by hand: t_op = psi_max·rho_b·V/(m_I − m_II)
+    surplus = design["gap"]["mass_flow_kg_s"] - design["outlet"]["mass_flow_kg_s"]
+    expected = 0.8 * 751 * design["hopper_volume_m3"] / surplus
+    assert design["t_op_s"] == pytest.approx(expected, rel=1e-9)
