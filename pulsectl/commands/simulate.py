@@ -433,7 +433,7 @@ def format_summary(
     if design_mean is not None:
         line += f"; design ṁ {design_mean:.3f} kg/s (closed form)"
         if design_mean > 0.0:
-            line += f", {100.0 * (mean / design_mean - 1.0):+.1f} %"
+            line += f", {signed(100.0 * (mean / design_mean - 1.0), 1)} %"
     rows.append(line)
     rows += _truth_rows(s)
     line = f"cycles           {s['cycles']} ({s['mode']}"
@@ -510,9 +510,14 @@ def _truth_rows(s: Mapping[str, Any]) -> list[str]:
     share = "no true ṁ_II" if ratio is None else f"{100.0 * ratio:.1f} % of the true ṁ_II"
     rows.append(
         f"against truth    throughput {share}; max Ψ {s['max_psi']:.3f}, "
-        f"margin {truth['max_psi_margin']:+.3f} to Ψ_max {s['psi_max']:g}"
+        f"margin {signed(truth['max_psi_margin'], 3)} to Ψ_max {s['psi_max']:g}"
     )
     return rows
+
+
+def signed(value: float, digits: int) -> str:
+    """``value`` with its sign and ``digits`` decimals; what rounds to zero is "+0.0", never "-0.0"."""
+    return f"{round(value, digits) + 0.0:+.{digits}f}"
 
 
 def _maybe_s(seconds: float | None) -> str:

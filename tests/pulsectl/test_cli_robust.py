@@ -16,8 +16,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import example, given
+from hypothesis import strategies as st
 
 from pulsectl.cli import main
+from pulsectl.commands.simulate import signed
 from pulsectl.scenario import budget
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -269,3 +272,14 @@ def test_the_console_script_runs_the_command_line(monkeypatch, capsys):
     surplus = design["gap"]["mass_flow_kg_s"] - design["outlet"]["mass_flow_kg_s"]
     expected = 0.8 * 751 * design["hopper_volume_m3"] / surplus
     assert design["t_op_s"] == pytest.approx(expected, rel=1e-9)
+
+
+@given(value=st.floats(min_value=-1e6, max_value=1e6, allow_nan=False), digits=st.integers(0, 4))
+@example(value=-0.0004, digits=1)  # the CAN loop's rig A run: 0.04 % below the closed form
+@example(value=-0.0, digits=3)
+def test_signed_figures_read_back_and_are_never_negative_zero(value, digits):
+    """The signed deviations of `simulate` (throughput against the design, margin to Ψ_max)."""
+    text = signed(value, digits)
+    assert text[0] in "+-" and not re.fullmatch(r"-0(\.0*)?", text), text
+    assert float(text) == pytest.approx(value, abs=0.5 * 10.0**-digits + 1e-9 * abs(value))
+    assert (text[0] == "-") == (float(text) < 0.0)
