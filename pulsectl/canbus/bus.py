@@ -153,8 +153,8 @@ def open_log(path: str | None) -> can.Listener | None:
     suffix = Path(path).suffix.lower()
     if suffix not in LOG_SUFFIXES:
         raise BusOpenError(f"--can-log must end in {' or '.join(LOG_SUFFIXES)}, got {path!r}")
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
     try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
         return can.Logger(path)
     except OSError as exc:
         raise BusOpenError(f"--can-log: cannot write {path}: {exc.strerror or exc}") from exc

@@ -55,6 +55,17 @@ def test_a_log_of_unknown_format_is_refused_before_the_bus_opens(capsys, tmp_pat
     assert "--can-log must end in .blf or .asc" in one_error_line(capsys)
 
 
+@pytest.mark.parametrize("command", [["plant", "--duration", "1 s"], ["simulate", "--bus", "virtual"]])
+def test_a_log_whose_folder_cannot_be_made_names_can_log(capsys, tmp_path, command):
+    """The folder of --can-log is made if missing; where it cannot be (a file in the way), one line."""
+    (tmp_path / "a_file").write_text("not a folder", encoding="utf-8")
+    log = tmp_path / "a_file" / "run" / "frames.blf"
+    assert main([command[0], RIG_A_160, "--can-log", str(log), *command[1:]]) == EXIT_ERROR
+    err = one_error_line(capsys)
+    assert err.startswith(f"pulsectl: error: --can-log: cannot write {log}: "), err
+    assert not log.parent.exists()
+
+
 def test_faults_need_the_virtual_bus(capsys):
     assert main(["simulate", RIG_A_160, "--until", "5 s", "--fault", "DriveCommand:drop"]) == EXIT_ERROR
     assert "need --bus virtual" in one_error_line(capsys)
