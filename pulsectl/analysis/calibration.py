@@ -508,6 +508,10 @@ def trace_model(scenario: Scenario, ds: DataSet) -> dict[str, np.ndarray]:
     else:
         loop = None
     result = Simulation(scenario, until_s=max(float(t[-1]), dt), sample_interval_s=dt, loop=loop).run()
+    if result.status == "interrupted":
+        # A Ctrl-C inside the plant's run ends it short of the trace: that is no evaluation of the
+        # model, so the fit stops and keeps its best point, as on a Ctrl-C anywhere else in it.
+        raise KeyboardInterrupt
     tr = result.trace
     assert tr is not None  # the in-memory recorder keeps the trace
     ts = tr["t_s"]

@@ -198,6 +198,10 @@ def run_truth(
     # Peaks are exact from the event rows alone (Ψ is monotone between events): no sample ticks.
     sim = Simulation(scenario, until_s=until_s, sample_interval_s=math.inf, recorder=NullRecorder())
     s = sim.run().summary
+    if s["status"] == "interrupted":
+        # A Ctrl-C inside this truth's run (in-process: a pool's workers ignore SIGINT) stops the
+        # batch, not just this run, which would otherwise count as a truth cut short.
+        raise KeyboardInterrupt
     design = s["truth"]["design"] if s["truth"] is not None else s["design"]  # the plant's own
     outlet = design["outlet_mass_flow_kg_s"]
     later = s["cycle_peak_psi"][STEADY_FROM_CYCLE - 1 :]

@@ -303,6 +303,22 @@ def test_ctrl_c_keeps_the_best_point_so_far(rig_a, steady_csv, tmp_path, monkeyp
     )
 
 
+def test_ctrl_c_inside_a_plant_run_of_a_trace_fit_stops_the_fit(rig_a, ctrl_c_at_plant_step):
+    """A Ctrl-C that lands inside the plant's run (most of a trace fit's time) stops the fit too,
+    instead of ending that one run short and fitting its truncated trace."""
+    t = np.arange(0.0, 400.0, 2.0)
+    measured = ("load_cell_mass_kg",)
+    probe = cal.DataSet("t.csv", "load_cell_trace", {"t_s": t, "load_cell_mass_kg": t}, measured)
+    mass = cal.trace_model(hidden(rig_a, powder__permeation_size=38e-6), probe)["load_cell_mass_kg"]
+    data = cal.DataSet("t.csv", "load_cell_trace", {"t_s": t, "load_cell_mass_kg": mass}, measured)
+    taken = ctrl_c_at_plant_step(40)  # inside the first evaluation: a run takes > 40 events
+    r = cal.calibrate(rig_a, [data], cal.parse_fit(["powder.permeation_size"]))
+    assert taken[0] > 40  # the Ctrl-C was raised (and the best point's model run afterwards)
+    assert r.status == "interrupted" and r.std_errors is None
+    assert r.values[0] == pytest.approx(33e-6)  # no evaluation finished: the initial value kept
+
+
+
 @pytest.mark.parametrize(
     ("columns", "fit", "message"),
     [

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from pulsectl.analysis.parallel import PoolRunner, SerialRunner
+from pulsectl.analysis.parallel import Interrupted, PoolRunner, SerialRunner
 from pulsectl.analysis.truths import run_truth, simulate_truths, truth_overrides
 from pulsectl.analysis.uncertainty import sample_parameters
 from pulsectl.cli import main
@@ -90,6 +90,18 @@ def test_a_pool_gives_the_rows_of_the_serial_run_in_order():
     with PoolRunner(2) as pool:
         pooled = simulate_truths(s, 5, runner=pool, until_s=600.0)
     assert pooled.rows == serial.rows
+
+
+def test_ctrl_c_inside_a_truths_run_stops_the_batch(ctrl_c_at_plant_step):
+    """In-process, a Ctrl-C lands inside some truth's plant run: the batch stops (Interrupted, as
+    between two runs), instead of that truth counting as one cut short and the next one starting."""
+    s = volume_only()
+    (whole,) = simulate_truths(s, 1, runner=SerialRunner(), until_s=600.0).rows
+    taken = ctrl_c_at_plant_step(10)
+    with pytest.raises(Interrupted) as stopped:
+        simulate_truths(s, 3, runner=SerialRunner(), until_s=600.0)
+    assert whole.status == "until" and stopped.value.done == [False, False, False]
+    assert taken[0] == 10  # nothing ran after the Ctrl-C
 
 
 def test_a_run_without_a_recorder_keeps_no_trace():
