@@ -19,7 +19,7 @@ from pulsectl.analysis.calibration import (
     trace_data,
 )
 from pulsectl.canbus.trace import read_sensor_trace
-from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked
+from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option
 from pulsectl.errors import OutputError
 from pulsectl.files import atomic_write, dumps_json, save_png
 
@@ -83,12 +83,7 @@ def run(args: argparse.Namespace) -> int:
         if trace.rejected:
             notes.append(f"{path}: skipped {trace.rejection_text()} that a receiver rejects")
         notes += [f"{path}: {note}" for note in trace.notes]
-    out = Path(args.out) if args.out else None
-    if out is not None:
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise OutputError(f"--out {out}: cannot make the directory: {exc.strerror or exc}") from exc
+    out = out_dir_option(args.out)
     bar = ProgressBar() if not args.no_progress and sys.stderr.isatty() else None
     try:
         step = None if bar is None else bar.step

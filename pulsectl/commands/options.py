@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from pulsectl.canbus.faults import scenario_faults
-from pulsectl.errors import OptionError, QuantityError
+from pulsectl.errors import OptionError, OutputError, QuantityError
 from pulsectl.scenario.load import load_scenario
 from pulsectl.scenario.settings import Scenario
 from pulsectl.units import parse_quantity
@@ -25,6 +26,25 @@ def load_checked(path: str) -> Scenario:
     scenario = load_scenario(path)
     scenario_faults(scenario)
     return scenario
+
+
+def out_dir_option(text: str | None) -> Path | None:
+    """``--out DIR`` of ``tune``, ``sweep``, ``calibrate`` and ``simulate --truths``, made with its
+    parents; None without the option. An empty name, a file or a folder that cannot be made is one
+    line naming ``--out`` (``simulate``'s one run checks its own, see :mod:`pulsectl.simulation.outputs`).
+    """
+    if text is None:
+        return None
+    if not text:
+        raise OptionError("--out must name a directory, got the empty string")
+    out = Path(text)
+    if out.exists() and not out.is_dir():
+        raise OptionError(f"--out {text}: is a file, not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"--out {text}: cannot make the directory: {exc.strerror or exc}") from exc
+    return out
 
 
 def time_option(flag: str, text: str | None) -> float | None:

@@ -32,7 +32,7 @@ from pulsectl.canbus.bus import open_log, simulated_bus_pair
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.loop import CanLoop
-from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED, load_checked, time_option
+from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED, load_checked, out_dir_option, time_option
 from pulsectl.errors import OptionError
 from pulsectl.files import atomic_write, dumps_json, write_csv
 from pulsectl.scenario.settings import Scenario
@@ -199,11 +199,7 @@ def run_truths(args: argparse.Namespace, until_s: float | None) -> int:
         if given:
             raise OptionError(f"{flag} is for one run; --truths runs each truth in-process, keeping no trace")
     scenario = load_checked(args.scenario)
-    out = Path(args.out) if args.out else None
-    if out is not None:
-        if out.exists() and not out.is_dir():
-            raise OptionError(f"--out {args.out}: is a file, not a directory")
-        out.mkdir(parents=True, exist_ok=True)
+    out = out_dir_option(args.out)
     small = args.truths < SMALL_BATCH and args.workers is None and not args.scheduler
     with SerialRunner() if small else make_runner(args.workers, args.scheduler) as runner:
         try:

@@ -10,7 +10,7 @@ from pathlib import Path
 from pulsectl.analysis.figures import plot_sweep
 from pulsectl.analysis.parallel import SerialRunner, make_runner
 from pulsectl.analysis.sweep import SweepResult, parse_vary, points_of, sweep
-from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked
+from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option
 from pulsectl.errors import OptionError
 from pulsectl.files import atomic_write, dumps_json, write_csv
 
@@ -55,9 +55,7 @@ def run(args: argparse.Namespace) -> int:
     variations = [parse_vary(v) for v in args.vary]
     parsed = points_of(scenario, tuple(variations))  # every point checked before anything runs
     n_points = len(parsed[0])
-    out = Path(args.out) if args.out else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+    out = out_dir_option(args.out)
     small = n_points < SMALL_POINTS and args.workers is None and not args.scheduler
     with SerialRunner() if small else make_runner(args.workers, args.scheduler) as runner:
         result = sweep(scenario, variations, runner=runner, parsed=parsed)

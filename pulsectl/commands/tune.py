@@ -12,7 +12,7 @@ from pulsectl.analysis.figures import plot_tune_heatmap
 from pulsectl.analysis.parallel import Interrupted, SerialRunner, make_runner
 from pulsectl.analysis.tuning import DEFAULT_GRID, DEFAULT_SPAN, GridResult, TuneResult, tune_schedule
 from pulsectl.analysis.uncertainty import sample_parameters
-from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked
+from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option
 from pulsectl.errors import OptionError, QuantityError
 from pulsectl.files import atomic_write, dumps_json, write_csv
 
@@ -92,9 +92,7 @@ def run(args: argparse.Namespace) -> int:
     draws = sample_parameters(scenario, samples=args.samples)
     work = args.grid**2 * (1 + (len(draws) if draws is not None else 0))
     small = args.method != "plant" and work < SMALL_WORK
-    out = Path(args.out) if args.out else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+    out = out_dir_option(args.out)
     runner = SerialRunner() if (small and args.workers is None and not args.scheduler) else None
     runner = runner or make_runner(args.workers, args.scheduler)
     written: list[Path] = []

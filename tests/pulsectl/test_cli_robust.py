@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 from pulsectl.cli import main
 from pulsectl.commands.simulate import signed
 from pulsectl.scenario import budget
+from pulsectl.scenario.load import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 RIG_A_160 = ROOT / "scenarios" / "rig_a_gap160.toml"
@@ -283,3 +284,45 @@ def test_signed_figures_read_back_and_are_never_negative_zero(value, digits):
     assert text[0] in "+-" and not re.fullmatch(r"-0(\.0*)?", text), text
     assert float(text) == pytest.approx(value, abs=0.5 * 10.0**-digits + 1e-9 * abs(value))
     assert (text[0] == "-") == (float(text) < 0.0)
+
+
+_OUT_COMMANDS = {
+    "tune": ["tune", str(RIG_A_160)],
+    "sweep": ["sweep", str(RIG_A_160), "--vary", "hopper.gap_width=100mm,160mm"],
+    "calibrate": [
+        "calibrate",
+        str(RIG_A_160),
+        "--data",
+        str(ROOT / "scenarios" / "data" / "rig_a_cycle_times.csv"),
+        "--fit",
+        "hopper.volume_below_gap",
+    ],
+    "truths": ["simulate", str(ROOT / "scenarios" / "rig_a_gap160_ramps3s_uncertain.toml"), "--truths", "2"],
+}
+
+
+@pytest.mark.parametrize("command", sorted(_OUT_COMMANDS))
+def test_an_out_that_is_a_file_is_one_line_naming_out(tmp_path, capsys, command):
+    """`--out README.md` (a file) was '[Errno 17] File exists' without the option for tune and sweep."""
+    target = tmp_path / "notes.txt"
+    target.write_text("mine", encoding="utf-8")
+    status, _, err = run_main(capsys, [*_OUT_COMMANDS[command], "--out", str(target)])
+    assert status == 2 and err == f"pulsectl: error: --out {target}: is a file, not a directory\n", err
+    assert target.read_text(encoding="utf-8") == "mine"
+    status, _, err = run_main(capsys, [*_OUT_COMMANDS[command], "--out="])
+    assert status == 2 and err == "pulsectl: error: --out must name a directory, got the empty string\n", err
+    blocked = target / "run"  # below a file: the folder cannot be made
+    status, _, err = run_main(capsys, [*_OUT_COMMANDS[command], "--out", str(blocked)])
+    assert status == 2 and err.startswith(f"pulsectl: error: --out {blocked}: cannot make the directory: ")
+    assert err.count("\n") == 1
+
+
+def test_an_out_that_is_missing_is_made_with_its_parents(tmp_path, capsys):
+    out_dir = tmp_path / "a" / "b"
+    status, _, err = run_main(capsys, [*_OUT_COMMANDS["calibrate"], "--out", str(out_dir)])
+    assert status == 0, err
+    fitted = load_scenario(out_dir / "calibrated.toml")  # the fit's scenario, loadable
+    result = json.loads((out_dir / "calibration.json").read_text(encoding="utf-8"))
+    value = result["parameters"]["hopper.volume_below_gap"]["value"]
+    assert fitted.hopper.volume_below_gap_m3 == pytest.approx(value, rel=1e-9)
+    assert value < 0.0444  # the data's hidden volume is 0.030 m³, below the frustum's 0.0444 m³
