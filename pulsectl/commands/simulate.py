@@ -32,7 +32,7 @@ from pulsectl.canbus.bus import open_log, simulated_bus_pair
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.loop import CanLoop
-from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED, load_checked, time_option
+from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED, load_checked, out_dir_option, time_option
 from pulsectl.errors import OptionError
 from pulsectl.files import atomic_write, dumps_json, write_csv
 from pulsectl.scenario.settings import Scenario
@@ -199,11 +199,7 @@ def run_truths(args: argparse.Namespace, until_s: float | None) -> int:
         if given:
             raise OptionError(f"{flag} is for one run; --truths runs each truth in-process, keeping no trace")
     scenario = load_checked(args.scenario)
-    out = Path(args.out) if args.out else None
-    if out is not None:
-        if out.exists() and not out.is_dir():
-            raise OptionError(f"--out {args.out}: is a file, not a directory")
-        out.mkdir(parents=True, exist_ok=True)
+    out = out_dir_option(args.out)
     small = args.truths < SMALL_BATCH and args.workers is None and not args.scheduler
     with SerialRunner() if small else make_runner(args.workers, args.scheduler) as runner:
         try:
@@ -433,7 +429,7 @@ def format_summary(
     if design_mean is not None:
         line += f"; design ṁ {design_mean:.3f} kg/s (closed form)"
         if design_mean > 0.0:
-            line += f", {100.0 * (mean / design_mean - 1.0):+.1f} %"
+            line += f", {signed(100.0 * (mean / design_mean - 1.0), 1)} %"
     rows.append(line)
     rows += _truth_rows(s)
     line = f"cycles           {s['cycles']} ({s['mode']}"
@@ -511,9 +507,14 @@ def _truth_rows(s: Mapping[str, Any]) -> list[str]:
     share = "no true ṁ_II" if ratio is None else f"{100.0 * ratio:.1f} % of the true ṁ_II"
     rows.append(
         f"against truth    throughput {share}; max Ψ {s['max_psi']:.3f}, "
-        f"margin {truth['max_psi_margin']:+.3f} to Ψ_max {s['psi_max']:g}"
+        f"margin {signed(truth['max_psi_margin'], 3)} to Ψ_max {s['psi_max']:g}"
     )
     return rows
+
+
+def signed(value: float, digits: int) -> str:
+    """``value`` with its sign and ``digits`` decimals; what rounds to zero is "+0.0", never "-0.0"."""
+    return f"{round(value, digits) + 0.0:+.{digits}f}"
 
 
 def _maybe_s(seconds: float | None) -> str:

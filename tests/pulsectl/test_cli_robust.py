@@ -16,9 +16,13 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import example, given
+from hypothesis import strategies as st
 
 from pulsectl.cli import main
+from pulsectl.commands.simulate import signed
 from pulsectl.scenario import budget
+from pulsectl.scenario.load import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 RIG_A_160 = ROOT / "scenarios" / "rig_a_gap160.toml"
@@ -223,3 +227,102 @@ def test_bridged_outlet_prints_no_negative_zero(tmp_path, capsys):
     assert not negative_zero.search(text), text
     assert not negative_zero.search(out), out
     assert re.search(r"discharged\s+0\.0 of", text), text
+
+
+class _InterruptImport:
+    """A meta-path finder that raises KeyboardInterrupt on importing one module, as a Ctrl-C would."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.asked = 0
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname == self.name:
+            self.asked += 1
+            raise KeyboardInterrupt
+        return None
+
+
+def _console_script_target():
+    """The function the installed ``pulsectl`` command calls, as pyproject.toml names it."""
+    import importlib
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    module, _, function = project["scripts"]["pulsectl"].partition(":")
+    return getattr(importlib.import_module(module), function)
+
+
+def test_ctrl_c_while_the_command_imports_is_one_line_and_status_130(monkeypatch, capsys):
+    target = _console_script_target()
+    finder = _InterruptImport("pulsectl.cli")
+    monkeypatch.delitem(sys.modules, "pulsectl.cli")
+    monkeypatch.setattr(sys, "meta_path", [finder, *sys.meta_path])
+    from pulsectl.commands.options import EXIT_INTERRUPTED
+
+    assert target() == EXIT_INTERRUPTED
+    assert finder.asked == 1  # the import was really attempted, and interrupted
+    assert capsys.readouterr().err == "pulsectl: interrupted\n"
+
+
+def test_the_console_script_runs_the_command_line(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["pulsectl", "design", str(RIG_A_160), "--json"])
+    assert _console_script_target()() == 0
+    design = json.loads(capsys.readouterr().out)
+    # Eq. 33 for rig A at 160 mm, by hand: t_op = psi_max·rho_b·V/(m_I − m_II)
+    surplus = design["gap"]["mass_flow_kg_s"] - design["outlet"]["mass_flow_kg_s"]
+    expected = 0.8 * 751 * design["hopper_volume_m3"] / surplus
+    assert design["t_op_s"] == pytest.approx(expected, rel=1e-9)
+
+
+@given(value=st.floats(min_value=-1e6, max_value=1e6, allow_nan=False), digits=st.integers(0, 4))
+@example(value=-0.0004, digits=1)  # the CAN loop's rig A run: 0.04 % below the closed form
+@example(value=-0.0, digits=3)
+def test_signed_figures_read_back_and_are_never_negative_zero(value, digits):
+    """The signed deviations of `simulate` (throughput against the design, margin to Ψ_max)."""
+    text = signed(value, digits)
+    assert text[0] in "+-" and not re.fullmatch(r"-0(\.0*)?", text), text
+    assert float(text) == pytest.approx(value, abs=0.5 * 10.0**-digits + 1e-9 * abs(value))
+    assert (text[0] == "-") == (float(text) < 0.0)
+
+
+_OUT_COMMANDS = {
+    "tune": ["tune", str(RIG_A_160)],
+    "sweep": ["sweep", str(RIG_A_160), "--vary", "hopper.gap_width=100mm,160mm"],
+    "calibrate": [
+        "calibrate",
+        str(RIG_A_160),
+        "--data",
+        str(ROOT / "scenarios" / "data" / "rig_a_cycle_times.csv"),
+        "--fit",
+        "hopper.volume_below_gap",
+    ],
+    "truths": ["simulate", str(ROOT / "scenarios" / "rig_a_gap160_ramps3s_uncertain.toml"), "--truths", "2"],
+}
+
+
+@pytest.mark.parametrize("command", sorted(_OUT_COMMANDS))
+def test_an_out_that_is_a_file_is_one_line_naming_out(tmp_path, capsys, command):
+    """`--out README.md` (a file) was '[Errno 17] File exists' without the option for tune and sweep."""
+    target = tmp_path / "notes.txt"
+    target.write_text("mine", encoding="utf-8")
+    status, _, err = run_main(capsys, [*_OUT_COMMANDS[command], "--out", str(target)])
+    assert status == 2 and err == f"pulsectl: error: --out {target}: is a file, not a directory\n", err
+    assert target.read_text(encoding="utf-8") == "mine"
+    status, _, err = run_main(capsys, [*_OUT_COMMANDS[command], "--out="])
+    assert status == 2 and err == "pulsectl: error: --out must name a directory, got the empty string\n", err
+    blocked = target / "run"  # below a file: the folder cannot be made
+    status, _, err = run_main(capsys, [*_OUT_COMMANDS[command], "--out", str(blocked)])
+    assert status == 2 and err.startswith(f"pulsectl: error: --out {blocked}: cannot make the directory: ")
+    assert err.count("\n") == 1
+
+
+def test_an_out_that_is_missing_is_made_with_its_parents(tmp_path, capsys):
+    out_dir = tmp_path / "a" / "b"
+    status, _, err = run_main(capsys, [*_OUT_COMMANDS["calibrate"], "--out", str(out_dir)])
+    assert status == 0, err
+    fitted = load_scenario(out_dir / "calibrated.toml")  # the fit's scenario, loadable
+    result = json.loads((out_dir / "calibration.json").read_text(encoding="utf-8"))
+    value = result["parameters"]["hopper.volume_below_gap"]["value"]
+    assert fitted.hopper.volume_below_gap_m3 == pytest.approx(value, rel=1e-9)
+    assert value < 0.0444  # the data's hidden volume is 0.030 m³, below the frustum's 0.0444 m³
