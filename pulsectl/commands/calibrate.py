@@ -19,7 +19,7 @@ from pulsectl.analysis.calibration import (
     trace_data,
 )
 from pulsectl.canbus.trace import read_sensor_trace
-from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option
+from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option, signals_held
 from pulsectl.errors import OutputError
 from pulsectl.files import atomic_write, dumps_json, save_png
 
@@ -110,17 +110,19 @@ def run(args: argparse.Namespace) -> int:
 def write_outputs(out: Path, result: CalibrationResult, data_files: list[str]) -> None:
     """calibrated.toml, calibration.json and calibration.png, each written whole or not at all.
 
-    All three are made before the first is written, so a failure to make one writes none.
+    All three are made before the first is written, so a failure to make one writes none, and
+    SIGINT/SIGTERM are held while they are written, so a Ctrl-C never leaves a mixed set.
     """
     scenario_text = calibrated_toml(result, data_files)
     payload = dumps_json(result.to_dict(os.fspath(out / FILE_NAMES["scenario"])), indent=2) + "\n"
     figure = calibration_figure(result)
     try:
-        with atomic_write(out / FILE_NAMES["scenario"]) as f:
-            f.write(scenario_text)
-        with atomic_write(out / FILE_NAMES["result"]) as f:
-            f.write(payload)
-        save_png(figure, out / FILE_NAMES["plot"])
+        with signals_held():  # a Ctrl-C lands before the first file or after the last
+            with atomic_write(out / FILE_NAMES["scenario"]) as f:
+                f.write(scenario_text)
+            with atomic_write(out / FILE_NAMES["result"]) as f:
+                f.write(payload)
+            save_png(figure, out / FILE_NAMES["plot"])
     except OSError as exc:
         raise OutputError(f"--out {out}: cannot write: {exc.strerror or exc}") from exc
 

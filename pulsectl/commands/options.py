@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 from pulsectl.canbus.faults import scenario_faults
@@ -108,3 +113,37 @@ def shows_default(action: argparse.Action) -> bool:
     if default is None or default is False or default is argparse.SUPPRESS:
         return False
     return not (isinstance(default, list | tuple) and not default)
+
+
+@contextlib.contextmanager
+def signals_held(*signums: int) -> Iterator[None]:
+    """Hold SIGINT and SIGTERM (or ``signums``) back for the block; each is taken after it.
+
+    For the few writes that make one output set: a Ctrl-C lands before the first file or after
+    the last, never between them. The signals are caught by a Python handler (which always runs
+    in the main thread, whichever thread the kernel chose) and passed to the handler that was
+    there before, once each, when the block ends; a default action is re-raised by the signal
+    itself. Outside the main thread, where no handler can be set, a no-op.
+    """
+    signums = signums or (signal.SIGINT, signal.SIGTERM)
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+
+    def hold(signum: int, _frame) -> None:
+        if signum not in caught:
+            caught.append(signum)
+
+    previous = {signum: signal.signal(signum, hold) for signum in signums}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+        for signum in caught:
+            handler = previous[signum]
+            if callable(handler):
+                handler(signum, None)
+            elif handler in (signal.SIG_DFL, None):
+                os.kill(os.getpid(), signum)

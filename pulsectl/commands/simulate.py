@@ -32,7 +32,14 @@ from pulsectl.canbus.bus import open_log, simulated_bus_pair
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.loop import CanLoop
-from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED, load_checked, out_dir_option, time_option
+from pulsectl.commands.options import (
+    EXIT_ERROR,
+    EXIT_INTERRUPTED,
+    load_checked,
+    out_dir_option,
+    signals_held,
+    time_option,
+)
 from pulsectl.errors import OptionError
 from pulsectl.files import atomic_write, dumps_json, write_csv
 from pulsectl.scenario.settings import Scenario
@@ -209,9 +216,10 @@ def run_truths(args: argparse.Namespace, until_s: float | None) -> int:
             return EXIT_INTERRUPTED
     files = []
     if out is not None:
-        write_csv(out / TRUTH_FILES["table"], batch.csv_columns(), batch.csv_rows())
-        with atomic_write(out / TRUTH_FILES["result"]) as f:
-            f.write(dumps_json(batch.to_dict(), indent=2) + "\n")
+        with signals_held():  # both files of this batch, or a Ctrl-C before either
+            write_csv(out / TRUTH_FILES["table"], batch.csv_columns(), batch.csv_rows())
+            with atomic_write(out / TRUTH_FILES["result"]) as f:
+                f.write(dumps_json(batch.to_dict(), indent=2) + "\n")
         files = [out / name for name in TRUTH_FILES.values()]
     if args.json:
         sys.stdout.write(dumps_json(batch.to_dict(), indent=2) + "\n")
@@ -246,7 +254,7 @@ def finish_outputs(
             late = None if result.status == "interrupted" else stop.requested
             with contextlib.suppress(PlotStopped):
                 out.write_plot(result.summary, stop=late)
-    with _blocked_signals(signal.SIGINT, signal.SIGTERM):
+    with signals_held():
         if stop.insisted():
             raise KeyboardInterrupt
         if stop.requested() and result.status != "interrupted":
@@ -367,19 +375,6 @@ class StopRequest:
 def _inside(path: str, directory: str) -> bool:
     """Whether ``path`` lies in ``directory`` (both as the OS resolves them)."""
     return Path(os.path.realpath(directory)) in Path(os.path.realpath(path)).parents
-
-
-@contextlib.contextmanager
-def _blocked_signals(*signums: int) -> Iterator[None]:
-    """Hold ``signums`` back for the block (delivered after it); main thread and POSIX only."""
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, signums)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 @contextlib.contextmanager

@@ -10,7 +10,7 @@ from pathlib import Path
 from pulsectl.analysis.figures import plot_sweep
 from pulsectl.analysis.parallel import SerialRunner, make_runner
 from pulsectl.analysis.sweep import SweepResult, parse_vary, points_of, sweep
-from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option
+from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option, signals_held
 from pulsectl.errors import OptionError
 from pulsectl.files import atomic_write, dumps_json, write_csv
 
@@ -62,14 +62,15 @@ def run(args: argparse.Namespace) -> int:
         where = runner.describe()
     written: list[Path] = []
     if out is not None:
-        write_csv(out / FILE_NAMES["table"], result.columns, result.csv_rows())
-        written.append(out / FILE_NAMES["table"])
-        if result.status == "ok":
-            if plot_sweep(out / FILE_NAMES["plot"], result):
-                written.append(out / FILE_NAMES["plot"])
-            with atomic_write(out / FILE_NAMES["result"]) as f:
-                f.write(dumps_json(result.to_dict(), indent=2) + "\n")
-            written.append(out / FILE_NAMES["result"])
+        with signals_held():  # the table, plot and JSON of this sweep, or a Ctrl-C before them
+            write_csv(out / FILE_NAMES["table"], result.columns, result.csv_rows())
+            written.append(out / FILE_NAMES["table"])
+            if result.status == "ok":
+                if plot_sweep(out / FILE_NAMES["plot"], result):
+                    written.append(out / FILE_NAMES["plot"])
+                with atomic_write(out / FILE_NAMES["result"]) as f:
+                    f.write(dumps_json(result.to_dict(), indent=2) + "\n")
+                written.append(out / FILE_NAMES["result"])
     if result.status == "interrupted":
         kept = f"; wrote {result.done} of {len(result.rows)} points to {written[0]}" if written else ""
         print(f"pulsectl: interrupted{kept}", file=sys.stderr)

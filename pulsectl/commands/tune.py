@@ -12,7 +12,7 @@ from pulsectl.analysis.figures import plot_tune_heatmap
 from pulsectl.analysis.parallel import Interrupted, SerialRunner, make_runner
 from pulsectl.analysis.tuning import DEFAULT_GRID, DEFAULT_SPAN, GridResult, TuneResult, tune_schedule
 from pulsectl.analysis.uncertainty import sample_parameters
-from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option
+from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option, signals_held
 from pulsectl.errors import OptionError, QuantityError
 from pulsectl.files import atomic_write, dumps_json, write_csv
 
@@ -129,12 +129,13 @@ def run(args: argparse.Namespace) -> int:
                 print("pulsectl: interrupted", file=sys.stderr)
             return EXIT_INTERRUPTED
     if out is not None:
-        if result.grid is not None:
-            plot_tune_heatmap(out / FILE_NAMES["heatmap"], result)
-            written.append(out / FILE_NAMES["heatmap"])
-        with atomic_write(out / FILE_NAMES["result"]) as f:
-            f.write(dumps_json(result.to_dict(), indent=2) + "\n")
-        written.append(out / FILE_NAMES["result"])
+        with signals_held():  # the heatmap and JSON of this tuning, or a Ctrl-C before them
+            if result.grid is not None:
+                plot_tune_heatmap(out / FILE_NAMES["heatmap"], result)
+                written.append(out / FILE_NAMES["heatmap"])
+            with atomic_write(out / FILE_NAMES["result"]) as f:
+                f.write(dumps_json(result.to_dict(), indent=2) + "\n")
+            written.append(out / FILE_NAMES["result"])
     if args.json:
         sys.stdout.write(dumps_json(result.to_dict(), indent=2) + "\n")
     else:

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -476,3 +478,29 @@ def test_progress_goes_to_a_terminals_stderr_never_to_stdout_and_no_progress_sil
     monkeypatch.setattr(sys, "stderr", io.StringIO())
     assert main(argv) == 0
     assert sys.stderr.getvalue() == ""
+
+
+def test_a_ctrl_c_while_the_set_is_written_lands_after_its_last_file(
+    steady_csv, tmp_path, monkeypatch, capsys
+):
+    """SIGINT between calibrated.toml and calibration.png: held, so the set is this fit's, whole."""
+    (command,) = [m for m in COMMANDS if m.__name__.endswith(".calibrate")]
+    real = command.atomic_write
+    sent = []
+
+    def interrupting(path, **kwargs):
+        if not sent:  # the first file: the signal comes while the set is being written
+            sent.append(path)
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(path, **kwargs)
+
+    monkeypatch.setattr(command, "atomic_write", interrupting)
+    out = tmp_path / "held"
+    argv = ["calibrate", str(RIG_A), "--data", str(steady_csv), "--fit", "powder.permeation_size"]
+    assert main([*argv, "--out", str(out), "--no-progress"]) == EXIT_INTERRUPTED
+    assert sent == [out / "calibrated.toml"]
+    assert "interrupted" in capsys.readouterr().err
+    payload = json.loads((out / "calibration.json").read_text())
+    assert (out / "calibration.png").read_bytes()[:4] == b"\x89PNG"
+    fitted = payload["parameters"]["powder.permeation_size"]["value"]
+    assert load_scenario(out / "calibrated.toml").powder.permeation_size_m == pytest.approx(fitted, rel=1e-10)
