@@ -47,7 +47,7 @@ from _goals import Goal, report
 from plant_model.plant import HopperPlant
 from pulsectl.commands.options import DefaultsHelpFormatter
 from pulsectl.control.controller import PulseController
-from pulsectl.control.link import InProcessLink, control_loop
+from pulsectl.control.link import control_loop, link_for
 from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config
 from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
 from pulsectl.scenario.settings import Scenario
@@ -163,7 +163,9 @@ def run_truth(controller: Any, truth: Scenario, horizon_s: float) -> dict[str, A
             peaks.append(peak)
         starts.append((now_s, plant.discharged_kg))
 
-    env.process(control_loop(env, controller, InProcessLink(plant), plant, on_cycle_start=on_cycle_start))
+    # As the in-process loop runs it: the adaptive controller on the sampled sensors, a timer as it was.
+    link = link_for(plant, controller)
+    env.process(control_loop(env, controller, link, plant, on_cycle_start=on_cycle_start))
     env.run(until=horizon_s)
     peaks.append(plant.take_peak_psi())
     steady = peaks[2:] or [math.nan]

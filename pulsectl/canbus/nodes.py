@@ -63,6 +63,7 @@ from pulsectl.canbus.codec import Decoded, MessageCodec, Received
 from pulsectl.canbus.faults import FaultInjector
 from pulsectl.control.adaptive import ALARMS
 from pulsectl.control.controller import MODES, PHASES, SENSOR_MODES, PulseController
+from pulsectl.control.link import SENSOR_OFFSET_S
 from pulsectl.errors import PulsectlError
 
 log = logging.getLogger(__name__)
@@ -351,7 +352,7 @@ class PlantNode(CanNode):
         *,
         command_timeout_s: float = 0.06,
         poll_s: float = 0.005,
-        offset_s: float = 0.001,
+        offset_s: float = SENSOR_OFFSET_S,
         **kwargs: Any,
     ) -> None:
         super().__init__(env, bus, **kwargs)

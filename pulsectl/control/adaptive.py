@@ -257,6 +257,9 @@ class AdaptiveController:
     """
 
     mode = "adaptive"
+    #: It times switch edges and load-cell samples: in process, it is given the sensors as sampled
+    #: (:class:`~pulsectl.control.link.SampledLink`), as the CAN plant node sends them.
+    sampled_sensors = True
 
     def __init__(self, nominal: NominalModel, settings: AdaptiveSettings | None = None) -> None:
         self.nominal = nominal

@@ -3,7 +3,11 @@
 A link has two methods: ``send(command)`` and ``observe()``. The in-process link
 here goes straight to a :class:`plant_model.plant.HopperPlant`; over CAN the nodes
 of :mod:`pulsectl.canbus.nodes` encode the same commands with the DBC and send
-them on an injected bus.
+them on an injected bus. :class:`SampledLink` reads the sensors where the CAN plant
+node samples them for ``HopperSensors`` (every :data:`SENSOR_PERIOD_S` from
+:data:`SENSOR_OFFSET_S`), for a controller that times what it sees
+(``sampled_sensors = True``: the adaptive one), so that in process and over CAN it
+sees the same samples.
 
 :func:`control_loop` is the one control process: it asks the controller whenever
 the plant changes and at the controller's own next deadline, and sends what it
@@ -14,6 +18,7 @@ decides. :class:`InProcessLoop` runs it on an :class:`InProcessLink`; a
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Generator
 from typing import Any, Protocol
 
@@ -21,6 +26,11 @@ import simpy
 
 from plant_model.plant import HopperPlant, Observation
 from pulsectl.control.controller import DriveCommand, PulseController
+
+#: The sensors' sampling period: ``HopperSensors``' cycle time in the DBC (a test holds them equal).
+SENSOR_PERIOD_S = 0.1
+#: When the CAN plant node sends its first frames (its default ``offset_s``).
+SENSOR_OFFSET_S = 0.001
 
 
 class Link(Protocol):
@@ -43,6 +53,74 @@ class InProcessLink:
     def observe(self) -> Observation:
         return self.plant.observe()
 
+    def events(self) -> list[simpy.Event]:
+        """What the control process wakes on besides its deadlines: every change of the plant."""
+        return [self.plant.changed]
+
+
+class SampledLink(InProcessLink):
+    """The sensors as sampled every ``period_s`` from ``offset_s``; the drive's state as it is.
+
+    A plant's controller sees its level switches and load cells when they are read, not when
+    the level crosses a switch: this link reads :meth:`HopperPlant.observe` on the grid the CAN
+    plant node sends ``HopperSensors`` on (summed as that node's SimPy timeouts sum it, so the
+    sample times and the noise drawn are the node's) and hands out the last sample, with its
+    time, under the drive's present state, frequency and fault. Its ``ready`` event fires at the
+    first sample; nothing is observed before it (as the CAN controller waits for its first
+    ``HopperSensors``).
+
+    >>> import simpy
+    >>> from plant_model.plant import HopperPlant
+    >>> from pulsectl.scenario import load_scenario
+    >>> from pulsectl.scenario.adapters import plant_config
+    >>> env = simpy.Environment()
+    >>> link = SampledLink(HopperPlant(env, plant_config(load_scenario("scenarios/rig_a_gap160.toml"))))
+    >>> env.run(until=0.25)
+    >>> link.observe().time_s  # the sample of 0.201 s (0.001 + 2 × 0.1), not 0.25
+    0.201
+    """
+
+    def __init__(
+        self, plant: HopperPlant, period_s: float = SENSOR_PERIOD_S, offset_s: float = SENSOR_OFFSET_S
+    ) -> None:
+        super().__init__(plant)
+        self.env = plant.env
+        self.sample: Observation | None = None
+        self.sampled = self.env.event()
+        self.ready = self.env.event()
+        self.env.process(self._sampling(period_s, offset_s))
+
+    def _sampling(self, period_s: float, offset_s: float) -> Generator[simpy.Event, Any, None]:
+        yield self.env.timeout(offset_s)
+        while True:
+            self.sample = self.plant.observe()
+            if not self.ready.triggered:
+                self.ready.succeed()
+            fired, self.sampled = self.sampled, self.env.event()
+            fired.succeed()
+            yield self.env.timeout(period_s)
+
+    def observe(self) -> Observation:
+        if self.sample is None:
+            raise RuntimeError("SampledLink.observe before the first sample: wait for ready")
+        state, frequency_hz, fault = self.plant.drive_status()
+        return dataclasses.replace(
+            self.sample, drive_state=state, frequency_hz=frequency_hz, drive_fault=fault
+        )
+
+    def events(self) -> list[simpy.Event]:
+        """The next sample and every change of the drive (a crossing shows at the next sample)."""
+        return [self.plant.changed, self.sampled]
+
+
+def link_for(plant: HopperPlant, controller: Any) -> InProcessLink:
+    """The in-process link of ``controller``: the sampled sensors where it has ``sampled_sensors``.
+
+    Only the adaptive controller has it; the others keep the exact crossings they were built
+    and recorded on.
+    """
+    return SampledLink(plant) if getattr(controller, "sampled_sensors", False) else InProcessLink(plant)
+
 
 def control_loop(
     env: simpy.Environment,
@@ -54,8 +132,12 @@ def control_loop(
 ) -> Generator[simpy.Event, Any, None]:
     """The control process: ``controller.update`` at every plant change and deadline, commands to ``link``.
 
-    ``on_cycle_start(now_s)`` is called where the controller starts a new cycle.
+    ``on_cycle_start(now_s)`` is called where the controller starts a new cycle. A link with a
+    ``ready`` event (:class:`SampledLink`) is first observed once it fired.
     """
+    ready = getattr(link, "ready", None)
+    if ready is not None:
+        yield ready
     while True:
         cycles = controller.cycles
         command = controller.update(env.now, link.observe())
@@ -63,7 +145,7 @@ def control_loop(
             on_cycle_start(env.now)
         if command is not None:
             link.send(command)
-        waits = [plant.changed]
+        waits = link.events() if hasattr(link, "events") else [plant.changed]
         deadline = controller.next_deadline_s
         if deadline is not None and deadline > env.now:  # one not after now was just decided on
             waits.append(env.timeout(max(deadline - env.now, 0.0)))
@@ -72,7 +154,7 @@ def control_loop(
 
 class InProcessLoop:
     """The controller straight on the plant, in one SimPy environment: :func:`control_loop` on an
-    :class:`InProcessLink`."""
+    :class:`InProcessLink`, or a :class:`SampledLink` for a controller with ``sampled_sensors``."""
 
     name = "inprocess"
 
@@ -83,11 +165,8 @@ class InProcessLoop:
         self, env: simpy.Environment, plant: HopperPlant, controller: PulseController, scenario: Any
     ) -> None:
         """Start the control process in ``env`` (``scenario`` is not needed in-process)."""
-        env.process(
-            control_loop(
-                env, controller, InProcessLink(plant), plant, on_cycle_start=self.cycle_starts_s.append
-            )
-        )
+        link = link_for(plant, controller)
+        env.process(control_loop(env, controller, link, plant, on_cycle_start=self.cycle_starts_s.append))
 
     def summary(self) -> dict[str, Any]:
         """What the loop adds to a run's summary: nothing in-process."""

@@ -8,6 +8,7 @@ noise, 0.1 kg resolution, one switch at Ψ = 0.4); the plant from a truth that d
 from __future__ import annotations
 
 import importlib.util
+import inspect
 import json
 import math
 import sys
@@ -21,8 +22,9 @@ from plant_model.plant import HopperPlant
 from pulsectl.canbus.bus import simulated_bus_pair
 from pulsectl.canbus.codec import MessageCodec
 from pulsectl.canbus.loop import CanLoop
+from pulsectl.canbus.nodes import PlantNode
 from pulsectl.control.adaptive import ALARMS, AdaptiveController, AdaptiveSettings, NominalModel, _hinge
-from pulsectl.control.link import InProcessLink, control_loop
+from pulsectl.control.link import SENSOR_OFFSET_S, SENSOR_PERIOD_S, InProcessLink, control_loop
 from pulsectl.errors import ControllerError, ScenarioError
 from pulsectl.files import dumps_toml
 from pulsectl.scenario.adapters import plant_config
@@ -234,12 +236,57 @@ def test_stale_sensors_over_can_hold_the_drive_and_say_so_on_controller_status(n
 # -- CAN loop = in-process ------------------------------------------------------------------------------
 
 
-def test_over_the_can_loop_it_decides_as_in_process_within_the_bus_latency(nominal):
-    """Each cycle's t_op agrees within 0.6 s and t_idle within 1.5 s, the learned flows and volume within 5 %.
+def _latency(loop, codec):
+    """The bus's latency of a decision, from the nodes and the DBC, and the first start's extra delay.
 
-    Over CAN a switch edge is seen on the first HopperSensors frame after it (every 0.1 s) and the
-    drive starts after its start sequence (0.2 s); the learned gap flow factor comes out 1-5 % higher,
-    which lengthens the planned idle by about 1 s, so the cycles' absolute times drift apart.
+    In process the controller gets the sensors sampled where the plant node sends HopperSensors
+    (the same grid), so over CAN a switch edge is read on the same or the next sample (one
+    HopperSensors cycle), a frame waits for the controller's next command tick (one DriveCommand
+    cycle), and a command for the plant node's next receive tick (its poll, from its offset);
+    the first run request waits for the controller node's start sequence.
+    """
+    plant, controller = loop.plant_node, loop.controller_node
+    latency = (
+        codec.cycle_time_s("HopperSensors")
+        + codec.cycle_time_s("DriveCommand")
+        + plant.poll_s
+        + SENSOR_OFFSET_S
+    )
+    return latency, controller.first_run_s - controller.start_s
+
+
+def test_the_in_process_sensor_grid_is_the_plant_nodes():
+    codec = MessageCodec()
+    assert SENSOR_PERIOD_S == codec.cycle_time_s("HopperSensors")
+    assert inspect.signature(PlantNode).parameters["offset_s"].default == SENSOR_OFFSET_S
+
+
+def test_in_process_it_sees_the_switch_on_the_sensor_grid_not_at_the_crossing(nominal):
+    scenario = parse_scenario(apply_overrides(nominal.raw, {"control.mode": "adaptive"}))
+    run = Simulation(scenario, until_s=200.0)
+    result = run.run()
+    rises = [c["t_rise_s"] for c in run.controller.history if "t_rise_s" in c]
+    switch = scenario.sensors.level_switches[0]
+    crossings = [
+        e["t_s"]
+        for e in result.events
+        if e["event"] == "level" and e["rising"] and abs(e["psi"] - switch) < 1e-9
+    ]
+    assert rises and crossings
+    for t in rises:
+        k = (t - SENSOR_OFFSET_S) / SENSOR_PERIOD_S
+        assert k == pytest.approx(round(k), abs=1e-6)  # a sample time
+        first = min(c for c in crossings if c > t - SENSOR_PERIOD_S - 1e-9)
+        assert 0.0 <= t - first < SENSOR_PERIOD_S + 1e-9  # the first sample after the crossing
+
+
+def test_over_the_can_loop_it_decides_as_in_process_within_the_bus_latency(nominal):
+    """Each cycle's t_op and t_idle agree within the bus latency, the learned flows and volume within 1 %.
+
+    The first t_op also within the start sequence, as the drive starts after it over CAN;
+    t_idle also within what the difference of the two runs' measured ṁ_II makes of it (the idle
+    is planned as mass / ṁ_II, and the load cells' resolution measures ṁ_II slightly differently
+    on trajectories shifted by the latency).
     """
     # Without noise (resolution only), so that both see the same load cells.
     scenario = parse_scenario(
@@ -248,17 +295,22 @@ def test_over_the_can_loop_it_decides_as_in_process_within_the_bus_latency(nomin
     direct = Simulation(scenario, until_s=500.0)
     direct.run()
     with simulated_bus_pair() as pair:
-        over_can = Simulation(scenario, until_s=500.0, loop=CanLoop(pair))
+        loop = CanLoop(pair)
+        over_can = Simulation(scenario, until_s=500.0, loop=loop)
         over_can.run()
+    latency, start_sequence = _latency(loop, MessageCodec())
     a, b = direct.controller.history, over_can.controller.history
     assert len(a) >= 6 and abs(len(a) - len(b)) <= 1
-    n = min(len(a), len(b))
-    for key, tol in (("t_op_s", 0.6), ("t_idle_s", 1.5)):
-        diff = np.array([x[key] - y[key] for x, y in zip(a[:n], b[:n], strict=True)])
-        assert np.max(np.abs(diff)) < tol, (key, diff)
-    assert abs(a[0]["t_stop_s"] - b[0]["t_stop_s"]) < 0.5  # the first stop, on the same switch edge
+    for i, (x, y) in enumerate(zip(a, b, strict=False)):
+        assert abs(x["t_op_s"] - y["t_op_s"]) <= latency + (start_sequence if i == 0 else 0.0), (i, x, y)
+        q2 = 0.5 * (x["outlet_flow_kg_s"] + y["outlet_flow_kg_s"])
+        measured = x["t_idle_s"] * abs(x["outlet_flow_kg_s"] - y["outlet_flow_kg_s"]) / q2
+        assert abs(x["t_idle_s"] - y["t_idle_s"]) <= latency + measured, (i, x, y)
+    # The first edges: the drive starts after the start sequence, then the switch is read on the grid.
+    assert abs(a[0]["t_rise_s"] - b[0]["t_rise_s"]) <= start_sequence + latency
+    assert abs(a[0]["t_stop_s"] - b[0]["t_stop_s"]) <= start_sequence + latency
     for key in ("outlet_flow_kg_s", "gap_flow_factor", "switch_mass_kg"):
-        assert b[-1][key] == pytest.approx(a[-1][key], rel=0.05), key
+        assert b[-1][key] == pytest.approx(a[-1][key], rel=0.01), key
     assert over_can.controller.alarm == direct.controller.alarm == "none"
 
 
