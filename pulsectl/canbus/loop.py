@@ -30,6 +30,7 @@ from plant_model.plant import HopperPlant
 from pulsectl.canbus.faults import Fault, FaultInjector, scenario_faults
 from pulsectl.canbus.nodes import ControllerNode, DbcLimitError, PlantNode
 from pulsectl.control.controller import PulseController
+from pulsectl.control.link import SENSOR_OFFSET_S
 from pulsectl.scenario.settings import Scenario
 
 
@@ -47,6 +48,9 @@ class CanLoop:
         faults of the messages it sends.
     command_timeout_s, status_timeout_s, sensor_timeout_s, startup_timeout_s : float, optional
         Default the scenario's ``[can]``.
+    plant_offset_s : float
+        When the plant node sends its first periodic frames (its sensor grid's phase against
+        the controller's start, which a run of separate processes measures).
     name : str
         The summary's ``bus``.
     """
@@ -62,6 +66,7 @@ class CanLoop:
         sensor_timeout_s: float | None = None,
         startup_timeout_s: float | None = None,
         name: str = "virtual",
+        plant_offset_s: float = SENSOR_OFFSET_S,
     ) -> None:
         self.buses = tuple(buses)
         self.on_frame = on_frame
@@ -73,6 +78,7 @@ class CanLoop:
             "startup_timeout_s": startup_timeout_s,
         }
         self.name = name
+        self.plant_offset_s = plant_offset_s
         self.cycle_starts_s: list[float] = []
         self.plant_node: PlantNode | None = None
         self.controller_node: ControllerNode | None = None
@@ -92,7 +98,12 @@ class CanLoop:
         t = {k: (v if v is not None else getattr(cfg, k)) for k, v in self.timeouts.items()}
         try:
             self.plant_node = PlantNode(
-                env, plant, self.buses[0], command_timeout_s=t["command_timeout_s"], **common
+                env,
+                plant,
+                self.buses[0],
+                command_timeout_s=t["command_timeout_s"],
+                offset_s=self.plant_offset_s,
+                **common,
             )
         except DbcLimitError as exc:  # a scenario the message set cannot carry: name its file
             raise DbcLimitError(f"{scenario.source}: {exc}") from None

@@ -159,12 +159,15 @@ def run_two_nodes(
     *,
     profile_args: dict[str, list[str]] | None = None,
     first_frame_id: int = DRIVE_STATUS,
+    controller_s: float = CONTROLLER_S,
 ) -> tuple[NodeRun, NodeRun]:
     """The plant, then (once it sends ``first_frame_id``) the controller, as ``python -m pulsectl`` processes.
 
     ``profile_args`` adds each node's profile options (the CiA 402 pair). Their output goes to
-    files (a full pipe would stall a node that logs while the test waits).
+    files (a full pipe would stall a node that logs while the test waits). The controller runs
+    ``controller_s``; the plant that plus the start-up budget and its command timeout.
     """
+    plant_s = PLANT_S - CONTROLLER_S + controller_s
     profile_args = profile_args or {}
     env = node_env()
     files = {
@@ -179,7 +182,7 @@ def run_two_nodes(
             return spawn(argv, stdout=out, stderr=err, env=env)
 
     launched = {"plant": time.time()}
-    procs = {"plant": start("plant", PLANT_S)}
+    procs = {"plant": start("plant", plant_s)}
     monitor = open_monitor()
     try:
         wait_for_first(
@@ -188,10 +191,10 @@ def run_two_nodes(
     finally:
         monitor.shutdown()
     launched["controller"] = time.time()
-    procs["controller"] = start("controller", CONTROLLER_S)
+    procs["controller"] = start("controller", controller_s)
     print(f"plant start-up (launch to its first frame): {launched['controller'] - launched['plant']:.1f} s")
     runs = {}
-    for name, budget in (("controller", STARTUP_BUDGET_S + CONTROLLER_S), ("plant", PLANT_S)):
+    for name, budget in (("controller", STARTUP_BUDGET_S + controller_s), ("plant", plant_s)):
         try:
             code = procs[name].wait(timeout=budget + 60.0)
         except subprocess.TimeoutExpired:
@@ -385,6 +388,123 @@ def test_plant_and_controller_processes_over_python_can_remote(
     )
     figures = check_two_process_run(plant, controller, TIMING)
     print("two processes over python-can-remote:", json.dumps({k: round(v, 2) for k, v in figures.items()}))
+
+
+#: The adaptive controller scaled to real time: rig A 160 mm with the issue's sensors (noise-free
+#: load cells, so that both runs weigh alike), a 4 L volume below the gap (3 kg: it fills to the
+#: switch in about 1.5 s and drains in 3 s), 0.5 s ramps, load cells read every 0.25 s and a 2 s
+#: flat window: the two learning cycles end by about 15 s, the first adaptive cycle by 19 s.
+ADAPTIVE_SCALED = {
+    "control.mode": "adaptive",
+    "sensors.level_probe": False,
+    "sensors.level_switches": [0.4],
+    "sensors.mass_resolution": "0.1 kg",
+    "hopper.volume_below_gap": "4 L",
+    "drive.ramp_up": "0.5 s",
+    "drive.ramp_down": "0.5 s",
+    "control.load_cell_period": "0.25 s",
+    "control.flat_window": "2 s",
+}
+ADAPTIVE_S = 25.0
+T_SENSORS_S = 0.100  # HopperSensors cycle of the DBC
+
+
+@pytest.mark.slow
+def test_the_adaptive_controller_as_two_processes_decides_as_over_the_simulated_can_loop(
+    spawn, remote_server, tmp_path
+):
+    """``pulsectl controller`` (adaptive) against ``pulsectl plant`` over python-can-remote.
+
+    Its decisions (run or stop, and when, on its own clock from its start) are those of the
+    simulated-time CAN loop of the same scenario: the same sequence, and each interval between
+    two decisions within the real-time latency (one DriveCommand cycle, the plant's receive
+    tick, the largest DriveCommand delivery delay measured on the bus, each node's measured
+    lateness) plus one HopperSensors cycle of the simulated runs whose plant sensor grid lies
+    within that latency of the phase the real grid had against the controller's start
+    (measured from the logs: the plant runs first, so its grid has its own phase).
+
+    Why an envelope and not one run: the controller reads its switch on 0.1 s samples, so a
+    crossing that the latency moves by a few ms may be read one sample later, and what it
+    learns from it (the gap flow factor, from a switch-on stretch of under a second in this
+    3 kg volume) moves its later decisions: in simulated time, shifting the grid by 3-8 ms
+    moved single intervals by up to 0.3-0.7 s.
+    """
+    pytest.importorskip("can_remote", reason="python-can-remote is not installed")
+    from pulsectl.canbus.bus import simulated_bus_pair
+    from pulsectl.canbus.loop import CanLoop
+    from pulsectl.files import dumps_toml
+    from pulsectl.scenario.load import apply_overrides, load_scenario
+    from pulsectl.simulation.run import Simulation
+
+    raw = load_scenario(ROOT / "scenarios" / "rig_a_gap160_ramps3s.toml").raw
+    overrides = {
+        **ADAPTIVE_SCALED,
+        "can.command_timeout": f"{TIMING.command_timeout_s} s",
+        "can.status_timeout": f"{TIMING.status_timeout_s} s",
+        # Only a guard here (a loaded machine may delay frames); the decisions are the assertion.
+        "can.sensor_timeout": "1 s",
+    }
+    path = tmp_path / "adaptive_scaled.toml"
+    path.write_text(dumps_toml(apply_overrides(raw, overrides)), encoding="utf-8")
+
+    def monitor() -> can.BusABC:
+        return can.Bus(interface="remote", channel=remote_server, ignore_config=True)
+
+    plant, controller = run_two_nodes(
+        spawn, path, ["-i", "remote", "-c", remote_server], monitor, tmp_path, controller_s=ADAPTIVE_S
+    )
+    ps, cs = plant.stats, controller.stats
+    assert ps["status"] == cs["status"] == "until"
+    assert sum(ps["rejected"].values()) == 0 and sum(cs["rejected"].values()) == 0
+    assert cs["alarm"] == "none" and cs["sensors_stale_at_s"] == [], cs["reason"]
+    sent, arrived = controller.of(DRIVE_COMMAND), plant.of(DRIVE_COMMAND)
+    assert [f.data for f in arrived] == [f.data for f in sent]
+    delivery_s = max(max(b.t - a.t for a, b in zip(sent, arrived, strict=True)), 0.0)
+
+    # The plant's sensor grid against the controller's start (its first command went out at its
+    # t = 0): a frame goes out on its grid time or late (a late node), never early, so the least
+    # of t_k − t0 − k·T over the frames after t0 is the grid's phase.
+    t0 = sent[0].t
+    after = [f.t for f in plant.of(HOPPER_SENSORS) if f.t >= t0][:100]
+    phase_s = max(min(t - t0 - k * T_SENSORS_S for k, t in enumerate(after)), 0.0)
+    # What delays a frame or a decision in real time against simulated time: the controller's
+    # tick, the plant's receive tick, the bus's delivery, each node's lateness.
+    latency = T_CMD_S + PLANT_POLL_S + delivery_s + ps["max_lateness_s"] + cs["max_lateness_s"]
+
+    def simulated(offset_s: float) -> tuple[list[tuple[float, bool]], int]:
+        with simulated_bus_pair() as pair:
+            loop = CanLoop(pair, plant_offset_s=offset_s % T_SENSORS_S)
+            run = Simulation(load_scenario(path), until_s=ADAPTIVE_S, loop=loop)
+            run.run()
+        assert run.controller.alarm == "none"
+        return loop.controller_node.decisions, run.controller.cycles
+
+    # A decision samples the switch: a crossing the latency moves may be read one sample later,
+    # and what the controller learns from it moves the later decisions. So the real run is held
+    # to the simulated runs whose sensor grid lies anywhere within the latency of the measured one.
+    shifts = np.linspace(-latency, latency, 7)
+    runs = [simulated(phase_s + d) for d in shifts]
+    assert min(cycles for _, cycles in runs) >= 4  # the learning cycles and beyond
+    got = [(d["t_s"], d["run"]) for d in cs["decisions"]]
+    # The last decision of either run may fall on the other side of the end.
+    n = min(len(got), *(len(want) for want, _ in runs))
+    assert n >= len(got) - 1 and n >= 6, (got, runs)
+    for want, _ in runs:
+        assert [r for _, r in got[:n]] == [r for _, r in want[:n]], (got, want)
+    real = np.diff([t for t, _ in got[:n]])
+    sims = np.array([np.diff([t for t, _ in want[:n]]) for want, _ in runs])
+    # Each interval within the envelope of the shifted simulated runs, widened by the latency and
+    # one HopperSensors cycle (a crossing the latency moves may still be read one sample later).
+    bound = latency + T_SENSORS_S
+    outside = np.maximum(sims.min(axis=0) - real, real - sims.max(axis=0))
+    at_phase = float(np.max(np.abs(sims[len(shifts) // 2] - real)))
+    print(
+        f"adaptive, two processes vs the simulated CAN loop: max |Δ interval| {at_phase:.3f} s at the "
+        f"measured phase; {max(float(outside.max()), 0.0):.3f} s outside the shifted runs' envelope, "
+        f"bound {bound:.3f} s"
+    )
+    assert outside.max() <= bound, (real, sims, bound)
+    assert abs(cs["cycles"] - runs[len(shifts) // 2][1]) <= 1
 
 
 def vcan0_available() -> bool:
