@@ -139,6 +139,8 @@ def _check_control(v: SectionValues) -> None:
         raise v.error(
             missing, f"must be given together with {present}, got only {present} = {v.shown(present)}"
         )
+    if v["mode"] != "level" and not v.given("psi_low"):
+        return  # psi_low's default is level mode's; a schedule need not keep above it
     if v.given("psi_high"):
         high, bound = v["psi_high"], f"psi_high = {v.shown('psi_high')}"
     else:

@@ -81,7 +81,9 @@ class ControlSettings:
             raise ScenarioError(f"t_idle_s must be a finite number >= 0, got {self.t_idle_s!r}")
         if self.psi_high is None:
             object.__setattr__(self, "psi_high", self.psi_max)
-        if not 0.0 <= self.psi_low < self.psi_high <= 1.0:
+        if not (0.0 <= self.psi_low < 1.0 and 0.0 < self.psi_high <= 1.0) or (
+            self.mode == "level" and not self.psi_low < self.psi_high  # the band level mode keeps
+        ):
             raise ScenarioError(
                 "0 <= psi_low < psi_high <= 1 must hold, "
                 f"got psi_low {self.psi_low!r}, psi_high {self.psi_high!r}"

@@ -693,3 +693,23 @@ def test_a_mutated_file_loads_or_fails_in_one_clean_line(fuzz_dir, content):
         message = str(exc)
         assert message.startswith(f"{path}: ")
         assert len(message.splitlines()) == 1, message
+
+
+def test_psi_low_binds_only_where_it_is_used(rig_a_raw):
+    """psi_low's default (0.1) is level mode's: a schedule for Ψ_max below it loads, and its
+    Eqs. 33-34 times scale with Ψ_max (the fill and the drain of the volume are both linear in Ψ);
+    in level mode, or where a file gives psi_low, psi_low must stay below psi_high."""
+    from pulsectl.scenario.adapters import design_scenario
+
+    def design(**overrides):
+        return design_scenario(parse_scenario(apply_overrides(rig_a_raw, overrides), source="x.toml"))
+
+    low, nominal = design(**{"control.psi_max": 0.05}), design()
+    assert low.t_op_s == pytest.approx(nominal.t_op_s * 0.05 / 0.8, rel=1e-9)
+    assert low.t_idle_s == pytest.approx(nominal.t_idle_s * 0.05 / 0.8, rel=1e-9)
+    for overrides in (
+        {"control.psi_max": 0.05, "control.mode": "level"},
+        {"control.psi_max": 0.05, "control.psi_low": 0.1},
+    ):
+        with pytest.raises(ScenarioError, match=r"psi_low must be < psi_high \(default psi_max\) = 0.05"):
+            parse_scenario(apply_overrides(rig_a_raw, overrides), source="x.toml")
