@@ -115,11 +115,18 @@ class CanLoop:
         """The summary's ``can``: both nodes' counts, the drive's faults and the controller's reason."""
         if self.plant_node is None or self.controller_node is None or self._controller is None:
             return {}
-        return {
-            "can": {
-                "plant": self.plant_node.stats(),
-                "controller": self.controller_node.stats(),
-                "drive_faults": [{"t_s": t, "code": c} for t, c in self.plant_node.fault_log],
-                "controller_reason": self._controller.reason,
-            }
+        return can_summary(self.plant_node, self.controller_node, self._controller.reason)
+
+
+def can_summary(plant_node, controller_node, reason: str, **extra: Any) -> dict[str, Any]:
+    """The summary's ``can`` of a simulated-time pair of nodes, either profile: ``extra`` first,
+    then both nodes' statistics, the drive's faults and the controller's reason."""
+    return {
+        "can": {
+            **extra,
+            "plant": plant_node.stats(),
+            "controller": controller_node.stats(),
+            "drive_faults": [{"t_s": t, "code": c} for t, c in plant_node.fault_log],
+            "controller_reason": reason,
         }
+    }

@@ -28,6 +28,7 @@ from plant_model.plant import HopperPlant
 from pulsectl.canbus.canopen import refuse_dbc_faults
 from pulsectl.canbus.canopen.drive import Cia402Drive
 from pulsectl.canbus.canopen.master import Cia402Master, make_master
+from pulsectl.canbus.loop import can_summary
 from pulsectl.control.controller import PulseController
 from pulsectl.scenario.settings import Scenario
 
@@ -86,12 +87,6 @@ class Cia402Loop:
         """The summary's ``can``: both nodes' counts, the drive's faults and the master's reason."""
         if self.plant_node is None or self.controller_node is None or self._controller is None:
             return {}
-        return {
-            "can": {
-                "profile": self.profile,
-                "plant": self.plant_node.stats(),
-                "controller": self.controller_node.stats(),
-                "drive_faults": [{"t_s": t, "code": c} for t, c in self.plant_node.fault_log],
-                "controller_reason": self.controller_node.reason,
-            }
-        }
+        return can_summary(
+            self.plant_node, self.controller_node, self.controller_node.reason, profile=self.profile
+        )
