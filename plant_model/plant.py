@@ -258,6 +258,10 @@ class HopperPlant:
         self.consolidated = False
         self.max_psi = config.initial_psi
         self._peak_psi = config.initial_psi  # since the last take_peak_psi()
+        # Peak Ψ of each run (run request after a stop to the next): run_peaks_psi().
+        self._run_peaks: list[float] = []
+        self._run_peak = config.initial_psi
+        self._runs = 0
         self.time_above_psi_max_vibrating_s = 0.0
         self.time_full_vibrating_s = 0.0
         self.gap_bridged_time_s = 0.0
@@ -284,9 +288,21 @@ class HopperPlant:
         peak, self._peak_psi = self._peak_psi, self.psi
         return peak
 
+    def run_peaks_psi(self) -> list[float]:
+        """Peak Ψ of each run so far: from each run request after a stop to the next, the last to now.
+
+        What a drive on a bus sees as its cycles (it knows run requests, not the controller's
+        cycle count); empty before the first start.
+        """
+        if not self._runs:
+            return []
+        self._catch_up()
+        return [*self._run_peaks, max(self._run_peak, self.psi)]
+
     def _note_psi(self, psi: float) -> None:
         self.max_psi = max(self.max_psi, psi)
         self._peak_psi = max(self._peak_psi, psi)
+        self._run_peak = max(self._run_peak, psi)
 
     @property
     def psi(self) -> float:
@@ -324,6 +340,11 @@ class HopperPlant:
         if not (math.isfinite(f_cmd) and f_cmd >= 0.0):
             raise ModelError(f"commanded frequency must be >= 0, got {f_cmd!r}")
         changed = (bool(run), f_cmd) != (self.run_requested, self.commanded_hz)
+        if run and not self.run_requested:  # a run request after a stop: a new run's peak begins
+            if self._runs:
+                self._run_peaks.append(self._run_peak)
+            self._runs += 1
+            self._run_peak = self.psi
         if changed:
             self._row("")  # the state just before the edge, so the trace steps where the drive does
         self.run_requested, self.commanded_hz = bool(run), f_cmd

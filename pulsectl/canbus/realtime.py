@@ -108,6 +108,9 @@ def run_plant_node(
 
     return run_node(env, node, duration_s, report, report_every_s) | {
         "psi": plant.psi,
+        "max_psi": plant.max_psi,
+        # Peak Ψ of each of the drive's runs (from a run request after a stop to the next).
+        "cycle_peak_psi": plant.run_peaks_psi(),
         "frequency_hz": plant.frequency_hz,
         "drive_state": plant.drive_state,
         "drive_fault": plant.fault,

@@ -55,6 +55,29 @@ def assert_invariants(plant):
     assert all(a <= b for a, b in itertools.pairwise(times))
 
 
+def assert_run_peaks(plant):
+    """``run_peaks_psi()``: the trace's highest Ψ from each run request after a stop to the next (1e-12).
+
+    The oracle is the trace itself (Ψ is monotone between event rows, so the rows hold the
+    peaks), cut at the command events that request a run after a stop.
+    """
+    starts, running = [], False
+    for event in plant.events:
+        if event.kind == "command":
+            if event.detail["run"] and not running:
+                starts.append(event.time_s)
+            running = event.detail["run"]
+    peaks = plant.run_peaks_psi()
+    assert len(peaks) == len(starts)
+    if not starts:
+        return
+    t = np.array([row[COL["t_s"]] for row in plant.rows])
+    psi = np.array([row[COL["psi"]] for row in plant.rows])
+    ends = [*starts[1:], plant.t_s]
+    want = [psi[(t >= a) & (t <= b)].max() for a, b in zip(starts, ends, strict=True)]
+    assert_allclose(peaks, want, rtol=0, atol=1e-12)
+
+
 def test_mass_balance_every_row_full_discharge_3s_ramps(plant_runner, rig_a_160, limestone, rig_a_160_design):
     """Rig A, 2.5 m³, 3 s ramps, 21 s timer, to empty: silo + hopper + discharged = M0 (1e-9), every row."""
     d = rig_a_160_design
@@ -64,6 +87,7 @@ def test_mass_balance_every_row_full_discharge_3s_ramps(plant_runner, rig_a_160,
     assert plant.done.triggered
     assert len(plant.rows) > 4000
     assert_invariants(plant)
+    assert_run_peaks(plant)
     assert plant.discharged_kg == pytest.approx(config.fill_mass_kg, rel=1e-12)
 
 
@@ -201,6 +225,7 @@ def test_invariants_random_scenarios_and_commands(plant_runner, scenario):
     run = plant_runner(config, commands=commands, until_s=until_s, sample_every_s=5.0)
     plant = run.plant
     assert_invariants(plant)
+    assert_run_peaks(plant)
     assert plant.done.triggered or run.plant.t_s == pytest.approx(until_s)
     if plant.done.triggered:
         assert plant.silo_kg == 0.0 and plant.hopper_kg == 0.0

@@ -54,6 +54,8 @@ def test_eq33_34_no_ramps_psi_peaks_at_psi_max_every_cycle(timer_no_ramps):
     assert full_cycles >= 50
     assert_allclose(peaks[:full_cycles], 0.8, rtol=0, atol=1e-9)
     assert plant.max_psi == pytest.approx(0.8, abs=1e-9)
+    # What the plant itself reports per run (start to next start): the same 0.8.
+    assert_allclose(plant.run_peaks_psi()[:full_cycles], 0.8, rtol=0, atol=1e-9)
 
 
 def test_eq33_34_no_ramps_psi_back_to_zero_at_each_operation_start(timer_no_ramps):
