@@ -169,6 +169,43 @@ class ThreadedSource(can.Listener):
         self.notifier.stop(timeout=1.0)
 
 
+class Lateness:
+    """How late a real-time node's ticks come against the wall clock, and the log when it falls behind.
+
+    :meth:`check` after each wake: the lag of ``env.now`` behind the wall clock (a
+    ``RealtimeEnvironment`` maps its time from ``sync()`` on; another env from this object's
+    making). A lag over ``threshold_s`` counts as a late tick and is logged, at most every 10 s.
+    """
+
+    def __init__(self, env: simpy.Environment, name: str, threshold_s: float) -> None:
+        self.env = env
+        self.name = name
+        self.threshold_s = threshold_s
+        self.late_ticks = 0
+        #: The most a tick came after its time on the wall clock, in s.
+        self.max_s = 0.0
+        self._wall0 = time.monotonic()
+        self._sim0 = float(env.now)
+        self._last_log = -math.inf
+
+    def check(self) -> None:
+        env = self.env
+        real_start = getattr(env, "real_start", self._wall0)
+        env_start = getattr(env, "env_start", self._sim0)
+        lag = time.monotonic() - (real_start + (env.now - env_start) * getattr(env, "factor", 1.0))
+        self.max_s = max(self.max_s, lag)
+        if lag > self.threshold_s:
+            self.late_ticks += 1
+            if time.monotonic() - self._last_log > 10.0:
+                self._last_log = time.monotonic()
+                log.warning(
+                    "%s is falling behind real time: %.1f ms late (%d late ticks)",
+                    self.name,
+                    lag * 1e3,
+                    self.late_ticks,
+                )
+
+
 class CanNode:
     """What both nodes share: protected sending with fault injection, checked receiving, lateness.
 
@@ -205,14 +242,9 @@ class CanNode:
         self.on_frame = on_frame
         self.source = ThreadedSource(bus) if realtime else PollingSource(bus)
         self.sent: Counter[str] = Counter()
-        self.late_ticks = 0
-        self.max_lateness_s = 0.0
-        self.late_threshold_s = late_threshold_s
+        self.lateness = Lateness(env, self.name, late_threshold_s)
         self._last_counter: dict[str, int] = {}
         self._formats: dict[str, Any] = {}
-        self._wall0 = time.monotonic()
-        self._sim0 = float(env.now)
-        self._last_late_log = -math.inf
 
     # -- sending ----------------------------------------------------------------
 
@@ -296,24 +328,16 @@ class CanNode:
     # -- time ---------------------------------------------------------------------
 
     def check_lateness(self) -> None:
-        if not self.realtime:
-            return
-        # RealtimeEnvironment maps env time to the wall clock from env.sync() on.
-        real_start = getattr(self.env, "real_start", self._wall0)
-        env_start = getattr(self.env, "env_start", self._sim0)
-        factor = getattr(self.env, "factor", 1.0)
-        lag = time.monotonic() - (real_start + (self.env.now - env_start) * factor)
-        self.max_lateness_s = max(self.max_lateness_s, lag)
-        if lag > self.late_threshold_s:
-            self.late_ticks += 1
-            if time.monotonic() - self._last_late_log > 10.0:
-                self._last_late_log = time.monotonic()
-                log.warning(
-                    "%s is falling behind real time: %.1f ms late (%d late ticks)",
-                    self.name,
-                    lag * 1e3,
-                    self.late_ticks,
-                )
+        if self.realtime:
+            self.lateness.check()
+
+    @property
+    def late_ticks(self) -> int:
+        return self.lateness.late_ticks
+
+    @property
+    def max_lateness_s(self) -> float:
+        return self.lateness.max_s
 
     def close(self) -> None:
         self.source.close()

@@ -56,7 +56,7 @@ from pulsectl.canbus.canopen.state_machine import (
     PowerStateMachine,
     State,
 )
-from pulsectl.canbus.nodes import PollingSource
+from pulsectl.canbus.nodes import Lateness, PollingSource
 from pulsectl.canbus.realtime import run_node
 from pulsectl.scenario.adapters import plant_config
 from pulsectl.scenario.settings import Scenario
@@ -168,10 +168,7 @@ class Cia402Drive:
         self.node.add_read_callback(self._on_read)
         self.rejected: dict[str, int] = {}
         self.fault_log: list[tuple[float, int]] = []
-        self.late_ticks = 0
-        #: The most a tick came after its time on the wall clock, in s (None in simulated time).
-        self.max_lateness_s: float | None = None
-        self._last_late_log = -math.inf
+        self.lateness = Lateness(env, self.name, 2 * TICK_S)
         self._listener = _FrameLog(self.network.log_frame) if on_frame is not None and realtime else None
         if self._listener is not None:
             self.network.listeners.append(self._listener)
@@ -606,27 +603,17 @@ class Cia402Drive:
             self.receive()
             self.tick()
             yield env.timeout(TICK_S)
-            if realtime:  # how far the wall clock is past this tick (the env maps its time from sync())
-                lag = time.monotonic() - (env.real_start + (env.now - env.env_start) * env.factor)
-                self.max_lateness_s = max(self.max_lateness_s or 0.0, lag)
-                if lag > 2 * TICK_S:
-                    self.late_ticks += 1
-                    if time.monotonic() - self._last_late_log > 10.0:  # as the DBC nodes say it
-                        self._last_late_log = time.monotonic()
-                        log.warning(
-                            "%s is falling behind real time: %.1f ms late (%d late ticks)",
-                            self.name,
-                            lag * 1e3,
-                            self.late_ticks,
-                        )
+            if realtime:
+                self.lateness.check()
 
     def stats(self) -> dict[str, Any]:
         return {
             "sent": dict(self.network.sent),
             "accepted": dict(self.network.received),
             "rejected": dict(self.rejected) | dict(self.network.rejected),
-            "late_ticks": self.late_ticks,
-            "max_lateness_s": self.max_lateness_s,
+            "late_ticks": self.lateness.late_ticks,
+            # The most a tick came after its time on the wall clock, in s (None in simulated time).
+            "max_lateness_s": self.lateness.max_s if self.realtime else None,
             "nmt_state": self.nmt_state,
             "power_state": self.machine.state.name.lower(),
             "error_code": self._get(0x603F),
