@@ -6,14 +6,14 @@ One interface, three runners, chosen by :func:`make_runner` from the CLI's
 - :class:`SerialRunner` (``--workers 1``): in this process, no pickling.
 - :class:`PoolRunner` (the default, ``--workers N``): a local
   :class:`concurrent.futures.ProcessPoolExecutor`; its workers ignore Ctrl-C,
-  so only this process handles it.
+  so only this process handles it, and stops them (running tasks included).
 - :class:`DaskRunner` (``--scheduler tcp://HOST:8786``): an existing Dask
   distributed cluster through :class:`dask.distributed.Client` (install the
   ``dask`` extra; the workers need pulsectl installed too).
 
 ``runner.map(fn, tasks)`` calls ``fn(*task)`` for every task and returns the
 results in the order of ``tasks`` on every runner. Ctrl-C during a map cancels
-what has not started and raises :class:`Interrupted`, which carries the results
+what has not finished and raises :class:`Interrupted`, which carries the results
 finished so far, so a command can keep them. A progress bar (tqdm) is drawn on
 stderr where stderr is a terminal and the map is given a description.
 """
@@ -174,7 +174,29 @@ class PoolRunner(Runner):
             for f in pending:
                 f.cancel()
 
-        return _collect(futures, concurrent.futures.as_completed, cancel, desc)
+        try:
+            return _collect(futures, concurrent.futures.as_completed, cancel, desc)
+        except Interrupted:
+            self._stop_workers()  # Ctrl-C: the running tasks too, not only the queued ones
+            raise
+
+    def _stop_workers(self) -> None:
+        """Terminate the workers and their running tasks (pure computations: nothing of theirs is lost).
+
+        Without it, Ctrl-C waited for every running task (the workers ignore SIGINT, so that a
+        terminal's Ctrl-C does not break the pool): 14 s for ``tune --method plant``.
+        ``ProcessPoolExecutor`` has no public way to stop a running task before Python 3.14.
+        """
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+        if terminate is not None:
+            terminate()
+            return
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
 
     def close(self) -> None:
         if self._pool is not None:

@@ -6,6 +6,8 @@ The Dask cluster is a ``LocalCluster`` of two worker processes bound to
 
 from __future__ import annotations
 
+import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -146,3 +148,41 @@ def test_split_covers_in_order():
     assert [p.start for p in parts] == [0, 3, 6, 9] and parts[-1].stop == 11
     assert split(2, 8) == [slice(0, 1), slice(1, 2)]
     assert SerialRunner().map(divmod, [(7, 2), (9, 4)]) == [(3, 1), (2, 1)]
+
+
+def _write_pid_then_finish(folder: str) -> int:
+    """A long pool task: says it runs (its pid), sleeps, then says it finished."""
+    import time
+
+    path = Path(folder)
+    (path / f"running.{os.getpid()}").write_text("")
+    time.sleep(20.0)
+    (path / "finished").write_text("")
+    return os.getpid()
+
+
+def test_ctrl_c_stops_the_pool_tasks_that_are_running(tmp_path, monkeypatch):
+    """Ctrl-C while a pool task runs: the task is stopped, not waited for (it never writes "finished")."""
+    import concurrent.futures
+
+    real = concurrent.futures.as_completed
+
+    def as_completed(fs):
+        # Ctrl-C once the task is seen running in its worker.
+        for _ in range(600):
+            if list(tmp_path.glob("running.*")):
+                raise KeyboardInterrupt
+            time.sleep(0.05)
+        yield from real(fs)
+
+    monkeypatch.setattr(concurrent.futures, "as_completed", as_completed)
+    runner = PoolRunner(1)
+    with pytest.raises(Interrupted) as info:
+        runner.map(_write_pid_then_finish, [(str(tmp_path),)])
+    runner.close()
+    assert info.value.done == [False]
+    (running,) = tmp_path.glob("running.*")
+    pid = int(running.suffix[1:])
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)  # the worker is gone
+    assert not (tmp_path / "finished").exists()
