@@ -13,6 +13,7 @@ import signal
 import struct
 import time
 import uuid
+import zlib
 from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -201,24 +202,169 @@ def open_log(path: str | None) -> can.Listener | None:
 
 
 #: What python-can raises on a log it cannot read: missing, unknown format, truncated or corrupt.
-_LOG_ERRORS = (OSError, ValueError, struct.error, can.io.blf.BLFParseError)
+_LOG_ERRORS = (OSError, ValueError, struct.error, zlib.error, can.io.blf.BLFParseError)
 
 
-def read_log(path: str) -> Iterator[can.Message]:
+def _unreadable(path: str, why: object) -> BusOpenError:
+    return BusOpenError(f"cannot read the CAN log {path}: {' '.join(str(why).split())}")
+
+
+def read_log(path: str, warnings: list[str]) -> Iterator[can.Message]:
     """The frames of a CAN log (BLF, ASC or any format ``can.LogReader`` knows, by extension), in order.
 
-    A missing or unreadable file, or a format python-can does not know, is a one-line
+    A missing, empty or unreadable file (not a BLF, a BLF cut inside its header, damage
+    before the first frame), or a format python-can does not know, is a one-line
     :class:`BusOpenError` naming the file.
+
+    A BLF or ASC log that is visibly incomplete still gives the frames it holds whole,
+    which are the first frames of the complete log, and one line saying what is missing
+    (without the file's name) is appended to ``warnings`` after the last frame:
+
+    - BLF (python-can's :class:`can.BLFReader` reads it; the header's sizes are checked
+      after): a header that was never completed (python-can's ``BLFWriter`` and Vector's
+      loggers write the file size and object count only on close: a logger killed or a
+      disk filled leaves 0 objects there), a file shorter than its header's size (cut
+      after closing), an object cut or damaged where the reader stopped, a log container
+      zlib cannot decompress, and in a file python-can wrote (application id 5) fewer
+      frames than the header's object count. A file of another logger whose object count
+      differs from its frames is not warned about: its count includes objects python-can
+      skips (python-can issue 1586).
+    - ASC (python-can's :class:`can.ASCReader`): a last line with no end of line (a frame
+      cut mid-line, left out: python-can would read it with the bytes it has), no
+      ``End TriggerBlock`` line (the logger was not closed), a line python-can cannot read.
     """
     try:
-        reader = can.LogReader(path)
-    except _LOG_ERRORS as exc:
-        raise BusOpenError(f"cannot read the CAN log {path}: {' '.join(str(exc).split())}") from exc
-    with reader:
+        size = Path(path).stat().st_size
+    except OSError as exc:
+        raise _unreadable(path, exc.strerror or exc) from exc
+    suffix = Path(path).suffix.lower()
+    if suffix in (".blf", ".asc") and size == 0:
+        raise _unreadable(path, "the file is empty (0 bytes)")
+    if suffix == ".blf":
+        yield from _read_blf(path, size, warnings)
+    elif suffix == ".asc":
+        yield from _read_asc(path, warnings)
+    else:
         try:
-            yield from reader
-        except _LOG_ERRORS as exc:  # a truncated or corrupt file
-            raise BusOpenError(f"cannot read the CAN log {path}: {' '.join(str(exc).split())}") from exc
+            reader = can.LogReader(path)
+        except _LOG_ERRORS as exc:
+            raise _unreadable(path, exc) from exc
+        with reader:
+            if size == 0:
+                raise _unreadable(path, "the file is empty (0 bytes)")
+            try:
+                yield from reader
+            except _LOG_ERRORS as exc:  # a truncated or corrupt file
+                raise _unreadable(path, exc) from exc
+
+
+def _read_blf(path: str, size: int, warnings: list[str]) -> Iterator[can.Message]:
+    """:func:`read_log` of a BLF file (see there)."""
+    blf = can.io.blf
+    with open(path, "rb") as file:
+        head = file.read(blf.FILE_HEADER_STRUCT.size)
+    if len(head) < blf.FILE_HEADER_STRUCT.size or head[:4] != b"LOGG":
+        raise _unreadable(path, f"not a BLF file ({size} bytes, no LOGG header)")
+    _, header_size, application_id, *_ = blf.FILE_HEADER_STRUCT.unpack(head)
+    if size < header_size:
+        raise _unreadable(path, f"the file is cut inside its header ({size} of {header_size} bytes)")
+    try:
+        reader = can.io.BLFReader(path)
+    except _LOG_ERRORS as exc:
+        raise _unreadable(path, exc) from exc
+    frames = 0
+    stopped = ""
+    try:
+        for frame in reader:
+            frames += 1
+            yield frame
+    except zlib.error as exc:
+        stopped = f"a log container after frame {frames} cannot be decompressed (zlib: {exc})"
+    except (struct.error, blf.BLFParseError) as exc:
+        stopped = f"the object after frame {frames} is cut or damaged ({exc or 'no LOBJ signature'})"
+    finally:
+        reader.stop()
+    missing = [stopped] if stopped else []
+    if reader.object_count == 0 and reader.file_size <= header_size < size:
+        missing.append(
+            "its header was never completed (0 objects, no file size: the logger was not closed, "
+            "killed or out of disk?), so the frames the logger still held are missing"
+        )
+    elif reader.file_size > size:
+        missing.append(
+            f"the file is cut short: its header says {reader.file_size} bytes and "
+            f"{reader.object_count} objects, the file has {size} bytes"
+        )
+    elif application_id == blf.BLFWriter.application_id and frames < reader.object_count:
+        # python-can's BLFWriter counts the frames it writes (and markers, which pulsectl never
+        # writes); other loggers count objects that python-can does not read as frames too.
+        missing.append(
+            f"its header counts {reader.object_count} objects (python-can wrote it: one a frame), "
+            f"{reader.object_count - frames} of them were not read: the file is damaged"
+        )
+    if stopped and not frames:
+        raise _unreadable(path, "; ".join(missing))
+    if missing:
+        warnings.append(f"incomplete BLF log, {frames} frames read: {'; '.join(missing)}")
+
+
+class _WholeLines:
+    """The lines of a text file that end in a newline; a last line without one is kept in ``cut``."""
+
+    def __init__(self, file) -> None:
+        self._file = file
+        self.cut = ""
+        self.count = 0
+        self.last = ""
+
+    def __iter__(self) -> _WholeLines:
+        return self
+
+    def __next__(self) -> str:
+        line = next(self._file)
+        if not line.endswith("\n"):
+            self.cut = line
+            raise StopIteration
+        self.count += 1
+        if line.strip():
+            self.last = line.strip()
+        return line
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _read_asc(path: str, warnings: list[str]) -> Iterator[can.Message]:
+    """:func:`read_log` of an ASC file (see there)."""
+    try:
+        lines = _WholeLines(open(path))  # the reader closes it
+        reader = can.io.ASCReader(lines)
+    except _LOG_ERRORS as exc:
+        raise _unreadable(path, exc) from exc
+    frames = 0
+    stopped = ""
+    try:
+        for frame in reader:
+            frames += 1
+            yield frame
+    except _LOG_ERRORS as exc:
+        stopped = f"line {lines.count} cannot be read ({' '.join(str(exc).split())})"
+    finally:
+        reader.stop()
+    missing = [stopped] if stopped else []
+    if lines.cut:
+        shown = " ".join(lines.cut.split())
+        missing.append(f"the last line is cut (no end of line), left out: {shown[:60]!r}")
+    if not stopped and lines.last.lower() != "end triggerblock":
+        missing.append(
+            "no 'End TriggerBlock' line: the logger was not closed (killed, out of disk?) or the file "
+            "was cut, so the frames after the last line are missing"
+        )
+    if not frames and (stopped or reader.timestamps_format is None):
+        header = [] if reader.timestamps_format else ["not an ASC log (no 'base ... timestamps' header line)"]
+        raise _unreadable(path, "; ".join(header + ([stopped] if stopped else [])))
+    if missing:
+        warnings.append(f"incomplete ASC log, {frames} frames read: {'; '.join(missing)}")
 
 
 @contextlib.contextmanager

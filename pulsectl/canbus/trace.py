@@ -54,7 +54,8 @@ class SensorTrace:
     frames: int
     rejected: Counter[str] = field(default_factory=Counter)
     rejected_by_message: Counter[str] = field(default_factory=Counter)
-    #: What the reader left out and why, for the fit's warnings.
+    #: What the reader left out and why, for the fit's warnings: a log cut short or never closed
+    #: (:func:`~pulsectl.canbus.bus.read_log`), a level that never changes.
     notes: list[str] = field(default_factory=list)
 
     def rejection_text(self) -> str:
@@ -77,7 +78,8 @@ def read_sensor_trace(path: str) -> SensorTrace:
     rejected: Counter[str] = Counter()
     by_message: Counter[str] = Counter()
     frames = 0
-    for frame in read_log(path):
+    incomplete: list[str] = []  # what read_log finds missing from a cut or unfinished log
+    for frame in read_log(path, incomplete):
         frames += 1
         if t0 is None:
             t0 = float(frame.timestamp)
@@ -113,7 +115,7 @@ def read_sensor_trace(path: str) -> SensorTrace:
         keep = np.r_[t[1:] > t[:-1], True]
         t, mass, level = t[keep], mass[keep], level[keep]
     columns = {"t_s": t, "load_cell_mass_kg": mass}
-    notes = []
+    notes = list(incomplete)
     if np.ptp(level) > 0:
         columns["level_psi"] = level
     else:  # a rig without a level probe sends a constant: no measurement to fit

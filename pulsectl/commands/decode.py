@@ -6,6 +6,11 @@ the message, its signals with the DBC's units and the E2E verdict (``ok``, or th
 would be rejected: ``bad_crc``, ``counter_repeated``, ``counter_jump``, ``counter_resync``,
 ``wrong_length``, ``out_of_range``, ``unknown_id``, ``wrong_format``). A rejected frame still
 shows its signals where the DBC can decode it. ``--json`` prints one JSON object a line instead, for scripts.
+
+A log cut short or never closed (a logger killed, a disk full, a copy cut off) is decoded up to
+where it stops, and then says so: one line ``pulsectl: warning: FILE: incomplete BLF log, N frames
+read: ...`` on stderr and, with ``--json``, a last line ``{"warnings": [...]}`` (the only line
+without ``t_s``); a file that is no log at all is a one-line error (:func:`~pulsectl.canbus.bus.read_log`).
 """
 
 from __future__ import annotations
@@ -41,7 +46,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--json",
         action="store_true",
-        help="one JSON object a frame (t_s, id, message, signals, units, labels, e2e, data)",
+        help="one JSON object a frame (t_s, id, message, signals, units, labels, e2e, data); a log cut "
+        'short or never closed ends with {"warnings": [...]}',
     )
     p.add_argument(
         "--profile",
@@ -123,11 +129,13 @@ def format_record(r: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     verdicts: Counter[str] = Counter()
+    incomplete: list[str] = []  # filled by read_log after the last frame
+    frames = read_log(args.log, incomplete)
     if args.profile == "cia402":
-        records = decode_cia402_frames(read_log(args.log), node_id_option(args.node_id))
+        records = decode_cia402_frames(frames, node_id_option(args.node_id))
         fmt, reasons = format_cia402_record, VERDICTS
     else:
-        records, fmt, reasons = decode_frames(read_log(args.log)), format_record, REJECTIONS
+        records, fmt, reasons = decode_frames(frames), format_record, REJECTIONS
     for record in records:
         verdicts[record["e2e"]] += 1
         line = dumps_json(record) if args.json else fmt(record)
@@ -138,6 +146,11 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write(
             f"{total} frames: {verdicts['ok']} ok" + (f", rejected {rejected}" if rejected else "") + "\n"
         )
+    warnings = [f"{args.log}: {text}" for text in incomplete]
+    if warnings and args.json:
+        sys.stdout.write(dumps_json({"warnings": warnings}) + "\n")
+    for text in warnings:
+        print(f"pulsectl: warning: {text}", file=sys.stderr)
     return 0
 
 
