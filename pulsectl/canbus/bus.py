@@ -221,12 +221,13 @@ def read_log(path: str, warnings: list[str]) -> Iterator[can.Message]:
     (without the file's name) is appended to ``warnings`` after the last frame:
 
     - BLF (python-can's :class:`can.BLFReader` reads it; the header's sizes are checked
-      after): a header that was never completed (python-can's ``BLFWriter`` and Vector's
-      loggers write the file size and object count only on close: a logger killed or a
-      disk filled leaves 0 objects there), a file shorter than its header's size (cut
+      after): a header that was never completed (python-can's ``BLFWriter`` writes the file
+      size and object count only on close: a logger killed or a disk filled leaves 0
+      objects there), a file shorter than its header's size (cut
       after closing), an object cut or damaged where the reader stopped, a log container
       zlib cannot decompress, and in a file python-can wrote (application id 5) fewer
-      frames than the header's object count. A file of another logger whose object count
+      frames than the header's object count or fewer bytes decompressed than its
+      uncompressed size. A file of another logger whose object count
       differs from its frames is not warned about: its count includes objects python-can
       skips (python-can issue 1586).
     - ASC (python-can's :class:`can.ASCReader`): a last line with no end of line (a frame
@@ -258,6 +259,26 @@ def read_log(path: str, warnings: list[str]) -> Iterator[can.Message]:
                 raise _unreadable(path, exc) from exc
 
 
+class _CountingBLFReader(can.io.BLFReader):
+    """python-can's BLF reader, counting the log containers it decompressed and their bytes.
+
+    ``BLFReader`` decompresses each container and hands the data to ``_parse_container``
+    (python-can 4); were that method renamed, nothing is counted and ``counts_containers`` is False.
+    """
+
+    counts_containers = hasattr(can.io.BLFReader, "_parse_container")
+
+    def __init__(self, path: str) -> None:
+        super().__init__(path)
+        self.containers = 0
+        self.uncompressed_bytes = 0
+
+    def _parse_container(self, data: bytes) -> Iterator[can.Message]:
+        self.containers += 1
+        self.uncompressed_bytes += len(data)
+        return super()._parse_container(data)
+
+
 def _read_blf(path: str, size: int, warnings: list[str]) -> Iterator[can.Message]:
     """:func:`read_log` of a BLF file (see there)."""
     blf = can.io.blf
@@ -269,7 +290,7 @@ def _read_blf(path: str, size: int, warnings: list[str]) -> Iterator[can.Message
     if size < header_size:
         raise _unreadable(path, f"the file is cut inside its header ({size} of {header_size} bytes)")
     try:
-        reader = can.io.BLFReader(path)
+        reader = _CountingBLFReader(path)
     except _LOG_ERRORS as exc:
         raise _unreadable(path, exc) from exc
     frames = 0
@@ -302,6 +323,14 @@ def _read_blf(path: str, size: int, warnings: list[str]) -> Iterator[can.Message
             f"its header counts {reader.object_count} objects (python-can wrote it: one a frame), "
             f"{reader.object_count - frames} of them were not read: the file is damaged"
         )
+    elif application_id == blf.BLFWriter.application_id and reader.counts_containers:
+        # BLFWriter adds each container's two headers and its data, uncompressed, to the header's size.
+        unpacked = header_size + 32 * reader.containers + reader.uncompressed_bytes
+        if unpacked != reader.uncompressed_size:
+            missing.append(
+                f"its header says {reader.uncompressed_size} bytes uncompressed (python-can wrote it), "
+                f"{unpacked} were read: a log container is damaged"
+            )
     if stopped and not frames:
         raise _unreadable(path, "; ".join(missing))
     if missing:
