@@ -19,7 +19,7 @@ from plant_model.errors import ModelError
 from pulsectl import __version__
 from pulsectl.commands import COMMANDS
 from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED, DefaultsHelpFormatter
-from pulsectl.errors import PulsectlError
+from pulsectl.errors import OptionError, PulsectlError
 
 log = logging.getLogger("pulsectl")
 
@@ -43,7 +43,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``pulsectl`` command line; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except OptionError as exc:  # an option whose action checks its items (--bus-kwargs)
+        print(f"pulsectl: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_ERROR
     level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:

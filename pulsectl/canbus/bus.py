@@ -20,8 +20,9 @@ from pathlib import Path
 
 import can
 import can.cli
+import can.util
 
-from pulsectl.errors import PulsectlError
+from pulsectl.errors import OptionError, PulsectlError
 
 #: Log formats that ``--can-log`` writes, by file extension.
 LOG_SUFFIXES = (".blf", ".asc")
@@ -50,9 +51,49 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
             action.help = helps[action.dest]
         if action.dest == "interface":
             action.metavar = "INTERFACE"  # not the list of every choice; a wrong one still lists them
+        if action.dest == "bus_kwargs":
+            action.__class__ = BusKwargsAction
+            action.metavar = "KEY=VALUE"
+            action.help = (
+                "keyword arguments of the bus class, e.g. --bus-kwargs app_name=MyCanApp serial=1234 "
+                "(values as python-can reads them: 1234 an int, true a bool); each key once, "
+                "with a value; repeated --bus-kwargs add up"
+            )
     parser.add_argument(
         "--can-log", metavar="FILE", help="record every frame to FILE (.blf or .asc, by extension)"
     )
+
+
+class BusKwargsAction(argparse.Action):
+    """``--bus-kwargs KEY=VALUE ...``, each item checked: a one-line :class:`OptionError` naming the
+    item and the rule where it has no ``=``, an empty key or value, a key that is no Python name
+    (it becomes a keyword argument) or a key given before. Values as python-can converts them
+    (:func:`can.util.cast_from_string`); the items of repeated ``--bus-kwargs`` add up.
+
+    python-can's own action took ``x=`` (an empty string), kept the last of a repeated key and
+    answered a bad item without saying what was wrong with it.
+    """
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        flag = option_string or "--bus-kwargs"
+        kwargs = dict(getattr(namespace, self.dest, None) or {})  # of an earlier --bus-kwargs
+        for item in values:
+            key, eq, value = item.partition("=")
+            rule = ""
+            if not eq:
+                rule = "has no '=' (each item is KEY=VALUE, e.g. app_name=MyCanApp)"
+            elif not key.strip():
+                rule = "has an empty key (each item is KEY=VALUE)"
+            elif not key.isidentifier():
+                rule = "has a key that is not a Python name (letters, digits, _; no digit first)"
+            elif not value.strip():
+                rule = f"has an empty value (each item is KEY=VALUE: give {key} a value)"
+            elif key in kwargs:
+                rule = f"repeats the key {key} (given before as {key}={kwargs[key]})"
+            if rule:
+                raise OptionError(f"{flag} item {item!r} {rule}")
+            kwargs[key] = can.util.cast_from_string(value)
+        setattr(namespace, self.dest, kwargs)
 
 
 def open_bus(args: argparse.Namespace, **kwargs) -> can.BusABC:
