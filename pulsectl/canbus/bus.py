@@ -257,19 +257,19 @@ def read_log(path: str, warnings: list[str]) -> Iterator[can.Message]:
     before the first frame), or a format python-can does not know, is a one-line
     :class:`BusOpenError` naming the file.
 
-    A BLF or ASC log that is visibly incomplete still gives the frames it holds whole,
-    which are the first frames of the complete log, and one line saying what is missing
-    (without the file's name) is appended to ``warnings`` after the last frame:
+    A BLF or ASC log that is visibly incomplete still gives the frames it holds whole (of
+    a file cut short, the first frames of the complete log; after damage, what python-can
+    makes of the rest), and one line saying what is missing or damaged (without the file's
+    name) is appended to ``warnings`` after the last frame:
 
     - BLF (python-can's :class:`can.BLFReader` reads it; the header's sizes are checked
       after): a header that was never completed (python-can's ``BLFWriter`` writes the file
       size and object count only on close: a logger killed or a disk filled leaves 0
-      objects there), a file shorter than its header's size (cut
-      after closing), an object cut or damaged where the reader stopped, a log container
-      zlib cannot decompress, and in a file python-can wrote (application id 5) fewer
-      frames than the header's object count or fewer bytes decompressed than its
-      uncompressed size. A file of another logger whose object count
-      differs from its frames is not warned about: its count includes objects python-can
+      objects there), a file shorter than its header's size (cut after closing), an object
+      cut or damaged where the reader stopped, a log container zlib cannot decompress, and
+      in a file python-can wrote (application id 5) fewer frames than the header's object
+      count or other bytes decompressed than its uncompressed size. Those two are not
+      checked in another logger's file: its object count includes objects python-can
       skips (python-can issue 1586).
     - ASC (python-can's :class:`can.ASCReader`): a last line with no end of line (a frame
       cut mid-line, left out: python-can would read it with the bytes it has), no
