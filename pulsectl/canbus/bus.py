@@ -431,8 +431,10 @@ def _read_asc(path: str, warnings: list[str]) -> Iterator[can.Message]:
             "was cut, so the frames after the last line are missing"
         )
     if not frames and (stopped or reader.timestamps_format is None):
-        header = [] if reader.timestamps_format else ["not an ASC log (no 'base ... timestamps' header line)"]
-        raise _unreadable(path, "; ".join(header + ([stopped] if stopped else [])))
+        why = [stopped] if stopped else []
+        if reader.timestamps_format is None:
+            why.insert(0, "not an ASC log: no frame, no header python-can reads (date ..., base hex|dec ...)")
+        raise _unreadable(path, "; ".join(why))
     if missing:
         warnings.append(f"incomplete ASC log, {frames} frames read: {'; '.join(missing)}")
 
