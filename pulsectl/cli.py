@@ -18,7 +18,12 @@ import numpy as np
 from plant_model.errors import ModelError
 from pulsectl import __version__
 from pulsectl.commands import COMMANDS
-from pulsectl.commands.options import EXIT_ERROR, EXIT_INTERRUPTED, DefaultsHelpFormatter
+from pulsectl.commands.options import (
+    EXIT_ERROR,
+    EXIT_INTERRUPTED,
+    DefaultsHelpFormatter,
+    sigterm_as_interrupt,
+)
 from pulsectl.errors import OptionError, PulsectlError
 
 log = logging.getLogger("pulsectl")
@@ -51,12 +56,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
-        if args.debug:
-            return int(args.run(args) or 0)
-        # Overflow in the model is answered by the loader's bounds or by one error line, not by
-        # numpy's warnings (--debug shows them).
-        with np.errstate(all="ignore"):
-            return int(args.run(args) or 0)
+        with sigterm_as_interrupt():
+            if args.debug:
+                return int(args.run(args) or 0)
+            # Overflow in the model is answered by the loader's bounds or by one error line, not by
+            # numpy's warnings (--debug shows them).
+            with np.errstate(all="ignore"):
+                return int(args.run(args) or 0)
     except BrokenPipeError:
         # The reader went away (`pulsectl ... | head`): not an error of ours.
         devnull = os.open(os.devnull, os.O_WRONLY)

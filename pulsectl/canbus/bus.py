@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import signal
 import struct
 import time
 import uuid
@@ -437,21 +436,3 @@ def _read_asc(path: str, warnings: list[str]) -> Iterator[can.Message]:
         raise _unreadable(path, "; ".join(why))
     if missing:
         warnings.append(f"incomplete ASC log, {frames} frames read: {'; '.join(missing)}")
-
-
-@contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """While inside, SIGTERM raises KeyboardInterrupt, so ``finally`` blocks flush and close."""
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    try:
-        old = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)

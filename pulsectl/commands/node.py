@@ -5,12 +5,18 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pulsectl.canbus.bus import add_bus_arguments, open_bus, open_log, sigterm_as_interrupt
+from pulsectl.canbus.bus import add_bus_arguments, open_bus, open_log
 from pulsectl.canbus.canopen.drive import run_cia402_plant_node
 from pulsectl.canbus.canopen.master import MASTER_NODE_ID, make_master
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.realtime import run_controller_node, run_plant_node
-from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, node_id_option, time_option
+from pulsectl.commands.options import (
+    EXIT_INTERRUPTED,
+    load_checked,
+    node_id_option,
+    signals_held,
+    time_option,
+)
 from pulsectl.errors import OptionError
 from pulsectl.files import dumps_json
 
@@ -111,38 +117,38 @@ def run(args: argparse.Namespace) -> int:
     logger = open_log(args.can_log)
     bus = open_bus(args)
     try:
-        with sigterm_as_interrupt():
-            if cia402 and args.node == "plant":
-                stats = run_cia402_plant_node(
-                    scenario,
-                    bus,
-                    node_id=node_id,
-                    duration_s=duration,
-                    on_frame=logger,
-                    report_every_s=report_every or 0.0,
-                )
-            elif cia402:
-                stats = runner(
-                    scenario,
-                    bus,
-                    duration_s=duration,
-                    on_frame=logger,
-                    report_every_s=report_every or 0.0,
-                    make_node=make_master(scenario, node_id, master_node_id=master_node_id),
-                )
-            else:
-                stats = runner(
-                    scenario,
-                    bus,
-                    duration_s=duration,
-                    faults=faults,
-                    on_frame=logger,
-                    report_every_s=report_every or 0.0,
-                )
+        if cia402 and args.node == "plant":
+            stats = run_cia402_plant_node(
+                scenario,
+                bus,
+                node_id=node_id,
+                duration_s=duration,
+                on_frame=logger,
+                report_every_s=report_every or 0.0,
+            )
+        elif cia402:
+            stats = runner(
+                scenario,
+                bus,
+                duration_s=duration,
+                on_frame=logger,
+                report_every_s=report_every or 0.0,
+                make_node=make_master(scenario, node_id, master_node_id=master_node_id),
+            )
+        else:
+            stats = runner(
+                scenario,
+                bus,
+                duration_s=duration,
+                faults=faults,
+                on_frame=logger,
+                report_every_s=report_every or 0.0,
+            )
     finally:
-        bus.shutdown()
-        if logger is not None:
-            logger.stop()
+        with signals_held():  # a second Ctrl-C or SIGTERM waits until the log is flushed and closed
+            bus.shutdown()
+            if logger is not None:
+                logger.stop()
     if args.json:
         sys.stdout.write(dumps_json(stats, indent=2) + "\n")
     else:

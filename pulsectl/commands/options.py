@@ -116,6 +116,29 @@ def shows_default(action: argparse.Action) -> bool:
 
 
 @contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM raises KeyboardInterrupt: every command stops on it as on Ctrl-C.
+
+    So ``finally`` blocks flush and close (a node's CAN log, a pool's workers), a command that
+    keeps its partial results on Ctrl-C keeps them on SIGTERM too, and the exit status is
+    :data:`EXIT_INTERRUPTED`. Outside the main thread, where no handler can be set, a no-op.
+    """
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@contextlib.contextmanager
 def signals_held(*signums: int) -> Iterator[None]:
     """Hold SIGINT and SIGTERM (or ``signums``) back for the block; each is taken after it.
 

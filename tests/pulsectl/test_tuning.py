@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import json
 import math
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -519,3 +523,59 @@ def test_every_uncertain_parameter_is_read_and_set_in_the_same_place(rig_a, name
     before, after = getattr(base, parameter.section), getattr(changed, parameter.section)
     others = [f for f in vars(before) if f != parameter.field]
     assert all(getattr(before, f) == getattr(after, f) for f in others)
+
+
+def _children(pid: int) -> set[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[1]) == pid:
+            out.add(int(stat.parent.name))
+    return out
+
+
+def _default_sigint() -> None:
+    # A child started from a shell's background job inherits SIGINT ignored; Python then keeps it so.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to see the pool's workers")
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_tune_and_its_pool_workers(tmp_path, signum):
+    """``tune --method plant`` on two workers, signalled while they evaluate: status 130, one line,
+    no worker left running (before, Ctrl-C waited for their running tasks and SIGTERM left them
+    orphaned), and of the output only the partial grid, whole."""
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "pulsectl", "tune", str(ROOT / "scenarios" / "rig_a_gap160_ramps3s.toml")]
+    argv += ["--method", "plant", "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen(
+        argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint
+    )
+    try:
+        workers: set[int] = set()
+        for _ in range(1200):  # the imports and the pool's start, on a loaded machine
+            workers = _children(proc.pid)
+            if len(workers) >= 2 or proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None and len(workers) >= 2, "tune ended or started no pool"
+        time.sleep(0.5)  # the workers take their first tasks
+        proc.send_signal(signum)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and stderr.strip().splitlines()[-1].startswith("pulsectl: interrupted")
+    alive = {pid for pid in workers if Path(f"/proc/{pid}").exists()}
+    assert not alive, f"pool workers still running after tune ended: {sorted(alive)}"
+    # Interrupted in the grid: the points done so far, as tune_grid.csv (whole lines), or nothing yet.
+    written = sorted(p.name for p in out.iterdir()) if out.exists() else []
+    assert written in ([], ["tune_grid.csv"]), written
+    if written:
+        assert (out / "tune_grid.csv").read_text().endswith("\n")
