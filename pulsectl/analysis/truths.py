@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from pulsectl import units
-from pulsectl.analysis.parallel import Runner
+from pulsectl.analysis.parallel import Interrupted, Runner
 from pulsectl.analysis.uncertainty import ParameterSamples, sample_parameters
 from pulsectl.errors import ScenarioError
 from pulsectl.scenario.load import apply_overrides, parse_scenario
@@ -85,12 +85,17 @@ class TruthRow:
 
 @dataclass(frozen=True)
 class TruthBatch:
-    """The truths of a batch, in draw order, and what they add up to (:meth:`summary`)."""
+    """The truths of a batch, in draw order, and what they add up to (:meth:`summary`).
+
+    ``status`` is ``"ok"``, or ``"interrupted"`` (Ctrl-C or SIGTERM): then ``rows`` holds the
+    truths that finished, of the ``len(draws)`` drawn.
+    """
 
     scenario: Scenario
     draws: ParameterSamples
     rows: tuple[TruthRow, ...]
     until_s: float | None
+    status: str = "ok"
 
     @property
     def psi_max(self) -> float:
@@ -105,7 +110,9 @@ class TruthBatch:
             "scenario": self.scenario.name,
             "source": self.scenario.source,
             "mode": self.scenario.control.mode,
+            "status": self.status,
             "truths": len(rows),
+            "truths_drawn": len(self.draws),
             "seed": self.draws.seed,
             "distribution": self.draws.distribution,
             "until_s": self.until_s,
@@ -235,7 +242,8 @@ def simulate_truths(
     """Draw ``n`` truths from ``[uncertainty]`` and run the scenario's controller on each (see the module).
 
     Every truth is checked by the loader before any runs: a draw the rules refuse is a one-line
-    :class:`~pulsectl.errors.ScenarioError` naming the truth and its values.
+    :class:`~pulsectl.errors.ScenarioError` naming the truth and its values. On Ctrl-C the batch
+    is the truths that finished, ``status`` ``"interrupted"``.
     """
     draws = draw_truths(scenario, n, seed=seed)
     tasks: list[tuple] = []
@@ -246,8 +254,12 @@ def simulate_truths(
         parse_scenario(data, source)  # refuse a bad draw here, in one line, before the batch
         parameters = {name: float(v) for name, v in zip(draws.names, draws.values[i], strict=True)}
         tasks.append((data, source, i + 1, parameters, until_s))
-    rows = runner.map(run_truth, tasks, desc="truths")
-    return TruthBatch(scenario=scenario, draws=draws, rows=tuple(rows), until_s=until_s)
+    try:
+        rows, status = runner.map(run_truth, tasks, desc="truths"), "ok"
+    except Interrupted as exc:
+        rows = [r for r, done in zip(exc.results, exc.done, strict=True) if done]
+        status = "interrupted"
+    return TruthBatch(scenario=scenario, draws=draws, rows=tuple(rows), until_s=until_s, status=status)
 
 
 def format_truths(batch: TruthBatch, files: Sequence[Any] = ()) -> str:

@@ -26,7 +26,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from pulsectl.analysis.parallel import Interrupted, SerialRunner, make_runner
+from pulsectl.analysis.parallel import SerialRunner, make_runner
 from pulsectl.analysis.truths import format_truths, simulate_truths
 from pulsectl.canbus.bus import open_log, simulated_bus_pair
 from pulsectl.canbus.canopen.loop import Cia402Loop
@@ -209,18 +209,22 @@ def run_truths(args: argparse.Namespace, until_s: float | None) -> int:
     out = out_dir_option(args.out)
     small = args.truths < SMALL_BATCH and args.workers is None and not args.scheduler
     with SerialRunner() if small else make_runner(args.workers, args.scheduler) as runner:
-        try:
-            batch = simulate_truths(scenario, args.truths, runner=runner, seed=args.seed, until_s=until_s)
-        except Interrupted:
-            print("pulsectl: interrupted", file=sys.stderr)
-            return EXIT_INTERRUPTED
+        batch = simulate_truths(scenario, args.truths, runner=runner, seed=args.seed, until_s=until_s)
     files = []
     if out is not None:
-        with signals_held():  # both files of this batch, or a Ctrl-C before either
+        # Both files of this batch, or a Ctrl-C before either; interrupted, the table of the
+        # truths that finished (as sweep keeps its points).
+        with signals_held():
             write_csv(out / TRUTH_FILES["table"], batch.csv_columns(), batch.csv_rows())
-            with atomic_write(out / TRUTH_FILES["result"]) as f:
-                f.write(dumps_json(batch.to_dict(), indent=2) + "\n")
-        files = [out / name for name in TRUTH_FILES.values()]
+            files.append(out / TRUTH_FILES["table"])
+            if batch.status == "ok":
+                with atomic_write(out / TRUTH_FILES["result"]) as f:
+                    f.write(dumps_json(batch.to_dict(), indent=2) + "\n")
+                files.append(out / TRUTH_FILES["result"])
+    if batch.status == "interrupted":
+        kept = f"; wrote {len(batch.rows)} of {len(batch.draws)} truths to {files[0]}" if files else ""
+        print(f"pulsectl: interrupted{kept}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     if args.json:
         sys.stdout.write(dumps_json(batch.to_dict(), indent=2) + "\n")
     else:

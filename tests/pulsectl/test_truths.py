@@ -16,11 +16,13 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from pulsectl.analysis.parallel import Interrupted, PoolRunner, SerialRunner
+from pulsectl.analysis.parallel import PoolRunner, SerialRunner
 from pulsectl.analysis.truths import run_truth, simulate_truths, truth_overrides
 from pulsectl.analysis.uncertainty import sample_parameters
 from pulsectl.cli import main
+from pulsectl.commands.options import EXIT_INTERRUPTED
 from pulsectl.errors import ScenarioError
+from pulsectl.files import dumps_toml
 from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
 from pulsectl.simulation.run import NullRecorder, Simulation, simulate
 
@@ -98,10 +100,35 @@ def test_ctrl_c_inside_a_truths_run_stops_the_batch(ctrl_c_at_plant_step):
     s = volume_only()
     (whole,) = simulate_truths(s, 1, runner=SerialRunner(), until_s=600.0).rows
     taken = ctrl_c_at_plant_step(10)
-    with pytest.raises(Interrupted) as stopped:
-        simulate_truths(s, 3, runner=SerialRunner(), until_s=600.0)
-    assert whole.status == "until" and stopped.value.done == [False, False, False]
+    stopped = simulate_truths(s, 3, runner=SerialRunner(), until_s=600.0)
+    assert whole.status == "until" and stopped.status == "interrupted" and stopped.rows == ()
     assert taken[0] == 10  # nothing ran after the Ctrl-C
+
+
+def test_ctrl_c_keeps_the_truths_that_finished(ctrl_c_at_plant_step, tmp_path, capsys):
+    """A Ctrl-C in the second truth: the first is kept, as it is in the whole batch; with --out the
+    table of the finished truths is written (whole), no truths.json, exit status 130."""
+    s = volume_only()
+    whole = simulate_truths(s, 3, runner=SerialRunner(), until_s=600.0)
+    one = ctrl_c_at_plant_step(10**9)
+    simulate_truths(s, 1, runner=SerialRunner(), until_s=600.0)
+    steps_of_first = one[0]
+    ctrl_c_at_plant_step(steps_of_first + 10)
+    stopped = simulate_truths(s, 3, runner=SerialRunner(), until_s=600.0)
+    assert stopped.status == "interrupted" and stopped.rows == whole.rows[:1]
+    assert stopped.summary()["truths"] == 1 and stopped.summary()["truths_drawn"] == 3
+
+    path = tmp_path / "volume.toml"
+    path.write_text(dumps_toml(s.raw), encoding="utf-8")
+    out = tmp_path / "out"
+    ctrl_c_at_plant_step(steps_of_first + 10)
+    argv = ["simulate", str(path), "--truths", "3", "--until", "600 s", "--out", str(out)]
+    assert main(argv) == EXIT_INTERRUPTED
+    err = capsys.readouterr().err
+    assert "interrupted; wrote 1 of 3 truths" in err and err.count("\n") == 1
+    assert sorted(p.name for p in out.iterdir()) == ["truths.csv"]
+    lines = (out / "truths.csv").read_text().splitlines()
+    assert len(lines) == 2 and lines[1].split(",")[0] == "1"
 
 
 def test_a_run_without_a_recorder_keeps_no_trace():
