@@ -21,6 +21,14 @@ packing. What it lacks is here:
   SDO abort code of CiA 301, and the abort of SDO requests canopen's server cannot answer;
 - frames of the wrong length for their COB-ID (NMT, SDO request, consumed heartbeat, RPDO) or
   format are rejected and counted, never read (:meth:`Cia402Drive._judge`), in real time too;
+- an RPDO of the wrong length in operational is also reported as CiA 301 says
+  (:meth:`Cia402Drive._pdo_length_error`): one EMCY at the first of a stretch of bad frames of that
+  COB-ID, 0x8210 "PDO not processed due to length error" for one too short, 0x8220 "PDO length
+  exceeded" for one too long, with the generic and communication bits in 0x1001 and the code in
+  0x1003 (not in 0x603F: the drive does not fault). The power state is not touched: the drive runs
+  on its last valid command, and the RPDO deadline counts valid RPDOs only. The next valid RPDO of
+  that COB-ID clears the error: an "error reset" EMCY (0x0000) with the error register of the
+  errors still held, as a fault reset of a communication loss does;
 - the vl velocity: 0x6042 limited by 0x6046 commands the plant's drive (rpm / 60 = Hz; statusword
   bit 11 while limited), 0x6048/0x6049 set the plant's ramps; 0x6043/0x6044 report the plant's
   frequency × 60.
@@ -68,6 +76,9 @@ HEARTBEAT_ERROR = 0x8130
 #: 0x603F when NMT stops the node while operation is enabled (CiA 301: 0x81xx communication).
 NMT_STOPPED_ERROR = 0x8100
 RPDO_TIMEOUT = 0x8250
+#: EMCY codes (CiA 301) of an RPDO of the wrong length: too short; too long.
+PDO_LENGTH_ERROR = 0x8210
+PDO_LENGTH_EXCEEDED = 0x8220
 #: 0x2101 (hopper level, Ψ × 10000) of a hopper without a level probe, as the EDS's comment gives it.
 LEVEL_NOT_AVAILABLE = 0xFFFF
 #: 0x1001 bits: generic error, communication error.
@@ -193,6 +204,7 @@ class Cia402Drive:
             self._heartbeat_missing = self._rpdo_missing = False
             self._stop_reacted = False  # the 0x6007 reaction to NMT stopped is taken once per stop
             self._stopped = True
+            self._pdo_length_errors: dict[int, int] = {}  # COB-ID -> EMCY code, while the error holds
             drive = self.plant.config.drive
             for index, ramp in zip((0x6048, 0x6049), self._scenario_ramps, strict=True):
                 speed, dt = default_ramp(drive.frequency_hz, ramp)  # from [drive]
@@ -252,7 +264,51 @@ class Cia402Drive:
             want = next(
                 (m.length // 8 for m in self.node.rpdo.map.values() if m.enabled and m.cob_id == cob), None
             )
+            if want is not None and length != want:
+                self._pdo_length_error(cob, PDO_LENGTH_ERROR if length < want else PDO_LENGTH_EXCEEDED)
         return None if want is None or length == want else "wrong_length"
+
+    def _pdo_length_error(self, cob_id: int, code: int) -> None:
+        """An RPDO of ``cob_id`` of the wrong length: the EMCY ``code`` at the first of a stretch.
+
+        Only in operational, where PDOs are processed (CiA 301; a stopped node sends no EMCY, and
+        in pre-operational an RPDO is not processed whatever its length). The frame itself is
+        rejected by :meth:`_judge`; the power state and the RPDO deadline do not change.
+        """
+        if self.nmt_state != "OPERATIONAL":
+            return
+        with self._lock:
+            if cob_id in self._pdo_length_errors:
+                return  # one EMCY per stretch of bad frames
+            self._pdo_length_errors[cob_id] = code
+            log.warning(
+                "drive node %d: RPDO 0x%03X of the wrong length (EMCY 0x%04X)", self.node_id, cob_id, code
+            )
+            register = self._error_register()
+            self._store(0x1001, 0, register)
+            self._record_error(code)
+            self.node.emcy.send(code, register)
+
+    def _pdo_length_ok(self, cob_id: int) -> None:
+        """A valid RPDO of ``cob_id`` processed: its length error, if one holds, is gone (EMCY 0x0000)."""
+        if self._pdo_length_errors.pop(cob_id, None) is None:
+            return
+        register = self._error_register()
+        self._store(0x1001, 0, register)
+        self.node.emcy.reset(register)
+
+    def _error_register(self) -> int:
+        """0x1001 for the errors held: a communication loss in 0x603F, RPDO length errors."""
+        held = self._get(0x603F) or self._pdo_length_errors
+        return ERR_GENERIC | ERR_COMMUNICATION if held else 0
+
+    def _record_error(self, code: int) -> None:
+        """``code`` on top of the pre-defined error field 0x1003 (the newest at 1, at most 8)."""
+        history = [self._get(0x1003, s) for s in range(1, self._get(0x1003, 0) + 1)]
+        history = [code, *history][:8]
+        self._store(0x1003, 0, len(history))
+        for s, value in enumerate(history, start=1):
+            self._store(0x1003, s, value)
 
     def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.nmt_state == "STOPPED":
@@ -377,6 +433,7 @@ class Cia402Drive:
         with self._lock:
             self._last_rpdo = self.clock()
             self._rpdo_missing = False
+            self._pdo_length_ok(pdo_map.cob_id)
             for var in pdo_map.map:
                 try:
                     self.node.set_data(var.index, var.subindex, var.get_data())
@@ -467,11 +524,7 @@ class Cia402Drive:
             return
         self._store(0x603F, 0, code)
         self._store(0x1001, 0, ERR_GENERIC | ERR_COMMUNICATION)
-        history = [self._get(0x1003, s) for s in range(1, self._get(0x1003, 0) + 1)]
-        history = [code, *history][:8]
-        self._store(0x1003, 0, len(history))
-        for s, value in enumerate(history, start=1):
-            self._store(0x1003, s, value)
+        self._record_error(code)
         self.fault_log.append((float(self.env.now), code))
         if self.nmt_state != "STOPPED":  # a stopped node sends nothing but its heartbeat
             self.node.emcy.send(code, ERR_GENERIC | ERR_COMMUNICATION)
@@ -485,8 +538,9 @@ class Cia402Drive:
     def _clear_fault(self) -> None:
         self._comm_fault = 0
         self._store(0x603F, 0, 0)
-        self._store(0x1001, 0, 0)
-        self.node.emcy.reset()
+        register = self._error_register()  # an RPDO length error may still hold
+        self._store(0x1001, 0, register)
+        self.node.emcy.reset(register)
 
     def tick(self) -> None:
         """One period of the drive: monitoring, the state machine, the plant, the TPDOs."""
