@@ -15,12 +15,13 @@ import struct
 from pathlib import Path
 
 import can
+import canopen
 import numpy as np
 import pytest
 import simpy
 
 from plant_model.plant import HopperPlant
-from pulsectl.canbus.bus import simulated_bus_pair
+from pulsectl.canbus.bus import SimulatedBus, simulated_bus_pair
 from pulsectl.canbus.canopen.drive import TICK_S, Cia402Drive
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.canopen.master import RPDO_CYCLE_S, SdoAccess, make_master, state_of
@@ -321,6 +322,122 @@ def test_a_drive_that_loses_the_masters_heartbeat_faults_and_the_master_stops_on
     assert state_of(drive._get(0x6041)) == "FAULT" and bench.plant.frequency_hz == 0.0
     late = [struct.unpack_from("<H", m.data)[0] for m in of(bench.frames, 0x205) if m.timestamp > t_fault]
     assert late and not any(cw & 0x80 for cw in late)
+
+
+def third_node(buses):
+    """A third end of the simulated-time bus: both nodes receive what it sends (it receives nothing)."""
+    end = SimulatedBus()
+    end._peers.extend(buses)
+    return end
+
+
+def malformed_rpdo1(env, how):
+    """RPDO1 with the master's own command (0x000F, 1500 rpm), one byte short or one byte long."""
+    data = struct.pack("<Hh", 0x0F, RPM)
+    data = data[:-1] if how == "short" else data + b"\x00"
+    return can.Message(arbitration_id=0x200 + NODE_ID, data=data, is_extended_id=False, timestamp=env.now)
+
+
+def emcy_of(frames):
+    """The drive's EMCY frames as canopen's own consumer decodes them."""
+    consumer = canopen.emcy.EmcyConsumer()
+    for m in of(frames, 0x80 + NODE_ID):
+        consumer.on_emcy(m.arbitration_id, m.data, m.timestamp)
+    return consumer
+
+
+@pytest.mark.parametrize(("how", "code"), [("short", 0x8210), ("long", 0x8220)], ids=["short", "long"])
+def test_a_malformed_rpdo_from_a_third_node_stops_the_master_on_the_emcy_for_good(rig_a_160, how, code):
+    """The drive reports the bad RPDO1 (CiA 301: 0x8210 too short, 0x8220 too long) and runs on; the
+    master stops pulsing on that EMCY, its code in the reason, commands "shutdown" and never enables
+    the drive again, though the drive resets the error at the master's next valid RPDO1."""
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        third = third_node(buses)
+        bench.at(5.0, lambda: third.send(malformed_rpdo1(bench.env, how)))
+        bench.run(9.0)
+    master, drive = bench.master, bench.drive
+    emcy = emcy_of(bench.frames)
+    assert [e.code for e in emcy.log] == [code, 0x0000]
+    t_emcy = emcy.log[0].timestamp
+    assert 5.0 <= t_emcy <= 5.0 + TICK_S + 1e-9  # at the drive's next tick
+    assert drive.stats()["rejected"] == {"wrong_length": 1} and drive._get(0x1003, 1) == code
+    assert drive.fault_log == []  # the drive itself did not fault
+    assert [e["code"] for e in master.stats()["emcy"]] == [code, 0x0000]
+    assert master.stats()["stop_reason_name"] == "drive_fault"
+    assert f"EMCY 0x{code:04X} from drive node {NODE_ID}" in master.reason
+    assert bench.controller.phase == "stopped"
+    stop = [t for t, r in master.decisions if not r]
+    # The master takes the EMCY in at its next tick, one RPDO cycle at most later.
+    assert stop and t_emcy < stop[0] <= t_emcy + RPDO_CYCLE_S + 1e-9
+    # From the stop on: "shutdown" only, never "enable operation" nor a fault reset, for 4 s.
+    late = [struct.unpack_from("<H", m.data)[0] for m in of(bench.frames, 0x205) if m.timestamp >= stop[0]]
+    assert len(late) >= 4.0 / RPDO_CYCLE_S - 1 and set(late) == {0x06}
+    # The master's RPDO1 stays its own: 4 bytes, whatever another node sent on its COB-ID.
+    assert {len(m.data) for m in of(bench.frames, 0x205)} == {4}
+    assert state_of(drive._get(0x6041)) == "READY TO SWITCH ON" and drive._get(0x603F) == 0
+    assert not bench.plant.run_requested and bench.plant.frequency_hz == 0.0
+
+
+def test_the_master_stops_on_an_emcy_whose_reset_comes_in_the_same_poll(rig_a_160):
+    """A bad RPDO1, then a valid one, reach the drive in one tick: EMCY 0x8210 and its error reset go
+    out together and reach the master in one poll, after which canopen's consumer holds no active
+    error. The master stops all the same: whether it stops must not hang on the phase of frames."""
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        third = third_node(buses)
+
+        def bad_then_good():
+            third.send(malformed_rpdo1(bench.env, "short"))
+            good = struct.pack("<Hh", 0x0F, RPM)
+            third.send(can.Message(arbitration_id=0x205, data=good, is_extended_id=False, timestamp=5.0))
+
+        bench.at(5.0, bad_then_good)
+        bench.run(6.0)
+    master = bench.master
+    emcy = emcy_of(bench.frames)
+    assert [e.code for e in emcy.log] == [0x8210, 0x0000] and emcy.active == []
+    assert emcy.log[0].timestamp == emcy.log[1].timestamp  # sent in one tick of the drive
+    assert master.drive.emcy.active == []  # the master's own consumer: the reset came with it
+    assert master.stats()["stop_reason_name"] == "drive_fault"
+    assert "EMCY 0x8210" in master.reason and bench.controller.phase == "stopped"
+    assert not bench.plant.run_requested
+
+
+def test_after_an_emcy_stop_only_a_new_boot_runs_the_drive_again(rig_a_160):
+    """The stopped master stays stopped; the drive runs again only by the deliberate sequence of a
+    master started anew (the controller run again): NMT pre-operational, SDO, NMT start, the power
+    state machine walked to operation enabled."""
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        third = third_node(buses)
+        bench.at(2.0, lambda: third.send(malformed_rpdo1(bench.env, "long")))
+        bench.run(4.0)
+        assert "EMCY 0x8220" in bench.master.reason and not bench.plant.run_requested
+        bench.master.network.send_message = lambda *a, **k: None  # the stopped controller exits
+        bench.run(5.0)
+        assert not bench.plant.run_requested  # nothing restarts it by itself
+        # The controller started again: a new master, on its own end of the bus.
+        end = SimulatedBus()
+        end._peers.append(buses[0])
+        buses[0]._peers.append(end)
+        frames: list[can.Message] = []
+        controller = make_controller(scenario, design_scenario(scenario))
+        master = make_master(scenario, NODE_ID)(
+            bench.env, controller, end, realtime=False, on_frame=frames.append
+        )
+        bench.run(8.0)
+        end.shutdown()
+    assert [bytes(m.data) for m in of(frames, 0x000)] == [bytes([0x80, NODE_ID]), bytes([0x01, NODE_ID])]
+    walk = [struct.unpack_from("<H", m.data)[0] for m in of(frames, 0x205)]
+    first_enable = walk.index(0x0F)
+    assert walk[first_enable - 1] == 0x07 and 0x06 in walk[:first_enable]
+    assert master.stop_reason == 0 and controller.phase == "operation"
+    assert master.stats()["drive_power_state"] == "operation enabled"
+    assert bench.plant.run_requested and bench.plant.frequency_hz == scenario.drive.frequency_hz
 
 
 def test_the_statusword_fault_alone_stops_the_master(rig_a_160):

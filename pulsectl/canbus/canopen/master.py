@@ -27,11 +27,15 @@ Commissioning (the boot), in order:
    controller runs, 0 while it idles or holds (the drive ramps down by 0x6049).
 
 The master produces its heartbeat every :data:`RPDO_CYCLE_S` from the start. It stops pulsing, with
-the reason in its status (:attr:`reason`, ``stop_reason`` of its statistics), on an EMCY, on the
-statusword's fault bit, on the drive leaving operation enabled or NMT operational, on an SDO
-refused during the boot, and on a silent drive: no heartbeat within ``[can] status_timeout``, or,
+the reason in its status (:attr:`reason`, ``stop_reason`` of its statistics), on an EMCY (any error
+code, the drive's 0x8210/0x8220 for an RPDO of the wrong length among them; the first one since
+the boot counts even if the drive's error reset comes in the same poll), on the statusword's fault
+bit, on the drive leaving operation enabled or NMT operational, on an SDO refused during the boot,
+and on a silent drive: no heartbeat within ``[can] status_timeout``, or,
 once started, no TPDO1 within it. A stopped master sends "shutdown" (the drive stops and stays
-disabled) and never resets a fault nor enables the drive again by itself.
+disabled) and never resets a fault nor enables the drive again by itself: only a master started
+anew runs the drive again, by the boot above. The master does not receive its own RPDO1: a frame
+another node sends on that COB-ID never becomes the data of the master's next one.
 """
 
 from __future__ import annotations
@@ -230,7 +234,12 @@ class Cia402Master(ControllerNode):
         self.network.add_node(self.drive)
         self.network.unsubscribe(0, self.drive.nmt.on_command)  # a master takes no NMT commands
         for maps in (self.drive.tpdo, self.drive.rpdo):
-            maps.read(from_od=True)
+            maps.read(from_od=True)  # subscribes every map, the RPDOs too
+        for pdo_map in self.drive.rpdo.map.values():
+            # What the master sends, it does not receive: another node's frame on that COB-ID would
+            # become the data of its next RPDO (a frame of the wrong length, sent on and on).
+            if pdo_map.on_message in self.network.subscribers.get(pdo_map.cob_id, ()):
+                self.network.unsubscribe(pdo_map.cob_id, pdo_map.on_message)
         self.drive.tpdo.subscribe()
         self._tpdo = {m.cob_id: m for m in self.drive.tpdo.map.values() if m.enabled}
         self._status_pdo = self.drive.tpdo[1]
@@ -243,6 +252,8 @@ class Cia402Master(ControllerNode):
             **{cob: (m.length // 8,) for cob, m in self._tpdo.items()},
         }
         self.emcy_log: list[tuple[float, int, int]] = []
+        #: The first error EMCY since the boot: it stops pulsing even if an error reset follows at once.
+        self.emcy_error: canopen.emcy.EmcyError | None = None
         self.drive.emcy.add_callback(self._on_emcy)
         #: The NMT state of the drive's last heartbeat (0 its boot-up), None before the first one.
         self.drive_nmt_received: int | None = None
@@ -313,7 +324,11 @@ class Cia402Master(ControllerNode):
             self.sensors_time_s = self._sensor_pdo.timestamp
 
     def _on_emcy(self, entry: canopen.emcy.EmcyError) -> None:
+        """Log every EMCY; keep the first error one (canopen's ``active`` forgets it at an error reset,
+        which may come in the same poll: whether the master stops must not hang on that)."""
         self.emcy_log.append((float(self.env.now), entry.code, entry.register))
+        if entry.code & 0xFF00 and self.emcy_error is None:
+            self.emcy_error = entry
         if entry.code & 0xFF00:
             log.warning(
                 "controller: EMCY 0x%04X from drive node %d: %s", entry.code, self.drive_node_id, entry
@@ -334,9 +349,8 @@ class Cia402Master(ControllerNode):
 
     def trouble(self) -> tuple[int, str] | None:
         """What stops pulsing that the drive shows: (code for Observation.drive_fault, why), else None."""
-        active = [e for e in self.drive.emcy.active if e.code & 0xFF00]
-        if active:
-            e = active[-1]
+        e = self.emcy_error
+        if e is not None:
             return (
                 e.code,
                 f"EMCY 0x{e.code:04X} from drive node {self.drive_node_id} ({e.get_desc() or 'error'})",
@@ -473,6 +487,7 @@ class Cia402Master(ControllerNode):
             self._booted = True
             self.first_run_s = self.reset_until_s = now
             self.drive.emcy.active.clear()  # what was there before is reset
+            self.emcy_error = None
             self.phase_of_boot = "done"
             self._controlword = State402.CW_OPERATION_ENABLED
             log.info("controller: drive node %d in operation enabled at %.3f s", self.drive_node_id, now)
