@@ -251,7 +251,8 @@ class Cia402Drive:
         """None for a frame of the length CiA 301 and the EDS give it, else why it is rejected.
 
         NMT 2 bytes, an SDO request 8, the consumed heartbeat 1, an RPDO its mapping's length:
-        a frame a byte short or long is not read at all (no controlword of a short RPDO acts).
+        a frame a byte short or long is not read at all (no controlword of a short RPDO acts); an
+        RPDO's is also reported by EMCY (:meth:`_pdo_length_error`).
         """
         cob, length = msg.arbitration_id, len(msg.data)
         if cob == 0x000:

@@ -31,11 +31,11 @@ the reason in its status (:attr:`reason`, ``stop_reason`` of its statistics), on
 code, the drive's 0x8210/0x8220 for an RPDO of the wrong length among them; the first one since
 the boot counts even if the drive's error reset comes in the same poll), on the statusword's fault
 bit, on the drive leaving operation enabled or NMT operational, on an SDO refused during the boot,
-and on a silent drive: no heartbeat within ``[can] status_timeout``, or,
-once started, no TPDO1 within it. A stopped master sends "shutdown" (the drive stops and stays
-disabled) and never resets a fault nor enables the drive again by itself: only a master started
-anew runs the drive again, by the boot above. The master does not receive its own RPDO1: a frame
-another node sends on that COB-ID never becomes the data of the master's next one.
+and on a silent drive: no heartbeat within ``[can] status_timeout``, or, once started, no TPDO1
+within it. A stopped master sends "shutdown" (the drive stops and stays disabled) and never resets
+a fault nor enables the drive again by itself: only a master started anew runs the drive again, by
+the boot above. The master does not receive its own RPDO1: a frame another node sends on that
+COB-ID never becomes the data of the master's next one.
 """
 
 from __future__ import annotations
@@ -327,9 +327,9 @@ class Cia402Master(ControllerNode):
         """Log every EMCY; keep the first error one (canopen's ``active`` forgets it at an error reset,
         which may come in the same poll: whether the master stops must not hang on that)."""
         self.emcy_log.append((float(self.env.now), entry.code, entry.register))
-        if entry.code & 0xFF00 and self.emcy_error is None:
-            self.emcy_error = entry
         if entry.code & 0xFF00:
+            if self.emcy_error is None:
+                self.emcy_error = entry
             log.warning(
                 "controller: EMCY 0x%04X from drive node %d: %s", entry.code, self.drive_node_id, entry
             )
