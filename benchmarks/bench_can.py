@@ -82,6 +82,7 @@ SIGNALS = {
         "CS_CycleCount": 7,
         "CS_StopReason": 0,
         "CS_SensorsStale": 0,
+        "CS_Alarm": 0,
     },
 }
 
