@@ -448,11 +448,13 @@ def test_the_adaptive_controller_as_two_processes_acts_as_over_the_simulated_can
     from pulsectl.simulation.run import Simulation
 
     raw = load_scenario(ROOT / "scenarios" / "rig_a_gap160_ramps3s.toml").raw
+    # The timeouts only guard here (the timer test above holds the DBC's native 60/100 ms): a
+    # loaded machine that delays one DriveStatus past 100 ms would stop the controller ("drive
+    # silent", a run a new user saw fail at load average 3), and the outcomes are the assertion.
     overrides = {
         **ADAPTIVE_SCALED,
-        "can.command_timeout": f"{TIMING.command_timeout_s} s",
-        "can.status_timeout": f"{TIMING.status_timeout_s} s",
-        # Only a guard here (a loaded machine may delay frames); the outcomes are the assertion.
+        "can.command_timeout": "0.5 s",
+        "can.status_timeout": "1 s",
         "can.sensor_timeout": "1 s",
     }
     path = tmp_path / "adaptive_scaled.toml"
@@ -468,6 +470,7 @@ def test_the_adaptive_controller_as_two_processes_acts_as_over_the_simulated_can
     assert ps["status"] == cs["status"] == "until"
     assert sum(ps["rejected"].values()) == 0 and sum(cs["rejected"].values()) == 0
     assert cs["alarm"] == "none" and cs["sensors_stale_at_s"] == [], cs["reason"]
+    assert cs["stop_reason_name"] == "none", cs["reason"]
     sent, arrived = controller.of(DRIVE_COMMAND), plant.of(DRIVE_COMMAND)
     assert [f.data for f in arrived] == [f.data for f in sent]
     delivery_s = max(max(b.t - a.t for a, b in zip(sent, arrived, strict=True)), 0.0)
