@@ -21,10 +21,11 @@ stderr where stderr is a terminal and the map is given a description.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import os
 import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from pulsectl.errors import PulsectlError
@@ -118,8 +119,29 @@ class SerialRunner(Runner):
         return results
 
 
-def _ignore_sigint() -> None:
+#: What a worker does on its own with the two stop signals: ignore SIGINT (a terminal's Ctrl-C goes
+#: to the whole process group; the parent stops the pool), die quietly on SIGTERM (how the parent
+#: stops a worker at once). Not the parent's handlers, which a forked worker would inherit: there
+#: SIGTERM raises KeyboardInterrupt, a traceback in every worker.
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _init_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # blocked by the parent while it forked
+
+
+@contextlib.contextmanager
+def _stop_signals_blocked() -> Iterator[None]:
+    """Block SIGINT and SIGTERM in this thread while workers are made: a worker is born with them
+    blocked (a signal to the group then waits for :func:`_init_worker` to set what it does), and the
+    parent takes a signal that came meanwhile when the block ends."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _collect(futures: list, as_completed, cancel, desc: str | None) -> list[Any]:
@@ -162,13 +184,14 @@ class PoolRunner(Runner):
     def _executor(self) -> concurrent.futures.ProcessPoolExecutor:
         if self._pool is None:
             self._pool = concurrent.futures.ProcessPoolExecutor(
-                max_workers=self.workers, initializer=_ignore_sigint
+                max_workers=self.workers, initializer=_init_worker
             )
         return self._pool
 
     def map(self, fn, tasks, *, desc=None):
         pool = self._executor()
-        futures = [pool.submit(fn, *task) for task in tasks]
+        with _stop_signals_blocked():  # the first submit forks the workers
+            futures = [pool.submit(fn, *task) for task in tasks]
 
         def cancel(pending):
             for f in pending:

@@ -186,3 +186,25 @@ def test_ctrl_c_stops_the_pool_tasks_that_are_running(tmp_path, monkeypatch):
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)  # the worker is gone
     assert not (tmp_path / "finished").exists()
+
+
+def test_idle_workers_stopped_on_ctrl_c_die_quietly(monkeypatch, capfd):
+    """Workers forked under the command's SIGTERM handler, idle, then stopped on Ctrl-C: no worker
+    prints a traceback (each inherited the handler, which raised KeyboardInterrupt in its loop)."""
+    import concurrent.futures
+
+    from pulsectl.commands.options import sigterm_as_interrupt
+
+    def ctrl_c_at_once(fs):
+        raise KeyboardInterrupt
+        yield  # a generator, as as_completed is
+
+    with sigterm_as_interrupt():
+        runner = PoolRunner(2)
+        assert runner.map(pow, [(2, 3), (3, 2), (2, 2)]) == [8, 9, 4]  # the workers are up, now idle
+        monkeypatch.setattr(concurrent.futures, "as_completed", ctrl_c_at_once)
+        with pytest.raises(Interrupted):
+            runner.map(pow, [(2, 5)])
+        runner.close()
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
