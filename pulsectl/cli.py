@@ -22,7 +22,7 @@ from pulsectl.commands.options import (
     EXIT_ERROR,
     EXIT_INTERRUPTED,
     DefaultsHelpFormatter,
-    sigterm_as_interrupt,
+    stop_on_signal,
 )
 from pulsectl.errors import OptionError, PulsectlError
 
@@ -56,7 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
-        with sigterm_as_interrupt():
+        with stop_on_signal():
             if args.debug:
                 return int(args.run(args) or 0)
             # Overflow in the model is answered by the loader's bounds or by one error line, not by

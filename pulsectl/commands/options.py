@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import os
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -116,26 +117,37 @@ def shows_default(action: argparse.Action) -> bool:
 
 
 @contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """While inside, SIGTERM raises KeyboardInterrupt: every command stops on it as on Ctrl-C.
+def stop_on_signal() -> Iterator[None]:
+    """While inside, the first SIGINT or SIGTERM raises KeyboardInterrupt; the next ones are let go.
 
-    So ``finally`` blocks flush and close (a node's CAN log, a pool's workers), a command that
-    keeps its partial results on Ctrl-C keeps them on SIGTERM too, and the exit status is
-    :data:`EXIT_INTERRUPTED`. Outside the main thread, where no handler can be set, a no-op.
+    Every command stops on SIGTERM as on Ctrl-C: ``finally`` blocks flush and close (a node's CAN
+    log, a pool's workers), a command that keeps its partial results keeps them, the exit status
+    is :data:`EXIT_INTERRUPTED`. Once stopping, a second signal (``timeout`` sends SIGTERM to the
+    command and then to its group; an impatient second Ctrl-C) would break off that clean-up and
+    lose what it was saving, so it is noted on stderr and let go (SIGKILL still ends the process).
+    Outside the main thread, where no handler can be set, a no-op.
     """
+    stopping = False
 
     def handler(signum, frame):
-        raise KeyboardInterrupt
+        nonlocal stopping
+        if not stopping:
+            stopping = True
+            raise KeyboardInterrupt
+        print("pulsectl: already stopping (SIGKILL ends it at once)", file=sys.stderr)
 
+    # A SIGINT ignored from the start (a shell's background job) stays ignored.
+    signums = [signal.SIGTERM] + ([signal.SIGINT] if signal.getsignal(signal.SIGINT) != signal.SIG_IGN else [])
     try:
-        old = signal.signal(signal.SIGTERM, handler)
+        old = {signum: signal.signal(signum, handler) for signum in signums}
     except ValueError:  # not the main thread
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for signum, previous in old.items():
+            signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
 
 
 @contextlib.contextmanager

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import struct
 import subprocess
@@ -821,3 +822,34 @@ def test_a_faulty_third_node_never_starts_the_drive_and_a_blind_controller_stops
         "three clients:",
         json.dumps({"rejected": ps["rejected"], "refused": ps["refused"], "stop_after_s": stop_after}),
     )
+
+
+def test_a_node_signalled_twice_still_writes_its_statistics_and_a_whole_log(spawn, remote_server, tmp_path):
+    """SIGTERM twice, 2 ms apart (GNU ``timeout`` sends it to the command, then to its group): the
+    plant stops on the first, the second is let go, so its statistics and its CAN log are still
+    written whole (the second one used to break off the clean-up: no statistics)."""
+    scenario = ROOT / "scenarios" / "rig_a_gap160.toml"
+    blf, out, err = tmp_path / "plant.blf", tmp_path / "plant.json", tmp_path / "plant.stderr"
+    argv = [sys.executable, "-m", "pulsectl", "plant", str(scenario), "-i", "remote", "-c", remote_server]
+    argv += ["--duration", "1e9 s", "--json", "--can-log", str(blf)]
+    with out.open("wb") as o, err.open("wb") as e:
+        plant = spawn(argv, stdout=o, stderr=e, env=node_env())
+    monitor = can.Bus(interface="remote", channel=remote_server, ignore_config=True)
+    try:
+        wait_for_first(monitor, DRIVE_STATUS, plant, err, max(30.0, 5 * STARTUP_BUDGET_S))
+    finally:
+        monitor.shutdown()
+    time.sleep(0.5)
+    plant.send_signal(signal.SIGTERM)
+    time.sleep(0.002)
+    plant.send_signal(signal.SIGTERM)
+    assert plant.wait(timeout=30.0) == 130, tail(err.read_text())
+    stats = json.loads(out.read_text())
+    assert stats["status"] == "interrupted" and stats["node"] == "plant"
+    assert "Traceback" not in err.read_text()
+    frames = read_blf(blf)
+    assert len(frames) > 10 and {f.id for f in frames} >= {DRIVE_STATUS, HOPPER_SENSORS}
+    result = subprocess.run(
+        [sys.executable, "-m", "pulsectl", "decode", str(blf)], capture_output=True, text=True, env=node_env()
+    )
+    assert result.returncode == 0 and "warning" not in result.stderr, result.stderr

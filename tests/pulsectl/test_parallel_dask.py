@@ -193,13 +193,13 @@ def test_idle_workers_stopped_on_ctrl_c_die_quietly(monkeypatch, capfd):
     prints a traceback (each inherited the handler, which raised KeyboardInterrupt in its loop)."""
     import concurrent.futures
 
-    from pulsectl.commands.options import sigterm_as_interrupt
+    from pulsectl.commands.options import stop_on_signal
 
     def ctrl_c_at_once(fs):
         raise KeyboardInterrupt
         yield  # a generator, as as_completed is
 
-    with sigterm_as_interrupt():
+    with stop_on_signal():
         runner = PoolRunner(2)
         assert runner.map(pow, [(2, 3), (3, 2), (2, 2)]) == [8, 9, 4]  # the workers are up, now idle
         monkeypatch.setattr(concurrent.futures, "as_completed", ctrl_c_at_once)
