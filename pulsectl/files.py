@@ -148,6 +148,29 @@ def write_csv(path: str | os.PathLike[str], columns: Sequence[str], rows: Sequen
             w.writerow([cell(x) for x in row])
 
 
+def remove_others(folder: Path, names: Sequence[str], written: Sequence[Path]) -> None:
+    """Remove the files ``names`` in ``folder`` that this run did not write (``written``).
+
+    An output set is one run's: a run that writes part of its set (interrupted, or a file it has
+    nothing for) must not leave an earlier run's other files beside it, where they would read as
+    this run's.
+
+    >>> import pathlib, shutil, tempfile
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> for name in ("a.csv", "a.json", "notes.txt"):
+    ...     _ = (d / name).write_text("earlier")
+    >>> remove_others(d, ["a.csv", "a.json", "a.png"], [d / "a.csv"])
+    >>> sorted(p.name for p in d.iterdir())
+    ['a.csv', 'notes.txt']
+    >>> shutil.rmtree(d)
+    """
+    keep = {Path(p).name for p in written}
+    for name in names:
+        if name not in keep:
+            with contextlib.suppress(FileNotFoundError):
+                (folder / name).unlink()
+
+
 def new_figure(size: tuple[float, float]):
     """A Matplotlib figure of ``size`` inches on its own Agg canvas (110 dpi, constrained layout)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg

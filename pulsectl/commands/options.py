@@ -137,7 +137,9 @@ def stop_on_signal() -> Iterator[None]:
         print("pulsectl: already stopping (SIGKILL ends it at once)", file=sys.stderr)
 
     # A SIGINT ignored from the start (a shell's background job) stays ignored.
-    signums = [signal.SIGTERM] + ([signal.SIGINT] if signal.getsignal(signal.SIGINT) != signal.SIG_IGN else [])
+    signums = [signal.SIGTERM]
+    if signal.getsignal(signal.SIGINT) != signal.SIG_IGN:
+        signums.append(signal.SIGINT)
     try:
         old = {signum: signal.signal(signum, handler) for signum in signums}
     except ValueError:  # not the main thread

@@ -41,7 +41,7 @@ from pulsectl.commands.options import (
     time_option,
 )
 from pulsectl.errors import OptionError
-from pulsectl.files import atomic_write, dumps_json, write_csv
+from pulsectl.files import atomic_write, dumps_json, remove_others, write_csv
 from pulsectl.scenario.settings import Scenario
 from pulsectl.simulation.outputs import OutputSet, PlotStopped
 from pulsectl.simulation.run import STATUSES, Loop, Simulation, SimulationResult
@@ -221,6 +221,7 @@ def run_truths(args: argparse.Namespace, until_s: float | None) -> int:
                 with atomic_write(out / TRUTH_FILES["result"]) as f:
                     f.write(dumps_json(batch.to_dict(), indent=2) + "\n")
                 files.append(out / TRUTH_FILES["result"])
+            remove_others(out, list(TRUTH_FILES.values()), files)
     if batch.status == "interrupted":
         kept = f"; wrote {len(batch.rows)} of {len(batch.draws)} truths to {files[0]}" if files else ""
         print(f"pulsectl: interrupted{kept}", file=sys.stderr)

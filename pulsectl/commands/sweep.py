@@ -12,7 +12,7 @@ from pulsectl.analysis.parallel import SerialRunner, make_runner
 from pulsectl.analysis.sweep import SweepResult, parse_vary, points_of, sweep
 from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option, signals_held
 from pulsectl.errors import OptionError
-from pulsectl.files import atomic_write, dumps_json, write_csv
+from pulsectl.files import atomic_write, dumps_json, remove_others, write_csv
 
 #: Files written into --out.
 FILE_NAMES = {"table": "sweep.csv", "plot": "sweep.png", "result": "sweep.json"}
@@ -71,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
                 with atomic_write(out / FILE_NAMES["result"]) as f:
                     f.write(dumps_json(result.to_dict(), indent=2) + "\n")
                 written.append(out / FILE_NAMES["result"])
+            remove_others(out, list(FILE_NAMES.values()), written)
     if result.status == "interrupted":
         kept = f"; wrote {result.done} of {len(result.rows)} points to {written[0]}" if written else ""
         print(f"pulsectl: interrupted{kept}", file=sys.stderr)

@@ -14,7 +14,7 @@ from pulsectl.analysis.tuning import DEFAULT_GRID, DEFAULT_SPAN, GridResult, Tun
 from pulsectl.analysis.uncertainty import sample_parameters
 from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option, signals_held
 from pulsectl.errors import OptionError, QuantityError
-from pulsectl.files import atomic_write, dumps_json, write_csv
+from pulsectl.files import atomic_write, dumps_json, remove_others, write_csv
 
 #: Files written into --out.
 FILE_NAMES = {"grid": "tune_grid.csv", "heatmap": "tune_heatmap.png", "result": "tune.json"}
@@ -118,7 +118,9 @@ def run(args: argparse.Namespace) -> int:
         except Interrupted as exc:
             grid = exc.results[0]
             if out is not None and isinstance(grid, GridResult):
-                write_csv(out / FILE_NAMES["grid"], GridResult.CSV_COLUMNS, grid.rows())
+                with signals_held():
+                    write_csv(out / FILE_NAMES["grid"], GridResult.CSV_COLUMNS, grid.rows())
+                    remove_others(out, list(FILE_NAMES.values()), [out / FILE_NAMES["grid"]])
                 n_done, n_all = int(grid.done.sum()), grid.done.size
                 print(
                     f"pulsectl: interrupted; wrote {n_done} of {n_all} grid points to "
@@ -136,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
             with atomic_write(out / FILE_NAMES["result"]) as f:
                 f.write(dumps_json(result.to_dict(), indent=2) + "\n")
             written.append(out / FILE_NAMES["result"])
+            remove_others(out, list(FILE_NAMES.values()), written)
     if args.json:
         sys.stdout.write(dumps_json(result.to_dict(), indent=2) + "\n")
     else:

@@ -174,7 +174,10 @@ def test_sweep_command_writes_csv_fig6_and_json(tmp_path, capsys):
 
 
 def test_three_keys_give_a_table_but_no_plot(tmp_path, capsys):
+    """No plot of three keys, and an earlier sweep's plot in the folder is removed: one run's set."""
     out = tmp_path / "s3"
+    out.mkdir()
+    (out / "sweep.png").write_bytes(b"an earlier sweep's plot")
     argv = [
         "sweep",
         str(RIG_A_160),

@@ -107,7 +107,8 @@ def test_ctrl_c_inside_a_truths_run_stops_the_batch(ctrl_c_at_plant_step):
 
 def test_ctrl_c_keeps_the_truths_that_finished(ctrl_c_at_plant_step, tmp_path, capsys):
     """A Ctrl-C in the second truth: the first is kept, as it is in the whole batch; with --out the
-    table of the finished truths is written (whole), no truths.json, exit status 130."""
+    table of the finished truths is written (whole), and no truths.json (an earlier batch's is
+    removed, not left beside it), exit status 130."""
     s = volume_only()
     whole = simulate_truths(s, 3, runner=SerialRunner(), until_s=600.0)
     one = ctrl_c_at_plant_step(10**9)
@@ -121,6 +122,9 @@ def test_ctrl_c_keeps_the_truths_that_finished(ctrl_c_at_plant_step, tmp_path, c
     path = tmp_path / "volume.toml"
     path.write_text(dumps_toml(s.raw), encoding="utf-8")
     out = tmp_path / "out"
+    assert main(["simulate", str(path), "--truths", "2", "--until", "600 s", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["truths.csv", "truths.json"]  # an earlier batch's
+    capsys.readouterr()
     ctrl_c_at_plant_step(steps_of_first + 10)
     argv = ["simulate", str(path), "--truths", "3", "--until", "600 s", "--out", str(out)]
     assert main(argv) == EXIT_INTERRUPTED

@@ -459,11 +459,16 @@ def test_ctrl_c_writes_the_partial_grid(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr(tune_command, "SerialRunner", lambda: InterruptingRunner(after=3))
     out = tmp_path / "partial"
+    out.mkdir()
+    for name in ("tune.json", "tune_heatmap.png"):  # an earlier, complete run's
+        (out / name).write_text("earlier")
     assert main(["tune", str(RIG_A_160), "--grid", "8", "--out", str(out)]) == 130
     assert "interrupted; wrote" in capsys.readouterr().err
     lines = (out / "tune_grid.csv").read_text().splitlines()
     assert 1 < len(lines) < 1 + 64
     assert not list(out.glob(".*.tmp"))
+    # One run's set: the earlier run's result and heatmap do not stay beside this run's grid.
+    assert sorted(p.name for p in out.iterdir()) == ["tune_grid.csv"]
 
 
 # --------------------------------------------------------------------------- the Tuner's steps
