@@ -67,3 +67,40 @@ def test_no_benchmark_words_a_verdict_of_its_own(path):
     source = path.read_text(encoding="utf-8")
     assert "Goal(" in source
     assert not re.search(r"""["'](NOT )?met["']""", source)
+
+
+#: Each benchmark the README cites, on a case small enough for the suite: does it still run?
+#: (bench_can.py crashed for a whole round, since ControllerStatus gained a signal, and nothing ran
+#: it.) Figures and verdicts of such small cases mean nothing; a run must end, print its goal lines
+#: and no traceback.
+SMALL_RUNS = {
+    "bench_eq14.py": ["--n", "2000", "--sample", "20", "--repeat", "1"],
+    "bench_plant.py": ["--repeat", "1"],
+    "bench_can.py": ["--parts", "ac", "--n", "2000", "--repeat", "1", "--sim-seconds", "5"],
+    "bench_can_loop.py": [],
+    "bench_memory.py": ["--intervals", "1"],
+    "bench_tune.py": ["--grid", "3", "--plant-sample", "2", "--plant-pool", "2", "--repeat", "1"],
+    "bench_calibrate.py": ["--rows", "5"],
+    "bench_adaptive.py": ["--truths", "2", "--horizon", "200", "--workers", "1"],
+}
+
+
+def test_every_benchmark_has_a_small_run():
+    assert sorted(SMALL_RUNS) == sorted(p.name for p in BENCHMARKS)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(SMALL_RUNS))
+def test_each_benchmark_runs_on_a_small_case(name):
+    import subprocess
+
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / name), *SMALL_RUNS[name]],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    output = result.stdout + result.stderr
+    assert result.returncode == 0 and "Traceback" not in output, output[-2000:]
+    assert "goal" in result.stdout, result.stdout[-2000:]
