@@ -52,8 +52,10 @@ def out_dir_option(text: str | None) -> Path | None:
     return out
 
 
-def time_option(flag: str, text: str | None) -> float | None:
+def time_option(flag: str, text: str | None, *, allow_zero: bool = False) -> float | None:
     """The seconds of a time option such as ``--until 2h``; a one-line :class:`OptionError` naming the flag.
+
+    The time must be > 0 s, or >= 0 s with ``allow_zero`` (``tune --resolution "0 s"``: none).
 
     >>> time_option("--until", "10min")
     600.0
@@ -61,6 +63,10 @@ def time_option(flag: str, text: str | None) -> float | None:
     Traceback (most recent call last):
     ...
     pulsectl.errors.OptionError: --until must be > 0 s, got "0 s"
+    >>> time_option("--resolution", "-1 s", allow_zero=True)
+    Traceback (most recent call last):
+    ...
+    pulsectl.errors.OptionError: --resolution must be >= 0 s, got "-1 s"
     """
     if text is None:
         return None
@@ -68,8 +74,8 @@ def time_option(flag: str, text: str | None) -> float | None:
         seconds = parse_quantity(text, "time")
     except QuantityError as exc:
         raise OptionError(f"{flag} {exc.reason}") from exc
-    if not seconds > 0.0:
-        raise OptionError(f'{flag} must be > 0 s, got "{text}"')
+    if not (seconds >= 0.0 if allow_zero else seconds > 0.0):
+        raise OptionError(f'{flag} must be {">=" if allow_zero else ">"} 0 s, got "{text}"')
     return seconds
 
 

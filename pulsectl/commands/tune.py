@@ -7,13 +7,18 @@ import os
 import sys
 from pathlib import Path
 
-from pulsectl import units
 from pulsectl.analysis.figures import plot_tune_heatmap
 from pulsectl.analysis.parallel import Interrupted, SerialRunner, make_runner
 from pulsectl.analysis.tuning import DEFAULT_GRID, DEFAULT_SPAN, GridResult, TuneResult, tune_schedule
 from pulsectl.analysis.uncertainty import sample_parameters
-from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option, signals_held
-from pulsectl.errors import OptionError, QuantityError
+from pulsectl.commands.options import (
+    EXIT_INTERRUPTED,
+    load_checked,
+    out_dir_option,
+    signals_held,
+    time_option,
+)
+from pulsectl.errors import OptionError
 from pulsectl.files import atomic_write, dumps_json, write_csv
 
 #: Files written into --out.
@@ -78,10 +83,7 @@ def _span(text: str) -> tuple[float, float]:
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_checked(args.scenario)
-    try:
-        resolution = units.parse_quantity(args.resolution, "time")
-    except QuantityError as exc:
-        raise OptionError(f"--resolution {exc.reason}") from None
+    resolution = time_option("--resolution", args.resolution, allow_zero=True)
     span = _span(args.span)
     if args.grid < 2:
         raise OptionError(f"--grid must be >= 2, got {args.grid}")

@@ -440,6 +440,8 @@ def test_tune_prints_the_schedule_margin_and_comparison(capsys):
     [
         (["--span", "2:1"], "--span must have 0 < LOW < HIGH"),
         (["--resolution", "0.1"], '--resolution must be a time such as "3 s", got "0.1" without a unit'),
+        (["--resolution", "-1 s"], 'pulsectl: error: --resolution must be >= 0 s, got "-1 s"'),
+        (["--resolution", "-0.5 min"], '--resolution must be >= 0 s, got "-0.5 min"'),
         (["--grid", "1"], "--grid must be >= 2"),
     ],
 )
