@@ -249,11 +249,21 @@ def _unreadable(path: str, why: object) -> BusOpenError:
     return BusOpenError(f"cannot read the CAN log {path}: {' '.join(str(why).split())}")
 
 
+def log_formats() -> list[str]:
+    """The extensions of the CAN logs :func:`read_log` reads, sorted: python-can's readers and its plugins'.
+
+    >>> {".asc", ".blf"} <= set(log_formats())
+    True
+    """
+    return sorted(can.io.player.MESSAGE_READERS)
+
+
 def read_log(path: str, warnings: list[str]) -> Iterator[can.Message]:
     """The frames of a CAN log (BLF, ASC or any format ``can.LogReader`` knows, by extension), in order.
 
     A missing, empty or unreadable file (not a BLF, a BLF cut inside its header, damage
-    before the first frame), or a format python-can does not know, is a one-line
+    before the first frame), a directory, or a format python-can does not know (the
+    message lists the extensions it reads, :func:`log_formats`), is a one-line
     :class:`BusOpenError` naming the file.
 
     A BLF or ASC log that is visibly incomplete still gives the frames it holds whole (of
@@ -278,6 +288,8 @@ def read_log(path: str, warnings: list[str]) -> Iterator[can.Message]:
         size = Path(path).stat().st_size
     except OSError as exc:
         raise _unreadable(path, exc.strerror or exc) from exc
+    if Path(path).is_dir():
+        raise _unreadable(path, "is a directory, not a log file")
     suffix = Path(path).suffix.lower()
     if suffix in (".blf", ".asc") and size == 0:
         raise _unreadable(path, "the file is empty (0 bytes)")
@@ -289,6 +301,13 @@ def read_log(path: str, warnings: list[str]) -> Iterator[can.Message]:
         try:
             reader = can.LogReader(path)
         except _LOG_ERRORS as exc:
+            known = log_formats()  # after LogReader, which registers python-can's reader plugins
+            written = "".join(Path(path).suffixes[-2:] if suffix == ".gz" else [suffix]).lower()
+            if written.removesuffix(".gz") not in known:
+                shown = f'"{written}"' if written else "(no extension)"
+                read = ", ".join(known)
+                why = f"unknown log format {shown}; read are {read}, or one of them gzipped (.asc.gz)"
+                raise _unreadable(path, why) from exc
             raise _unreadable(path, exc) from exc
         with reader:
             if size == 0:

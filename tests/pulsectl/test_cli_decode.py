@@ -116,12 +116,29 @@ def test_a_frame_the_dbc_does_not_know_is_shown_raw(capsys, tmp_path):
     assert out[1] == "1 frames: 0 ok, rejected 1 unknown_id"
 
 
+def test_a_directory_is_named_as_one_not_as_a_log_format(capsys, tmp_path):
+    runs = tmp_path / "runs.blf"  # even with a log's extension
+    runs.mkdir()
+    assert main(["decode", str(runs)]) == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert err == f"pulsectl: error: cannot read the CAN log {runs}: is a directory, not a log file\n"
+
+
+def test_an_unknown_extension_lists_every_format_python_can_reads(capsys, tmp_path):
+    path = tmp_path / "frames.xyz"
+    path.write_bytes(b"")
+    assert main(["decode", str(path)]) == EXIT_ERROR
+    listed = capsys.readouterr().err.split("read are ", 1)[1].split(", or one")[0].split(", ")
+    assert set(listed) == set(can.io.MESSAGE_READERS) and listed == sorted(listed)
+
+
 @pytest.mark.parametrize(
     ("name", "content", "match"),
     [
         ("missing.blf", None, "No such file"),
         ("garbage.blf", b"not a blf file at all, " * 4, "cannot read the CAN log"),
-        ("frames.xyz", b"", 'unknown log format ".xyz"'),
+        ("frames.xyz", b"", 'unknown log format ".xyz"; read are .asc, .blf, '),
+        ("frames", b"", "unknown log format (no extension); read are .asc, .blf, "),
     ],
 )
 def test_an_unreadable_log_is_one_line_and_exit_2(capsys, tmp_path, name, content, match):
