@@ -11,6 +11,9 @@ A log cut short or never closed (a logger killed, a disk full, a copy cut off) i
 where it stops, and then says so: one line ``pulsectl: warning: FILE: incomplete BLF log, N frames
 read: ...`` on stderr and, with ``--json``, a last line ``{"warnings": [...]}`` (the only line
 without ``t_s``); a file that is no log at all is a one-line error (:func:`~pulsectl.canbus.bus.read_log`).
+A log decoded with the DBC of which no frame is in the DBC and every frame has a CANopen COB-ID
+(:func:`~pulsectl.canbus.canopen.network.is_connection_set_frame`) is likely a CiA 402 log: a warning
+line (and a ``{"warnings": [...]}`` line with ``--json``) suggests ``--profile cia402``.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from typing import Any
 import can
 
 from pulsectl.canbus.bus import read_log
+from pulsectl.canbus.canopen.network import is_connection_set_frame
 from pulsectl.canbus.canopen.traffic import VERDICTS, decode_cia402_frames, format_cia402_record
 from pulsectl.canbus.codec import REJECTIONS, MessageCodec
 from pulsectl.commands.options import node_id_option
@@ -127,14 +131,29 @@ def format_record(r: dict[str, Any]) -> str:
     return f"{r['t_s']:14.6f}  {what}  e2e {r['e2e']}"
 
 
+_CANOPEN_HINT = (
+    "no frame is in the DBC and every one has a CANopen COB-ID (NMT, heartbeat, PDO, SDO, EMCY): "
+    "a CiA 402 log? decode it with --profile cia402 (--node-id N if the drive is not node 5)"
+)
+
+
+def _noting_canopen(frames: Iterable[can.Message], counts: Counter[bool]) -> Iterator[can.Message]:
+    """``frames`` as they are; counts those of CANopen's connection set (True) and the others."""
+    for frame in frames:
+        counts[is_connection_set_frame(frame)] += 1
+        yield frame
+
+
 def run(args: argparse.Namespace) -> int:
     verdicts: Counter[str] = Counter()
+    canopen: Counter[bool] = Counter()  # frames of CANopen's connection set (True) and others, with the DBC
     incomplete: list[str] = []  # filled by read_log after the last frame
     frames = read_log(args.log, incomplete)
     if args.profile == "cia402":
         records = decode_cia402_frames(frames, node_id_option(args.node_id))
         fmt, reasons = format_cia402_record, VERDICTS
     else:
+        frames = _noting_canopen(frames, canopen)
         records, fmt, reasons = decode_frames(frames), format_record, REJECTIONS
     for record in records:
         verdicts[record["e2e"]] += 1
@@ -146,6 +165,8 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write(
             f"{total} frames: {verdicts['ok']} ok" + (f", rejected {rejected}" if rejected else "") + "\n"
         )
+    if args.profile == "dbc" and verdicts["unknown_id"] == canopen[True] > 0 and not canopen[False]:
+        incomplete.insert(0, _CANOPEN_HINT)
     warnings = [f"{args.log}: {text}" for text in incomplete]
     if warnings and args.json:
         sys.stdout.write(dumps_json({"warnings": warnings}) + "\n")

@@ -113,3 +113,46 @@ def test_emcy_abort_and_frames_the_eds_does_not_have(capsys, tmp_path):
     # Another node id: node 6's SDO is decoded against this EDS, node 5's are not.
     other = decoded(capsys, log, "--node-id", "6")
     assert [r["e2e"] for r in other][:3] == ["unknown_id"] * 3 and other[5]["e2e"] == "ok"
+
+
+HINT = "a CiA 402 log? decode it with --profile cia402"
+
+
+def test_a_cia402_log_decoded_with_the_dbc_suggests_the_profile(capsys, simulated_log):
+    frames = list(can.LogReader(str(simulated_log)))
+    ids = {f.arbitration_id for f in frames}
+    # Node 5's PDOs, SDOs and heartbeat, node 1's heartbeat, NMT: none is a DBC identifier.
+    assert ids.isdisjoint({0x101, 0x181, 0x201, 0x202, 0x301}) and {0x000, 0x705} <= ids
+    capsys.readouterr()
+    assert main(["decode", str(simulated_log)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.splitlines()[-1] == f"{len(frames)} frames: 0 ok, rejected {len(frames)} unknown_id"
+    assert captured.err.count("\n") == 1 and captured.err.startswith(f"pulsectl: warning: {simulated_log}: ")
+    assert HINT in captured.err
+    assert main(["decode", str(simulated_log), "--json"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(frames) + 1
+    last = json.loads(lines[-1])
+    assert list(last) == ["warnings"] and len(last["warnings"]) == 1 and HINT in last["warnings"][0]
+    assert main(["decode", str(simulated_log), "--profile", "cia402"]) == 0
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize(
+    ("frames", "hinted"),
+    [
+        ([(0x000, b"\x01\x05"), (0x705, b"\x05"), (0x585, bytes(8))], True),  # NMT, heartbeat, SDO
+        ([(0x705, b"\x05"), (0x7FF, b"\x01")], False),  # 0x7FF is no COB-ID of the connection set
+        ([(0x705, b"\x05"), (0x201, bytes(4))], False),  # 0x201 is in the DBC (DriveCommand)
+        ([(0x705, b"\x05"), (0x185, bytes(6), True)], False),  # a 29-bit frame is no CANopen frame
+    ],
+)
+def test_the_hint_only_where_no_frame_is_in_the_dbc_and_all_are_canopen(capsys, tmp_path, frames, hinted):
+    log = tmp_path / "mixed.blf"
+    with can.Logger(str(log)) as logger:
+        for i, (can_id, data, *extended) in enumerate(frames):
+            msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=bool(extended))
+            msg.timestamp = 0.1 * i
+            logger(msg)
+    assert main(["decode", str(log)]) == 0
+    assert (HINT in capsys.readouterr().err) is hinted

@@ -62,6 +62,23 @@ def function_of(can_id: int) -> str:
     return FUNCTIONS.get(code, f"0x{code:03X}")
 
 
+def is_connection_set_frame(frame: can.Message) -> bool:
+    """True where ``frame`` may be of CiA 301's pre-defined connection set: an 11-bit classic data
+    frame of at most 8 bytes, NMT (0x000), SYNC (0x080), or an EMCY, PDO, SDO or heartbeat of node 1-127.
+
+    >>> is_connection_set_frame(can.Message(arbitration_id=0x705, data=b"\\x05", is_extended_id=False))
+    True
+    >>> is_connection_set_frame(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
+    False
+    """
+    if frame.is_extended_id or frame.is_fd or frame.is_error_frame or len(frame.data) > 8:
+        return False
+    can_id = frame.arbitration_id
+    if can_id in (0x000, 0x080):
+        return True
+    return (can_id & 0x780) in FUNCTIONS and can_id & 0x780 != 0x000 and node_of(can_id) >= 1
+
+
 def node_of(can_id: int) -> int:
     """The node id of a COB-ID of the pre-defined connection set (0 for NMT and SYNC)."""
     return can_id & 0x7F
