@@ -13,6 +13,7 @@ import copy
 import difflib
 import math
 import os
+import re
 import sys
 import tomllib
 from collections.abc import Mapping
@@ -89,8 +90,39 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         data = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, ValueError, RecursionError) as exc:
         # tomllib raises plain ValueError on integers beyond Python's digit limit.
-        raise ScenarioError(f"{source}: invalid TOML: {exc}") from exc
+        raise ScenarioError(f"{source}: invalid TOML: {_toml_error(text, exc)}") from exc
     return parse_scenario(data, source)
+
+
+#: Where tomllib's message says it stopped (its error has no line attribute before Python 3.14).
+_TOML_AT = re.compile(r"\(at line (\d+), column \d+\)$")
+#: A ``key = value`` line and a ``[table]`` or ``[[array]]`` header, as far as a key's name goes.
+_TOML_KEY = re.compile(r"\s*([\w\-.\"' ]+?)\s*=")
+_TOML_TABLE = re.compile(r"\s*\[\[?\s*([^\]]+?)\s*\]")
+
+
+def _toml_error(text: str, exc: Exception) -> str:
+    """tomllib's message with the text of the line it names; for a key given twice, the key first.
+
+    >>> at = tomllib.TOMLDecodeError("Cannot overwrite a value (at line 3, column 6)")
+    >>> _toml_error("[a]\\nx = 1\\nx = 2\\n", at)
+    '[a] x is given twice, a key once per table: Cannot overwrite a value (at line 3, column 6): x = 2'
+    """
+    message = str(exc)
+    where = _TOML_AT.search(message)
+    lines = text.splitlines()
+    if where is None or not 1 <= int(where.group(1)) <= len(lines):
+        return message
+    number = int(where.group(1))
+    line = lines[number - 1].strip()
+    shown = line if len(line) <= 80 else line[:77] + "..."
+    key = _TOML_KEY.match(line)
+    if not message.startswith("Cannot overwrite a value") or key is None:
+        return f"{message}: {shown}"
+    tables = (_TOML_TABLE.match(above) for above in reversed(lines[: number - 1]))
+    table = next((found.group(1) for found in tables if found), None)
+    name = f"[{table}] {key.group(1)}" if table else key.group(1)
+    return f"{name} is given twice, a key once per table: {message}: {shown}"
 
 
 def parse_scenario(data: dict, source: str = "<string>") -> Scenario:

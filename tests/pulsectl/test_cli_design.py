@@ -85,6 +85,7 @@ def test_gap_limited_schedule_runs_continuously(capsys, tmp_path):
         (None, "No such file"),
         ("name = 1\n", "name"),
         ("[hopper\n", "invalid TOML"),
+        ("[hopper]\ndiameter =\n", "invalid TOML: Invalid value (at line 2, column 11): diameter ="),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path, text, match):
@@ -108,3 +109,16 @@ def test_python_dash_m_runs_without_traceback(tmp_path):
     assert proc.returncode == EXIT_ERROR
     assert proc.stderr.strip().endswith("got 325 mm") and proc.stderr.count("\n") == 1
     assert "gap_width" in proc.stderr and "wide_gap.toml" in proc.stderr
+
+
+def test_a_key_written_twice_names_the_file_the_key_and_the_line(capsys, tmp_path):
+    lines = (ROOT / "scenarios" / "rig_a_gap160.toml").read_text(encoding="utf-8").splitlines()
+    first = next(n for n, line in enumerate(lines) if line.startswith("gap_width"))
+    lines.insert(first + 2, 'gap_width = "170 mm"')  # two lines below the first, in [hopper]
+    path = tmp_path / "twice.toml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    assert main(["design", str(path)]) == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith(f"pulsectl: error: {path}: invalid TOML: [hopper] gap_width is given twice")
+    assert f"(at line {first + 3}, column " in err and err.rstrip().endswith(': gap_width = "170 mm"')
