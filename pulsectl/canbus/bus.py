@@ -42,8 +42,11 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
         "interface": "python-can interface, e.g. socketcan, pcan, kvaser, vector; python-can's "
         "configuration files (~/.canrc, CAN_INTERFACE, ...) are not read",
         "channel": "channel of the interface, e.g. vcan0 or can0 for socketcan; any name on virtual",
-        "bitrate": "bit rate of the bus in bit/s, e.g. 500000 (default: the interface's own)",
-        "data_bitrate": "bit rate of the CAN FD data phase in bit/s",
+        "bitrate": "bit rate of the bus in bit/s, > 0, e.g. 500000 (default: the interface's own; the "
+        "virtual interface has none and ignores it)",
+        "data_bitrate": "bit rate of the CAN FD data phase in bit/s, > 0 (the virtual interface ignores it)",
+        "fd": "open the bus in CAN FD mode, e.g. to share a bus that carries CAN FD frames; the frames this "
+        "node sends keep the format the DBC or the EDS gives them (classical CAN, both)",
     }
     for action in parser._actions:
         if action.dest in helps:
@@ -95,12 +98,26 @@ class BusKwargsAction(argparse.Action):
         setattr(namespace, self.dest, kwargs)
 
 
+def check_bus_options(args: argparse.Namespace) -> None:
+    """A one-line :class:`OptionError` where ``-b/--bitrate`` or ``--data-bitrate`` is not > 0.
+
+    Whichever the interface: python-can passes the number on unchecked (``virtual`` ignores it,
+    as its ``--help`` says; a real interface fails in its own words or not at all).
+    """
+    for dest, flag in (("bitrate", "-b/--bitrate"), ("data_bitrate", "--data-bitrate")):
+        value = getattr(args, dest, None)
+        if value is not None and value <= 0:
+            raise OptionError(f"{flag} must be a bit rate > 0 bit/s, e.g. 500000, got {value}")
+
+
 def open_bus(args: argparse.Namespace, **kwargs) -> can.BusABC:
     """The bus the flags name; one line of error where it cannot be opened.
 
     python-can's configuration files (~/.canrc, CAN_INTERFACE, ...) are not read:
-    what the command line says is what is opened.
+    what the command line says is what is opened. The flags are checked first
+    (:func:`check_bus_options`).
     """
+    check_bus_options(args)
     try:
         return can.cli.create_bus_from_namespace(args, ignore_config=True, **kwargs)
     except (argparse.ArgumentError, can.CanError, OSError, ValueError, ImportError) as exc:

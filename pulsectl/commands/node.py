@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pulsectl.canbus.bus import add_bus_arguments, open_bus, open_log
+from pulsectl.canbus.bus import add_bus_arguments, check_bus_options, open_bus, open_log
 from pulsectl.canbus.canopen.drive import run_cia402_plant_node
+from pulsectl.canbus.canopen.loop import DEFAULT_DRIVE_NODE_ID
 from pulsectl.canbus.canopen.master import MASTER_NODE_ID, make_master
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.realtime import run_controller_node, run_plant_node
@@ -63,9 +64,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             )
             p.add_argument(
                 "--node-id",
-                default="5",
                 metavar="N",
-                help="CANopen node id of the drive with --profile cia402, 1-127",
+                help="CANopen node id of the drive with --profile cia402, 1-127 "
+                f"(default: {DEFAULT_DRIVE_NODE_ID}); an error without it",
             )
         else:
             p.add_argument(
@@ -78,18 +79,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             )
             p.add_argument(
                 "--drive-node-id",
-                default="5",
                 metavar="N",
-                help="CANopen node id of the drive the master commands with --profile cia402, 1-127",
+                help="CANopen node id of the drive the master commands with --profile cia402, 1-127 "
+                f"(default: {DEFAULT_DRIVE_NODE_ID}); an error without it",
             )
             p.add_argument(
                 "--node-id",
-                default=str(MASTER_NODE_ID),
                 metavar="N",
                 help="the master's own CANopen node id with --profile cia402, 1-127: its heartbeat 0x700+N, "
-                "the one it sets the drive to watch (0x1016:01)",
+                f"the one it sets the drive to watch (0x1016:01) (default: {MASTER_NODE_ID}); an error "
+                "without it",
             )
         p.set_defaults(run=run, node=name)
+
+
+def _or(text: str | None, default: int) -> str:
+    """The node id option as given, or ``default`` where it was not."""
+    return str(default) if text is None else text
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,19 +107,27 @@ def run(args: argparse.Namespace) -> int:
     ]
     runner = NODES[args.node][0]
     cia402 = getattr(args, "profile", "dbc") == "cia402"
+    for flag in ("--node-id", "--drive-node-id"):
+        given = getattr(args, flag[2:].replace("-", "_"), None)
+        if given is not None and not cia402:
+            raise OptionError(
+                f'{flag} applies only with --profile cia402 (a CANopen node id; the dbc profile has none), '
+                f'got "{given}" with --profile dbc'
+            )
     if cia402:
         if faults:
             raise OptionError("--fault acts on DBC messages; it does not apply with --profile cia402")
         if args.node == "plant":
-            node_id = node_id_option(args.node_id)
+            node_id = node_id_option(_or(args.node_id, DEFAULT_DRIVE_NODE_ID))
         else:
-            node_id = node_id_option(args.drive_node_id, "--drive-node-id")
-            master_node_id = node_id_option(args.node_id)
+            node_id = node_id_option(_or(args.drive_node_id, DEFAULT_DRIVE_NODE_ID), "--drive-node-id")
+            master_node_id = node_id_option(_or(args.node_id, MASTER_NODE_ID))
             if node_id == master_node_id:
                 raise OptionError(
                     f"--drive-node-id must not be the master's own node id {master_node_id} (--node-id), "
-                    f'got "{args.drive_node_id}"'
+                    f'got "{_or(args.drive_node_id, DEFAULT_DRIVE_NODE_ID)}"'
                 )
+    check_bus_options(args)  # before --can-log makes its file
     logger = open_log(args.can_log)
     bus = open_bus(args)
     try:

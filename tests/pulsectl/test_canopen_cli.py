@@ -149,3 +149,18 @@ def test_scenario_faults_of_the_dbc_are_refused_with_the_cia402_profile(capsys, 
         assert "[can] faults act on the DBC's messages and do not apply with --profile cia402" in (
             one_error_line(capsys)
         )
+
+
+@pytest.mark.parametrize(
+    ("node", "flag"),
+    [("plant", "--node-id"), ("controller", "--node-id"), ("controller", "--drive-node-id")],
+)
+def test_a_node_id_without_the_cia402_profile_is_refused_not_ignored(capsys, node, flag):
+    for profile in ([], ["--profile", "dbc"]):
+        args = [node, RIG_A_160, *profile, flag, "7", "-i", "virtual", "-c", uuid.uuid4().hex]
+        assert main([*args, "--duration", "0.1 s"]) == EXIT_ERROR
+        err = one_error_line(capsys)
+        assert err == (
+            f"pulsectl: error: {flag} applies only with --profile cia402 (a CANopen node id; the dbc "
+            'profile has none), got "7" with --profile dbc\n'
+        )

@@ -122,3 +122,27 @@ def test_a_bus_that_goes_away_is_a_bus_error():
             PollingSource(bus).drain()
     finally:
         bus.shutdown()
+
+
+@pytest.mark.parametrize("node", ["plant", "controller"])
+@pytest.mark.parametrize(("flag", "value"), [("-b", "0"), ("--bitrate", "-500000"), ("--data-bitrate", "0")])
+def test_a_bit_rate_not_above_zero_is_one_line_and_leaves_no_log(capsys, tmp_path, node, flag, value):
+    log = tmp_path / "frames.blf"
+    args = [node, RIG_A_160, flag, value, "--fd", "--can-log", str(log), "--duration", "0.1 s"]
+    assert main(args) == EXIT_ERROR
+    name = "-b/--bitrate" if flag in ("-b", "--bitrate") else "--data-bitrate"
+    err = one_error_line(capsys)
+    assert err == f"pulsectl: error: {name} must be a bit rate > 0 bit/s, e.g. 500000, got {int(value)}\n"
+    assert not log.exists()
+
+
+def test_bit_rate_and_fd_on_the_virtual_bus_are_taken_and_the_frames_stay_classical(capsys, tmp_path):
+    """virtual ignores -b; --fd opens the bus in FD mode, and what the node sends keeps the DBC's format."""
+    log = tmp_path / "frames.blf"
+    args = ["plant", RIG_A_160, "-b", "250000", "--fd", "--can-log", str(log), "--duration", "0.3 s"]
+    assert main([*args, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["status"] == "until"
+    frames = list(can.LogReader(str(log)))
+    assert frames and not any(f.is_fd for f in frames)
+    assert main(["decode", str(log)]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == f"{len(frames)} frames: {len(frames)} ok"
