@@ -121,8 +121,25 @@ def _toml_error(text: str, exc: Exception) -> str:
         return f"{message}: {shown}"
     tables = (_TOML_TABLE.match(above) for above in reversed(lines[: number - 1]))
     table = next((found.group(1) for found in tables if found), None)
+    path = [*(table.split(".") if table else ()), *key.group(1).split(".")]
+    if not _toml_has(lines[: number - 1], [part.strip().strip("\"'") for part in path]):
+        return f"{message}: {shown}"  # not a plain repeat (a key under one that holds a value, say)
     name = f"[{table}] {key.group(1)}" if table else key.group(1)
     return f"{name} is given twice, a key once per table: {message}: {shown}"
+
+
+def _toml_has(lines: list[str], path: list[str]) -> bool:
+    """True where the TOML ``lines`` parse and set the key ``path`` (in the last of an array of tables)."""
+    try:
+        node: Any = tomllib.loads("\n".join(lines))
+    except (tomllib.TOMLDecodeError, ValueError, RecursionError):
+        return False
+    for part in path:
+        node = node[-1] if isinstance(node, list) and node and isinstance(node[-1], dict) else node
+        if not isinstance(node, dict) or part not in node:
+            return False
+        node = node[part]
+    return True
 
 
 def parse_scenario(data: dict, source: str = "<string>") -> Scenario:
