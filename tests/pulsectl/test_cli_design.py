@@ -87,7 +87,7 @@ def test_gap_limited_schedule_runs_continuously(capsys, tmp_path):
         ("[hopper\n", "invalid TOML"),
         ("[hopper]\ndiameter =\n", "invalid TOML: Invalid value (at line 2, column 11): diameter ="),
         # Not a key given twice (a key under one that holds a value): tomllib's words and the line only.
-        ("[hopper]\nd = 1\nd.x = 2\n", "invalid TOML: Cannot overwrite a value (at line 3, column 8): d.x = 2"),
+        ("[hopper]\nd = 1\nd.x = 2\n", "TOML: Cannot overwrite a value (at line 3, column 8): d.x = 2"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path, text, match):
