@@ -43,7 +43,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "Decode every frame of a CAN log (BLF, ASC, or another format python-can reads, by "
             "extension) with the DBC of the message set, in order, as a receiver judges it: time, "
             "message, signals with units, and the E2E verdict (ok or the reason of rejection: "
-            f"{', '.join(REJECTIONS)}). Without --json it ends with the count of each verdict."
+            f"{', '.join(REJECTIONS)}). Without --json it ends with the count of each verdict. A log "
+            "of which no frame is in the DBC and every frame has a CANopen COB-ID gets a warning "
+            "suggesting --profile cia402."
         ),
     )
     p.add_argument("log", help="the CAN log, e.g. runs/rig_a.blf from simulate --bus virtual --can-log")
