@@ -42,8 +42,11 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
         "interface": "python-can interface, e.g. socketcan, pcan, kvaser, vector; python-can's "
         "configuration files (~/.canrc, CAN_INTERFACE, ...) are not read",
         "channel": "channel of the interface, e.g. vcan0 or can0 for socketcan; any name on virtual",
-        "bitrate": "bit rate of the bus in bit/s, e.g. 500000 (default: the interface's own)",
-        "data_bitrate": "bit rate of the CAN FD data phase in bit/s",
+        "bitrate": "bit rate of the bus in bit/s, > 0, e.g. 500000 (default: the interface's own; the "
+        "virtual interface has none and ignores it)",
+        "data_bitrate": "bit rate of the CAN FD data phase in bit/s, > 0 (the virtual interface ignores it)",
+        "fd": "open the bus in CAN FD mode, e.g. to share a bus that carries CAN FD frames; the frames this "
+        "node sends keep the format the DBC or the EDS gives them (classical CAN, both)",
     }
     for action in parser._actions:
         if action.dest in helps:
@@ -95,12 +98,26 @@ class BusKwargsAction(argparse.Action):
         setattr(namespace, self.dest, kwargs)
 
 
+def check_bus_options(args: argparse.Namespace) -> None:
+    """A one-line :class:`OptionError` where ``-b/--bitrate`` or ``--data-bitrate`` is not > 0.
+
+    Whichever the interface: python-can passes the number on unchecked (``virtual`` ignores it,
+    as its ``--help`` says; a real interface fails in its own words or not at all).
+    """
+    for dest, flag in (("bitrate", "-b/--bitrate"), ("data_bitrate", "--data-bitrate")):
+        value = getattr(args, dest, None)
+        if value is not None and value <= 0:
+            raise OptionError(f"{flag} must be a bit rate > 0 bit/s, e.g. 500000, got {value}")
+
+
 def open_bus(args: argparse.Namespace, **kwargs) -> can.BusABC:
     """The bus the flags name; one line of error where it cannot be opened.
 
     python-can's configuration files (~/.canrc, CAN_INTERFACE, ...) are not read:
-    what the command line says is what is opened.
+    what the command line says is what is opened. The flags are checked first
+    (:func:`check_bus_options`).
     """
+    check_bus_options(args)
     try:
         return can.cli.create_bus_from_namespace(args, ignore_config=True, **kwargs)
     except (argparse.ArgumentError, can.CanError, OSError, ValueError, ImportError) as exc:
@@ -249,11 +266,21 @@ def _unreadable(path: str, why: object) -> BusOpenError:
     return BusOpenError(f"cannot read the CAN log {path}: {' '.join(str(why).split())}")
 
 
+def log_formats() -> list[str]:
+    """The extensions of the CAN logs :func:`read_log` reads, sorted: python-can's readers and its plugins'.
+
+    >>> {".asc", ".blf"} <= set(log_formats())
+    True
+    """
+    return sorted(can.io.player.MESSAGE_READERS)
+
+
 def read_log(path: str, warnings: list[str]) -> Iterator[can.Message]:
     """The frames of a CAN log (BLF, ASC or any format ``can.LogReader`` knows, by extension), in order.
 
     A missing, empty or unreadable file (not a BLF, a BLF cut inside its header, damage
-    before the first frame), or a format python-can does not know, is a one-line
+    before the first frame), a directory, or a format python-can does not know (the
+    message lists the extensions it reads, :func:`log_formats`), is a one-line
     :class:`BusOpenError` naming the file.
 
     A BLF or ASC log that is visibly incomplete still gives the frames it holds whole (of
@@ -278,6 +305,8 @@ def read_log(path: str, warnings: list[str]) -> Iterator[can.Message]:
         size = Path(path).stat().st_size
     except OSError as exc:
         raise _unreadable(path, exc.strerror or exc) from exc
+    if Path(path).is_dir():
+        raise _unreadable(path, "is a directory, not a log file")
     suffix = Path(path).suffix.lower()
     if suffix in (".blf", ".asc") and size == 0:
         raise _unreadable(path, "the file is empty (0 bytes)")
@@ -289,6 +318,13 @@ def read_log(path: str, warnings: list[str]) -> Iterator[can.Message]:
         try:
             reader = can.LogReader(path)
         except _LOG_ERRORS as exc:
+            known = log_formats()  # after LogReader, which registers python-can's reader plugins
+            written = "".join(Path(path).suffixes[-2:] if suffix == ".gz" else [suffix]).lower()
+            if written.removesuffix(".gz") not in known:
+                shown = f'"{written}"' if written else "(no extension)"
+                read = ", ".join(known)
+                why = f"unknown log format {shown}; read are {read}, or one of them gzipped (.asc.gz)"
+                raise _unreadable(path, why) from exc
             raise _unreadable(path, exc) from exc
         with reader:
             if size == 0:
