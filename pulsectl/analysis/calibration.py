@@ -40,6 +40,16 @@ the standard error of a value is value·σ_log (first order).
 them, where cond(JᵀJ) of the log-scaled, weighted Jacobian exceeds :data:`MAX_CONDITION`,
 a correlation exceeds :data:`MAX_CORRELATION` in magnitude, or a parameter's log standard
 error exceeds :data:`MAX_LOG_STD_ERROR` (the data hardly depend on it: known to a factor e at best).
+
+A key that ends at one of its bounds (``KEY=LOW:HIGH``; least_squares' ``active_mask``, or within
+:data:`BOUND_RTOL` of the bound) is not estimated by the data: they want a value beyond the bound,
+and the optimum is not interior, so (JᵀJ)⁻¹ is no covariance for it. Such a key gets a warning
+naming it, the bound and its value, its standard error is None (null in JSON) and its
+correlations too; it is held at the bound for the rest, as in a reduced (projected) problem:
+the standard errors, correlations and identifiability checks of the other keys are those of a
+fit with it fixed there, and it takes no degree of freedom from the residual variance.
+``identifiable`` is then false. A key the data hardly depend on is reported as that, not as at
+a bound. Without ``=LOW:HIGH`` a key is unbounded (log(value) is free), so no bound is hit.
 """
 
 from __future__ import annotations
@@ -89,6 +99,9 @@ MAX_CONDITION = 1e10
 MAX_CORRELATION = 0.95
 #: A log-space standard error above this: the value is not determined even to a factor e.
 MAX_LOG_STD_ERROR = 1.0
+#: A fitted value within this relative distance of a bound is at it (least_squares' trf stops strictly
+#: inside; its own ``active_mask`` uses 1e-8 of the log value). Far below any statistical resolution.
+BOUND_RTOL = 1e-6
 #: τ of the bridging penalty, in m, where the file gives no ``gap_width_m_sigma``.
 BRIDGING_SCALE_M = 0.005
 #: The losses of least_squares offered by ``--loss`` (linear is plain least squares).
@@ -591,6 +604,17 @@ class CalibrationResult:
     scenario: Scenario
     evaluations: int
     series: list[dict[str, Any]] = field(default_factory=list)
+    #: Per key: -1 at its lower bound, +1 at its upper bound, 0 inside (or unbounded).
+    at_bound: np.ndarray | None = None
+
+    def bound_of(self, i: int) -> str | None:
+        """``"upper bound 4e-05 m"`` where key ``i`` ended at a bound, else None."""
+        side = 0 if self.at_bound is None else int(self.at_bound[i])
+        if side == 0:
+            return None
+        k = self.keys[i]
+        value = k.high if side > 0 else k.low
+        return f"{'upper' if side > 0 else 'lower'} bound {value:.6g} {k.unit}".rstrip()
 
     def to_dict(self, calibrated_scenario: str | None) -> dict[str, Any]:
         """The JSON of ``pulsectl calibrate --json`` (SI units)."""
@@ -730,7 +754,9 @@ def calibrate(
         )
         estimated = [g for g in groups if not g.given]
         if estimated:
-            _reweight(groups, estimated, fit.fun, p)
+            # A key held at its bound takes no degree of freedom from the residual variance.
+            pinned = np.count_nonzero(_bound_sides(fit.x, lb, ub, fit.active_mask))
+            _reweight(groups, estimated, fit.fun, p - pinned)
         # One file of unknown σ under plain least squares: its weights scale uniformly, the optimum
         # stays where it is (only the Jacobian below sees the new σ).
         uniform = len(estimated) == len(groups) == 1 and loss == "linear"
@@ -743,20 +769,36 @@ def calibrate(
             warnings.append(f"the fit did not converge: {fit.message}")
         # Standard errors from the Jacobian of the weighted residuals at the optimum (with a robust
         # loss too: the covariance of the weighted least-squares estimate at that point).
-        se_log, corr, ident, why = _uncertainty(jac(x), keys)
-        flat = np.array([any(f"hardly depend on {k.key} " in w for w in why) for k in keys])
+        j = jac(x)
+        flat = _hardly_depend(j)
+        left = "its initial value"
         if flat.any() and abs(x[flat]).max() > 0:
             # Where the data do not depend on a key, the optimizer's last step is noise: keep its
             # initial value (the others barely move, their Jacobian columns do not see it).
             x = np.where(flat, np.clip(0.0, lb, ub), x)
-            se_log, corr, ident, why = _uncertainty(jac(x), keys)
-            why = [w + " (left at its initial value)" if "hardly depend on" in w else w for w in why]
-        warnings += why
+            if np.any(np.clip(0.0, lb, ub)[flat] != 0.0):
+                left = "its initial value, or the bound nearest it"
+            j = jac(x)
+            flat = _hardly_depend(j)
+        # A key the data hardly depend on is reported as that, whatever bound the optimizer left it at.
+        sides = np.where(flat, 0, _bound_sides(x, lb, ub, fit.active_mask))
+        if sides.any():
+            # On the bound itself, not 1e-9 inside it where trf stopped: the value written is the bound.
+            snapped = np.where(sides < 0, lb, np.where(sides > 0, ub, x))
+            if np.any(snapped != x):
+                x = snapped
+                j = jac(x)
+        se_log, corr, ident, why = _uncertainty(j, keys, fixed=sides != 0)
+        why = [w + f" (left at {left})" if "hardly depend on" in w else w for w in why]
+        warnings += [_bound_warning(k, side) for k, side in zip(keys, sides, strict=True) if side] + why
     except KeyboardInterrupt:
         status = "interrupted"
         warnings.append("interrupted (Ctrl-C): the values are the best point so far, without standard errors")
         x = obj.best[1] if obj.best is not None else x0
         se_log, corr, ident = None, None, False
+        sides = _bound_sides(x, lb, ub)
+        x = np.where(sides < 0, lb, np.where(sides > 0, ub, x))
+        warnings += [_bound_warning(k, side) for k, side in zip(keys, sides, strict=True) if side]
     values = obj.values(x)
     fitted = obj.scenario_at(x)
     models = [model_of(fitted, ds) for ds in datasets]
@@ -775,6 +817,35 @@ def calibrate(
         scenario=fitted,
         evaluations=obj.evaluations,
         series=series,
+        at_bound=sides,
+    )
+
+
+def _bound_sides(
+    x: np.ndarray, lb: np.ndarray, ub: np.ndarray, active_mask: np.ndarray | None = None
+) -> np.ndarray:
+    """Per log parameter: -1 at its lower bound, +1 at its upper, 0 inside.
+
+    At a bound: least_squares says so (``active_mask``), or the value is within :data:`BOUND_RTOL`
+    of it (x is log(value/initial), so a relative distance in the value is a distance in x).
+    """
+    sides = np.zeros(len(x), dtype=int) if active_mask is None else np.asarray(active_mask, dtype=int)
+    with np.errstate(invalid="ignore"):
+        sides = np.where(np.isfinite(lb) & (x - lb <= BOUND_RTOL), -1, sides)
+        sides = np.where(np.isfinite(ub) & (ub - x <= BOUND_RTOL), 1, sides)
+    return sides
+
+
+def _bound_warning(k: FitKey, side: int) -> str:
+    """One line: the key, the bound and its value (SI, as the JSON gives it), and what it means."""
+    bound = k.high if side > 0 else k.low
+    where = "upper" if side > 0 else "lower"
+    beyond = "above" if side > 0 else "below"
+    return (
+        f"at bound: {k.key} ended at its {where} bound {bound:.6g} {k.unit}".rstrip()
+        + f": the data want a value {beyond} it; widen the bound (--fit {k.key}=LOW:HIGH), or the model "
+        "or the data are off; it is not identified by the data, so it has no standard error, and the "
+        "other keys' standard errors are those with it held at this bound"
     )
 
 
@@ -794,7 +865,39 @@ def _reweight(groups: list[_Group], estimated: list[_Group], r: np.ndarray, p: i
         g.sigma = np.full(n, s)
 
 
-def _uncertainty(jac: np.ndarray, keys: Sequence[FitKey]) -> tuple[np.ndarray, np.ndarray, bool, list[str]]:
+def _hardly_depend(jac: np.ndarray) -> np.ndarray:
+    """Per key: the data hardly depend on it, even alone (the others held) it is not known to a factor e."""
+    with np.errstate(divide="ignore"):
+        alone = 1.0 / np.sqrt(np.einsum("ij,ij->j", jac, jac))
+    return ~(alone <= MAX_LOG_STD_ERROR)
+
+
+def _uncertainty(
+    jac: np.ndarray, keys: Sequence[FitKey], *, fixed: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, bool, list[str]]:
+    """:func:`_free_uncertainty` of the keys not ``fixed`` (at a bound); NaN (null) for the fixed ones.
+
+    A fixed key is held where it is, as in the reduced problem of a bound-constrained fit: the
+    others' covariance is (J_freeᵀJ_free)⁻¹, their correlations with it NaN (its diagonal 1), and
+    ``identifiable`` is false (a key at its bound is not identified by the data).
+    """
+    p = len(keys)
+    fixed = np.zeros(p, dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
+    free = np.flatnonzero(~fixed)
+    se = np.full(p, np.nan)
+    corr = np.full((p, p), np.nan)
+    np.fill_diagonal(corr, 1.0)
+    if free.size == 0:
+        return se, corr, False, []
+    se_free, corr_free, ident, why = _free_uncertainty(jac[:, free], [keys[i] for i in free])
+    se[free] = se_free
+    corr[np.ix_(free, free)] = corr_free
+    return se, corr, ident and not fixed.any(), why
+
+
+def _free_uncertainty(
+    jac: np.ndarray, keys: Sequence[FitKey]
+) -> tuple[np.ndarray, np.ndarray, bool, list[str]]:
     """Log-space standard errors and the correlation from (JᵀJ)⁻¹; whether the data tell the keys apart."""
     names = [k.key for k in keys]
     jtj = jac.T @ jac
@@ -810,10 +913,7 @@ def _uncertainty(jac: np.ndarray, keys: Sequence[FitKey]) -> tuple[np.ndarray, n
     corr[~np.isfinite(se), :] = corr[:, ~np.isfinite(se)] = np.nan
     np.fill_diagonal(corr, 1.0)
     warnings: list[str] = []
-    # The data hardly depend on a key where even alone (the others held) it is not known to a factor e.
-    with np.errstate(divide="ignore"):
-        alone = 1.0 / np.sqrt(np.diag(jtj))
-    flat = [n for n, s in zip(names, alone, strict=True) if not s <= MAX_LOG_STD_ERROR]
+    flat = [n for n, f in zip(names, _hardly_depend(jac), strict=True) if f]
     se[[n in flat for n in names]] = np.inf
     corr[~np.isfinite(se), :] = corr[:, ~np.isfinite(se)] = np.nan
     np.fill_diagonal(corr, 1.0)
@@ -904,11 +1004,13 @@ def calibrated_toml(
     ]
     for i, k in enumerate(result.keys):
         se = None if result.std_errors is None else result.std_errors[i]
-        err = (
-            f" ± {se:.3g} {k.unit}".rstrip()
-            if se is not None and math.isfinite(se)
-            else " (no standard error)"
-        )
+        bound = result.bound_of(i)
+        if bound is not None:
+            err = f" (at its {bound}: no standard error)"
+        elif se is not None and math.isfinite(se):
+            err = f" ± {se:.3g} {k.unit}".rstrip()
+        else:
+            err = " (no standard error)"
         lines.append(
             f"# {k.key} = {result.values[i]:.6g} {k.unit}{err} (was {result.initial[i]:.6g} {k.unit})"
         )
@@ -923,10 +1025,17 @@ def plot_calibration(path: str | os.PathLike[str], result: CalibrationResult) ->
 
 
 def calibration_figure(result: CalibrationResult):
-    """Measured against fitted (top) and residuals (bottom), one column per measured column of each file."""
+    """Measured against fitted (top) and residuals (bottom), one column per measured column of each file.
+
+    Where a key ended at a bound, the figure's title says so: the fitted curve is then the best the
+    bounds allow, not the data's optimum.
+    """
     n = max(1, len(result.series))
     fig = new_figure((4.2 * n, 6.0))
     axes = fig.subplots(2, n, squeeze=False)
+    at = [f"{k.key} at its {result.bound_of(i)}" for i, k in enumerate(result.keys) if result.bound_of(i)]
+    if at:
+        fig.suptitle("fit ended at a bound: " + "; ".join(at), fontsize=8, color="tab:red")
     for j, s in enumerate(result.series):
         top, bottom = axes[0][j], axes[1][j]
         line = s["kind"] == "load_cell_trace"
@@ -948,6 +1057,7 @@ def calibration_figure(result: CalibrationResult):
 
 
 __all__ = [
+    "BOUND_RTOL",
     "BRIDGING_SCALE_M",
     "KINDS",
     "LOSSES",

@@ -162,11 +162,17 @@ def format_calibration(r: CalibrationResult, written: str | None) -> str:
     lines = [f"{r.scenario.source.split(' with ')[0]}: {r.evaluations} model evaluations", ""]
     lines.append(f"{'key':28} {'initial':>14} {'fitted':>14} {'std error':>12}  unit")
     for i, k in enumerate(r.keys):
-        se = "-" if r.std_errors is None else f"{r.std_errors[i]:.4g}"
+        if r.bound_of(i) is not None:
+            se = "at bound"
+        else:
+            se = "-" if r.std_errors is None else f"{r.std_errors[i]:.4g}"
         lines.append(f"{k.key:28} {r.initial[i]:>14.6g} {r.values[i]:>14.6g} {se:>12}  {k.unit}")
     if r.correlation is not None and len(r.keys) > 1:
-        lines += ["", "correlation (in --fit order):"]
-        lines += ["  " + " ".join(f"{x:+.3f}" for x in row) for row in r.correlation]
+        lines += ["", "correlation (in --fit order; - where a key has no standard error):"]
+        lines += [
+            "  " + " ".join(f"{x:+.3f}" if math.isfinite(x) else f"{'-':>6}" for x in row)
+            for row in r.correlation
+        ]
     lines += ["", "residuals (fitted − measured, in the measured unit):"]
     for res in r.residuals:
         lines.append(f"  {res['file']}: {res['kind']}, {res['n']} rows, {res['column']} rms {res['rms']:.4g}")
