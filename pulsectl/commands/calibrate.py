@@ -37,7 +37,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "load-cell trace through the event-driven plant. Data files are CSV with a header; their "
             "columns tell their kind (scenarios/README.md, Calibrating); a CAN log (--can-log) is read "
             "as a load-cell trace. Prints the fitted values, "
-            "standard errors, correlation and whether the data can tell the keys apart."
+            "standard errors, correlation and whether the data can tell the keys apart. A key that ends "
+            "at a bound of KEY=LOW:HIGH is shown 'at bound' with no standard error (null in --json), a "
+            "warning names it and the bound, and identifiable is false; the exit status stays 0."
         ),
     )
     p.add_argument("scenario", help="scenario file (TOML) to start from, e.g. scenarios/rig_a_gap160.toml")
@@ -57,7 +59,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="append",
         required=True,
         metavar="KEY[,KEY...]",
-        help="keys to fit, optionally KEY=LOW:HIGH in the key's unit, e.g. powder.permeation_size=10um:100um",
+        help=(
+            "keys to fit, optionally KEY=LOW:HIGH in the key's unit, e.g. powder.permeation_size=10um:100um; "
+            "a fit that ends at a bound says so (the data want a value beyond it)"
+        ),
     )
     p.add_argument("--loss", choices=LOSSES, default="linear", help="least_squares loss; soft_l1 is robust")
     p.add_argument(

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+import shlex
 from pathlib import Path
 
 import numpy as np
@@ -177,3 +179,17 @@ def test_within_the_relative_tolerance_of_a_bound_is_at_it():
     assert list(sides) == [-1, 0]
     unbounded = np.array([-np.inf, -np.inf]), np.array([np.inf, np.inf])
     assert list(cal._bound_sides(np.array([-1e300, 1e300]), *unbounded)) == [0, 0]
+
+
+def test_readme_and_help_show_what_the_user_sees(rig_a, shipped, capsys):
+    """The README quotes the warning of its own bounded example as the fit writes it; --help names it."""
+    readme = " ".join((ROOT / "README.md").read_text(encoding="utf-8").split())
+    (command,) = [c for c in re.findall(r"\$ (pulsectl calibrate [^$]*?)(?= the table)", readme)]
+    argv = shlex.split(command)[1:]
+    assert main([*argv, "--json"]) == 0
+    (warning,) = bound_warnings(strict_json(capsys.readouterr().out)["warnings"])
+    (quoted,) = re.findall(r"the warning `(at bound: [^`]*?); \.\.\.`", readme)
+    assert warning.startswith(quoted), (quoted, warning)
+    with pytest.raises(SystemExit):
+        main(["calibrate", "--help"])
+    assert "at bound" in " ".join(capsys.readouterr().out.split())
