@@ -610,11 +610,7 @@ class CalibrationResult:
     def bound_of(self, i: int) -> str | None:
         """``"upper bound 4e-05 m"`` where key ``i`` ended at a bound, else None."""
         side = 0 if self.at_bound is None else int(self.at_bound[i])
-        if side == 0:
-            return None
-        k = self.keys[i]
-        value = k.high if side > 0 else k.low
-        return f"{'upper' if side > 0 else 'lower'} bound {value:.6g} {k.unit}".rstrip()
+        return _bound_text(self.keys[i], side) if side else None
 
     def to_dict(self, calibrated_scenario: str | None) -> dict[str, Any]:
         """The JSON of ``pulsectl calibrate --json`` (SI units)."""
@@ -798,7 +794,9 @@ def calibrate(
         se_log, corr, ident = None, None, False
         sides = _bound_sides(x, lb, ub)
         x = np.where(sides < 0, lb, np.where(sides > 0, ub, x))
-        warnings += [_bound_warning(k, side) for k, side in zip(keys, sides, strict=True) if side]
+        warnings += [
+            _bound_warning(k, side, with_errors=False) for k, side in zip(keys, sides, strict=True) if side
+        ]
     values = obj.values(x)
     fitted = obj.scenario_at(x)
     models = [model_of(fitted, ds) for ds in datasets]
@@ -836,17 +834,25 @@ def _bound_sides(
     return sides
 
 
-def _bound_warning(k: FitKey, side: int) -> str:
-    """One line: the key, the bound and its value (SI, as the JSON gives it), and what it means."""
-    bound = k.high if side > 0 else k.low
-    where = "upper" if side > 0 else "lower"
-    beyond = "above" if side > 0 else "below"
-    return (
-        f"at bound: {k.key} ended at its {where} bound {bound:.6g} {k.unit}".rstrip()
-        + f": the data want a value {beyond} it; widen the bound (--fit {k.key}=LOW:HIGH), or the model "
-        "or the data are off; it is not identified by the data, so it has no standard error, and the "
-        "other keys' standard errors are those with it held at this bound"
+def _bound_text(k: FitKey, side: int) -> str:
+    """``"upper bound 4e-05 m"``: the bound a key ended at (side +1 upper, -1 lower), in SI as the JSON."""
+    value = k.high if side > 0 else k.low
+    return f"{'upper' if side > 0 else 'lower'} bound {value:.6g} {k.unit}".rstrip()
+
+
+def _bound_warning(k: FitKey, side: int, *, with_errors: bool = True) -> str:
+    """One line: the key, the bound and its value, what it means (and what its standard error is)."""
+    text = (
+        f"at bound: {k.key} ended at its {_bound_text(k, side)}: the data want a value "
+        f"{'above' if side > 0 else 'below'} it; widen the bound (--fit {k.key}=LOW:HIGH), or the model "
+        "or the data are off"
     )
+    if with_errors:
+        text += (
+            "; it is not identified by the data, so it has no standard error, and the other keys' "
+            "standard errors are those with it held at this bound"
+        )
+    return text
 
 
 def _reweight(groups: list[_Group], estimated: list[_Group], r: np.ndarray, p: int) -> None:

@@ -193,3 +193,21 @@ def test_readme_and_help_show_what_the_user_sees(rig_a, shipped, capsys):
     with pytest.raises(SystemExit):
         main(["calibrate", "--help"])
     assert "at bound" in " ".join(capsys.readouterr().out.split())
+
+
+def test_a_ctrl_c_whose_best_point_is_at_a_bound_says_so(rig_a, shipped):
+    """Interrupted once the first stage has reached 40 µm: the best point is at it, the warning says so."""
+    costs = []
+
+    def stop(n, cost):
+        costs.append(cost)
+        if n == 30:
+            raise KeyboardInterrupt
+
+    keys = cal.parse_fit(["powder.permeation_size=20um:40um,hopper.volume_below_gap"])
+    r = cal.calibrate(rig_a, shipped, keys, on_progress=stop)
+    assert r.status == "interrupted" and r.std_errors is None and not r.identifiable
+    assert_allclose(r.values[0], 40e-6, rtol=1e-12)
+    (warning,) = bound_warnings(r.warnings)
+    assert "upper bound 4e-05 m" in warning and "standard errors are those" not in warning
+    assert "at its upper bound 4e-05 m: no standard error" in cal.calibrated_toml(r, SHIPPED)
