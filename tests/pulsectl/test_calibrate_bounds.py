@@ -197,10 +197,7 @@ def test_readme_and_help_show_what_the_user_sees(rig_a, shipped, capsys):
 
 def test_a_ctrl_c_whose_best_point_is_at_a_bound_says_so(rig_a, shipped):
     """Interrupted once the first stage has reached 40 µm: the best point is at it, the warning says so."""
-    costs = []
-
     def stop(n, cost):
-        costs.append(cost)
         if n == 30:
             raise KeyboardInterrupt
 
