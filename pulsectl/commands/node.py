@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pulsectl.canbus.bus import add_bus_arguments, check_bus_options, open_bus, open_log
+from pulsectl.canbus.bus import add_bus_arguments, open_bus, open_log
 from pulsectl.canbus.canopen.drive import run_cia402_plant_node
 from pulsectl.canbus.canopen.loop import DEFAULT_DRIVE_NODE_ID
 from pulsectl.canbus.canopen.master import MASTER_NODE_ID, make_master
@@ -127,9 +127,14 @@ def run(args: argparse.Namespace) -> int:
                     f"--drive-node-id must not be the master's own node id {master_node_id} (--node-id), "
                     f'got "{_or(args.drive_node_id, DEFAULT_DRIVE_NODE_ID)}"'
                 )
-    check_bus_options(args)  # before --can-log makes its file
-    logger = open_log(args.can_log)
+    # The bus first: a bus that cannot be opened leaves no --can-log file behind (an empty log
+    # would read as a recording of nothing).
     bus = open_bus(args)
+    try:
+        logger = open_log(args.can_log)
+    except BaseException:
+        bus.shutdown()
+        raise
     try:
         if cia402 and args.node == "plant":
             stats = run_cia402_plant_node(

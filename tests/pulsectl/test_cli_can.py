@@ -66,6 +66,17 @@ def test_a_log_whose_folder_cannot_be_made_names_can_log(capsys, tmp_path, comma
     assert not log.parent.exists()
 
 
+@pytest.mark.parametrize("node", ["plant", "controller"])
+def test_a_bus_that_cannot_be_opened_leaves_no_log_file(capsys, tmp_path, node):
+    """The bus is opened before --can-log makes its file: no empty log of a run that never was."""
+    log = tmp_path / "frames.blf"
+    argv = [node, RIG_A_160, "-i", "socketcan", "-c", "nosuchcan0", "--can-log", str(log)]
+    argv += ["--duration", "1 s"]
+    assert main(argv) == EXIT_ERROR
+    assert "cannot open the CAN bus" in one_error_line(capsys)
+    assert not log.exists()
+
+
 def test_faults_need_the_virtual_bus(capsys):
     assert main(["simulate", RIG_A_160, "--until", "5 s", "--fault", "DriveCommand:drop"]) == EXIT_ERROR
     assert "need --bus virtual" in one_error_line(capsys)
