@@ -23,6 +23,16 @@ EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
 
 
+def interrupted(kept: tuple[int, int, str, Path] | None = None) -> int:
+    """Say on stderr that the command was stopped, and what it kept: ``(done, of, what, file)``.
+
+    ``pulsectl: interrupted; wrote 17 of 20 truths to out/truths.csv``; returns :data:`EXIT_INTERRUPTED`.
+    """
+    text = "" if kept is None else "; wrote {} of {} {} to {}".format(*kept)
+    print(f"pulsectl: interrupted{text}", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
 def load_checked(path: str) -> Scenario:
     """:func:`~pulsectl.scenario.load.load_scenario`, and its ``[can] faults`` against the DBC.
 

@@ -35,6 +35,7 @@ from pulsectl.canbus.loop import CanLoop
 from pulsectl.commands.options import (
     EXIT_ERROR,
     EXIT_INTERRUPTED,
+    interrupted,
     load_checked,
     out_dir_option,
     signals_held,
@@ -223,9 +224,7 @@ def run_truths(args: argparse.Namespace, until_s: float | None) -> int:
                 files.append(out / TRUTH_FILES["result"])
             remove_others(out, list(TRUTH_FILES.values()), files)
     if batch.status == "interrupted":
-        kept = f"; wrote {len(batch.rows)} of {len(batch.draws)} truths to {files[0]}" if files else ""
-        print(f"pulsectl: interrupted{kept}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return interrupted((len(batch.rows), len(batch.draws), "truths", files[0]) if files else None)
     if args.json:
         sys.stdout.write(dumps_json(batch.to_dict(), indent=2) + "\n")
     else:

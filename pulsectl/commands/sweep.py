@@ -10,7 +10,12 @@ from pathlib import Path
 from pulsectl.analysis.figures import plot_sweep
 from pulsectl.analysis.parallel import SerialRunner, make_runner
 from pulsectl.analysis.sweep import SweepResult, parse_vary, points_of, sweep
-from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option, signals_held
+from pulsectl.commands.options import (
+    interrupted,
+    load_checked,
+    out_dir_option,
+    signals_held,
+)
 from pulsectl.errors import OptionError
 from pulsectl.files import atomic_write, dumps_json, remove_others, write_csv
 
@@ -73,9 +78,7 @@ def run(args: argparse.Namespace) -> int:
                 written.append(out / FILE_NAMES["result"])
             remove_others(out, list(FILE_NAMES.values()), written)
     if result.status == "interrupted":
-        kept = f"; wrote {result.done} of {len(result.rows)} points to {written[0]}" if written else ""
-        print(f"pulsectl: interrupted{kept}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return interrupted((result.done, len(result.rows), "points", written[0]) if written else None)
     if args.json:
         sys.stdout.write(dumps_json(result.to_dict(), indent=2) + "\n")
     else:

@@ -12,7 +12,7 @@ from pulsectl.analysis.parallel import Interrupted, SerialRunner, make_runner
 from pulsectl.analysis.tuning import DEFAULT_GRID, DEFAULT_SPAN, GridResult, TuneResult, tune_schedule
 from pulsectl.analysis.uncertainty import sample_parameters
 from pulsectl.commands.options import (
-    EXIT_INTERRUPTED,
+    interrupted,
     load_checked,
     out_dir_option,
     signals_held,
@@ -123,15 +123,9 @@ def run(args: argparse.Namespace) -> int:
                 with signals_held():
                     write_csv(out / FILE_NAMES["grid"], GridResult.CSV_COLUMNS, grid.rows())
                     remove_others(out, list(FILE_NAMES.values()), [out / FILE_NAMES["grid"]])
-                n_done, n_all = int(grid.done.sum()), grid.done.size
-                print(
-                    f"pulsectl: interrupted; wrote {n_done} of {n_all} grid points to "
-                    f"{out / FILE_NAMES['grid']}",
-                    file=sys.stderr,
-                )
-            else:
-                print("pulsectl: interrupted", file=sys.stderr)
-            return EXIT_INTERRUPTED
+                done = int(grid.done.sum())
+                return interrupted((done, grid.done.size, "grid points", out / FILE_NAMES["grid"]))
+            return interrupted()
     if out is not None:
         with signals_held():  # the heatmap and JSON of this tuning, or a Ctrl-C before them
             if result.grid is not None:

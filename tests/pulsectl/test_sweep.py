@@ -13,6 +13,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
@@ -194,3 +195,34 @@ def test_three_keys_give_a_table_but_no_plot(tmp_path, capsys):
     assert main(argv) == 0
     data = json.loads(capsys.readouterr().out)
     assert len(data["rows"]) == 8 and not (out / "sweep.png").exists()
+
+
+def test_ctrl_c_keeps_the_points_done_and_only_this_sweeps_table(tmp_path, capsys, monkeypatch):
+    """Ctrl-C after half the chunks: the table of the points done, whole; an earlier sweep's plot and
+    JSON are not left beside it; one line naming what was kept; exit status 130."""
+    import pulsectl.commands.sweep as sweep_command
+    from pulsectl.analysis.parallel import SerialRunner
+
+    class CtrlCAfter(SerialRunner):
+        def map(self, fn, tasks, *, desc=None):
+            def task(i, *args):
+                if i >= len(tasks) // 2:
+                    raise KeyboardInterrupt
+                return fn(*args)
+
+            return super().map(task, [(i, *t) for i, t in enumerate(tasks)], desc=desc)
+
+    monkeypatch.setattr(sweep_command, "SerialRunner", CtrlCAfter)
+    out = tmp_path / "sweep"
+    out.mkdir()
+    for name in ("sweep.png", "sweep.json"):
+        (out / name).write_text("an earlier sweep's")
+    argv = ["sweep", str(RIG_A_160), "--vary", "hopper.gap_width=40mm:290mm:8", "--out", str(out)]
+    assert main(argv) == 130
+    err = capsys.readouterr().err
+    assert err == f"pulsectl: interrupted; wrote 4 of 8 points to {out / 'sweep.csv'}\n"
+    assert sorted(p.name for p in out.iterdir()) == ["sweep.csv"]
+    with open(out / "sweep.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    done = [float(r["hopper.gap_width_m"]) for r in rows if r["region"]]
+    assert done == pytest.approx(np.linspace(0.040, 0.290, 8)[:4], rel=1e-12)
