@@ -780,7 +780,7 @@ def calibrate(
         sides = np.where(flat, 0, _bound_sides(x, lb, ub, fit.active_mask))
         if sides.any():
             # On the bound itself, not 1e-9 inside it where trf stopped: the value written is the bound.
-            snapped = np.where(sides < 0, lb, np.where(sides > 0, ub, x))
+            snapped = _on_bounds(x, sides, lb, ub)
             if np.any(snapped != x):
                 x = snapped
                 j = jac(x)
@@ -793,7 +793,7 @@ def calibrate(
         x = obj.best[1] if obj.best is not None else x0
         se_log, corr, ident = None, None, False
         sides = _bound_sides(x, lb, ub)
-        x = np.where(sides < 0, lb, np.where(sides > 0, ub, x))
+        x = _on_bounds(x, sides, lb, ub)
         warnings += [
             _bound_warning(k, side, with_errors=False) for k, side in zip(keys, sides, strict=True) if side
         ]
@@ -832,6 +832,11 @@ def _bound_sides(
         sides = np.where(np.isfinite(lb) & (x - lb <= BOUND_RTOL), -1, sides)
         sides = np.where(np.isfinite(ub) & (ub - x <= BOUND_RTOL), 1, sides)
     return sides
+
+
+def _on_bounds(x: np.ndarray, sides: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+    """``x`` with each key at a bound (``sides`` of :func:`_bound_sides`) put on it exactly."""
+    return np.where(sides < 0, lb, np.where(sides > 0, ub, x))
 
 
 def _bound_text(k: FitKey, side: int) -> str:

@@ -288,11 +288,11 @@ def make_runner(workers: int | None = None, scheduler: str | None = None) -> Run
 
     ``workers`` None: one process per core; 1: in this process.
     """
+    if workers is not None and workers < 1:  # refused with --scheduler too, where it is not used
+        raise SchedulerError(f"--workers must be >= 1, got {workers}")
     if scheduler:
         return DaskRunner(scheduler)
     n = workers if workers is not None else (os.cpu_count() or 1)
-    if n < 1:
-        raise SchedulerError(f"--workers must be >= 1, got {n}")
     return SerialRunner() if n == 1 else PoolRunner(n)
 
 

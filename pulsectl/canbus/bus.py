@@ -98,7 +98,7 @@ class BusKwargsAction(argparse.Action):
         setattr(namespace, self.dest, kwargs)
 
 
-def check_bus_options(args: argparse.Namespace) -> None:
+def _check_bus_options(args: argparse.Namespace) -> None:
     """A one-line :class:`OptionError` where ``-b/--bitrate`` or ``--data-bitrate`` is not > 0.
 
     Whichever the interface: python-can passes the number on unchecked (``virtual`` ignores it,
@@ -115,9 +115,9 @@ def open_bus(args: argparse.Namespace, **kwargs) -> can.BusABC:
 
     python-can's configuration files (~/.canrc, CAN_INTERFACE, ...) are not read:
     what the command line says is what is opened. The flags are checked first
-    (:func:`check_bus_options`).
+    (:func:`_check_bus_options`).
     """
-    check_bus_options(args)
+    _check_bus_options(args)
     try:
         return can.cli.create_bus_from_namespace(args, ignore_config=True, **kwargs)
     except (argparse.ArgumentError, can.CanError, OSError, ValueError, ImportError) as exc:

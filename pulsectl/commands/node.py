@@ -93,11 +93,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         p.set_defaults(run=run, node=name)
 
 
-def _or(text: str | None, default: int) -> str:
-    """The node id option as given, or ``default`` where it was not."""
-    return str(default) if text is None else text
-
-
 def run(args: argparse.Namespace) -> int:
     scenario = load_checked(args.scenario)
     duration = time_option("--duration", args.duration)
@@ -118,14 +113,15 @@ def run(args: argparse.Namespace) -> int:
         if faults:
             raise OptionError("--fault acts on DBC messages; it does not apply with --profile cia402")
         if args.node == "plant":
-            node_id = node_id_option(_or(args.node_id, DEFAULT_DRIVE_NODE_ID))
+            node_id = node_id_option(args.node_id or str(DEFAULT_DRIVE_NODE_ID))
         else:
-            node_id = node_id_option(_or(args.drive_node_id, DEFAULT_DRIVE_NODE_ID), "--drive-node-id")
-            master_node_id = node_id_option(_or(args.node_id, MASTER_NODE_ID))
+            drive_text = args.drive_node_id or str(DEFAULT_DRIVE_NODE_ID)
+            node_id = node_id_option(drive_text, "--drive-node-id")
+            master_node_id = node_id_option(args.node_id or str(MASTER_NODE_ID))
             if node_id == master_node_id:
                 raise OptionError(
                     f"--drive-node-id must not be the master's own node id {master_node_id} (--node-id), "
-                    f'got "{_or(args.drive_node_id, DEFAULT_DRIVE_NODE_ID)}"'
+                    f'got "{drive_text}"'
                 )
     # The bus first: a bus that cannot be opened leaves no --can-log file behind (an empty log
     # would read as a recording of nothing).
@@ -164,7 +160,9 @@ def run(args: argparse.Namespace) -> int:
                 report_every_s=report_every or 0.0,
             )
     finally:
-        with signals_held():  # a second Ctrl-C or SIGTERM waits until the log is flushed and closed
+        # A first Ctrl-C or SIGTERM that comes now (the run ended on --duration) waits until the
+        # log is flushed and closed; later ones are let go by cli's stop_on_signal anyway.
+        with signals_held():
             bus.shutdown()
             if logger is not None:
                 logger.stop()

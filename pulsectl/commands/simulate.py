@@ -194,8 +194,6 @@ def run_truths(args: argparse.Namespace, until_s: float | None) -> int:
     """``simulate --truths N``: the batch of :mod:`pulsectl.analysis.truths`, its table and its files."""
     if args.truths < 1:
         raise OptionError(f"--truths must be >= 1, got {args.truths}")
-    if args.workers is not None and args.workers < 1:
-        raise OptionError(f"--workers must be >= 1, got {args.workers}")
     if args.seed is not None and args.seed < 0:
         raise OptionError(f"--seed must be >= 0, got {args.seed}")
     for flag, given in (

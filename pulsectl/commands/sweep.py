@@ -16,7 +16,6 @@ from pulsectl.commands.options import (
     out_dir_option,
     signals_held,
 )
-from pulsectl.errors import OptionError
 from pulsectl.files import atomic_write, dumps_json, remove_others, write_csv
 
 #: Files written into --out.
@@ -55,8 +54,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_checked(args.scenario)
-    if args.workers is not None and args.workers < 1:
-        raise OptionError(f"--workers must be >= 1, got {args.workers}")
     variations = [parse_vary(v) for v in args.vary]
     parsed = points_of(scenario, tuple(variations))  # every point checked before anything runs
     n_points = len(parsed[0])

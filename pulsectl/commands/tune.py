@@ -87,8 +87,6 @@ def run(args: argparse.Namespace) -> int:
     span = _span(args.span)
     if args.grid < 2:
         raise OptionError(f"--grid must be >= 2, got {args.grid}")
-    if args.workers is not None and args.workers < 1:
-        raise OptionError(f"--workers must be >= 1, got {args.workers}")
     if args.samples is not None and args.samples < 1:
         raise OptionError(f"--samples must be >= 1, got {args.samples}")
     draws = sample_parameters(scenario, samples=args.samples)

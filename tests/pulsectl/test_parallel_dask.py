@@ -208,3 +208,24 @@ def test_idle_workers_stopped_on_ctrl_c_die_quietly(monkeypatch, capfd):
         runner.close()
     err = capfd.readouterr().err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["tune", "{uncertain}"],
+        ["sweep", "{rig}", "--vary", "hopper.gap_width=40mm:290mm:3"],
+        ["simulate", "{uncertain}", "--truths", "2"],
+    ],
+    ids=["tune", "sweep", "truths"],
+)
+@pytest.mark.parametrize("scheduler", [[], ["--scheduler", "tcp://127.0.0.1:9"]], ids=["pool", "dask"])
+def test_workers_below_one_is_one_line_for_every_command(capsys, argv, scheduler):
+    """One check, make_runner's, for every command that takes --workers; with --scheduler too (where
+    the number is not used), before any connection is tried."""
+    uncertain = ROOT / "scenarios" / "rig_a_gap160_ramps3s_uncertain.toml"
+    paths = {"uncertain": str(uncertain), "rig": str(RIG_A_160)}
+    args = [a.format(**paths) for a in argv]
+    assert main([*args, "--workers", "0", *scheduler]) == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert err == "pulsectl: error: --workers must be >= 1, got 0\n", err

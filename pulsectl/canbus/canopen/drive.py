@@ -653,12 +653,11 @@ class Cia402Drive:
 
     def _ticks(self):
         env = self.env
-        realtime = isinstance(env, simpy.rt.RealtimeEnvironment)
         while True:
             self.receive()
             self.tick()
             yield env.timeout(TICK_S)
-            if realtime:
+            if self.realtime:
                 self.lateness.check()
 
     def stats(self) -> dict[str, Any]:
