@@ -6,9 +6,10 @@ ramps, ``tune --json`` and ``sweep --json`` for the README's examples, recorded
 from the code at commit 2af7b71, before this round's restructuring; the one
 exception is ``design_rig_a_gap160_shear_test``, recorded with its scenario when
 it was added (and held against rig A's design in ``tests/pulsectl/test_shear_test.py``), and
-``design_rig_a_gap160_truth`` and ``design_rig_a_gap160_ramps3s_uncertain``, recorded with their
-scenarios (their designs are those of rig A and of its 3 s ramp case: a truth is the plant's
-alone, and [sensors] and [uncertainty] take no part in a design). A change of
+``design_rig_a_gap160_truth``, ``design_rig_a_gap160_ramps3s_uncertain`` and
+``design_rig_a_gap160_adaptive``, recorded with their scenarios (their designs are those of
+rig A and of its 3 s ramp case: a truth is the plant's alone, and [sensors], [uncertainty] and
+the control mode take no part in a design). A change of
 layout must leave them as they are, to round-off; a change that means to alter
 an answer says so here, with the key and the reason.
 

@@ -438,7 +438,7 @@ def format_summary(
     over = "ABOVE" if s["max_psi"] > s["psi_max"] + 1e-9 else "within"
     digits = 4 if over == "ABOVE" else 3
     rows.append(f"max Ψ            {s['max_psi']:.{digits}f} ({over} Ψ_max {s['psi_max']:g})")
-    rows.append(f"peak Ψ per cycle {_peaks(s.get('cycle_peak_psi') or [])}")
+    rows.append(f"peak Ψ per cycle {_peaks(s.get('cycle_peak_psi') or [], s['psi_max'], s['mode'])}")
 
     def share(x: float) -> str:
         return f", {100.0 * x / duration:.0f} % of the run" if duration > 0.0 and x > 0.0 else ""
@@ -550,15 +550,21 @@ def _adaptive_rows(a: dict | None) -> list[str]:
     return rows
 
 
-def _peaks(peaks: Sequence[float]) -> str:
-    """First three and the last peak; whether the complete cycles' peaks creep up.
+def _peaks(peaks: Sequence[float], psi_max: float = 1.0, mode: str = "schedule") -> str:
+    """First three and the last peak; whether the complete cycles' peaks are steady or rise.
 
-    The last cycle is cut short by the end of the run, so it takes no part in the judgement.
+    The last cycle is cut short by the end of the run, so it takes no part in the judgement. Peaks
+    that rise past ``psi_max`` are the timer's knife edge ("creeps up past Ψ_max"); peaks that rise
+    and stay below it are only "rising" (in adaptive mode, the margin shrinking as the controller
+    learns: working as designed, not an alarm).
 
-    >>> _peaks([0.8, 0.8, 0.8, 0.8, 0.05])
+    >>> _peaks([0.8, 0.8, 0.8, 0.8, 0.05], 0.8)
     '0.800 0.800 0.800 ... 0.050 (last); steady: complete cycles 0.800-0.800'
-    >>> _peaks([0.70, 0.72, 0.75, 0.79, 0.83, 0.5])
-    '0.700 0.720 0.750 ... 0.500 (last); CREEPS UP: 0.700 -> 0.830 over 5 complete cycles'
+    >>> _peaks([0.70, 0.72, 0.75, 0.79, 0.83, 0.5], 0.8)
+    '0.700 0.720 0.750 ... 0.500 (last); creeps up past Ψ_max 0.8: 0.700 -> 0.830 over 5 complete cycles'
+    >>> _peaks([0.46, 0.66, 0.70, 0.74, 0.75, 0.3], 0.8, "adaptive")
+    '0.460 0.660 0.700 ... 0.300 (last); rising as the controller learns: 0.460 -> 0.750 over 5 complete \
+cycles, below Ψ_max 0.8'
     """
     if not peaks:
         return "none"
@@ -570,8 +576,12 @@ def _peaks(peaks: Sequence[float]) -> str:
         return shown
     head, tail = max(complete[:3]), max(complete[-3:])
     if tail - head > 1e-3:
-        n = len(complete)
-        return f"{shown}; CREEPS UP: {complete[0]:.3f} -> {max(complete):.3f} over {n} complete cycles"
+        n, top = len(complete), max(complete)
+        rise = f"{complete[0]:.3f} -> {top:.3f} over {n} complete cycles"
+        if top > psi_max + 1e-9:
+            return f"{shown}; creeps up past Ψ_max {psi_max:g}: {rise}"
+        why = "as the controller learns" if mode == "adaptive" else "toward Ψ_max"
+        return f"{shown}; rising {why}: {rise}, below Ψ_max {psi_max:g}"
     return f"{shown}; steady: complete cycles {min(complete):.3f}-{max(complete):.3f}"
 
 

@@ -157,6 +157,10 @@ def draw_plot(
     are the flows drawn (exact at constant frequency, chords on a ramp). For
     these, of the rows at one instant (an event and the command it triggers)
     only the last is drawn: the others held for no time and would show as spikes.
+    Where the run has two drive starts or more, a column on the right zooms on one steady cycle
+    (:func:`steady_cycle`, the one at half the run): Ψ with Ψ_max, the drive's frequency with its
+    ramps, ṁ_I and ṁ_II, and its t_op, t_idle and peak Ψ in numbers; it draws the rows the plot has
+    (every row up to :data:`PLOT_EXACT_ROWS`, else the extremes of each span).
     ``stop`` is asked between the steps; when true, :class:`PlotStopped` is raised.
     """
     # The object-oriented API on the Agg canvas: no pyplot, no global backend switch.
@@ -172,9 +176,76 @@ def draw_plot(
     psi_max = float(summary["psi_max"])
 
     check()
-    fig = new_figure((11.0, 9.0))
-    ax_psi, ax_f, ax_q, ax_m = fig.subplots(4, 1, sharex=True, height_ratios=(1.3, 0.8, 1.0, 0.9))
+    cycle = steady_cycle(t_s, np.asarray(trace["drive_state"]))
+    fig = new_figure((15.5, 9.0) if cycle is not None else (11.0, 9.0))
+    if cycle is not None:
+        grid = fig.add_gridspec(4, 2, width_ratios=(2.3, 1.0), height_ratios=(1.3, 0.8, 1.0, 0.9))
+        ax_psi = fig.add_subplot(grid[0, 0])
+        ax_f, ax_q, ax_m = (fig.add_subplot(grid[i, 0], sharex=ax_psi) for i in (1, 2, 3))
+        z_psi = fig.add_subplot(grid[0, 1])
+        z_f, z_q = (fig.add_subplot(grid[i, 1], sharex=z_psi) for i in (1, 2))
+        z_text = fig.add_subplot(grid[3, 1])
+        for ax in (ax_psi, ax_f, ax_q, z_psi, z_f):
+            ax.tick_params(labelbottom=False)
+    else:
+        ax_psi, ax_f, ax_q, ax_m = fig.subplots(4, 1, sharex=True, height_ratios=(1.3, 0.8, 1.0, 0.9))
 
+    last = _last_at_each_instant(t_s)
+    ramping = np.isin(np.asarray(trace["drive_state"])[last], ("accelerating", "decelerating"))
+    gap = np.asarray(trace["gap_flow_kg_s"], dtype=float)[last]
+    out = np.asarray(trace["outlet_flow_kg_s"], dtype=float)[last]
+    freq = np.asarray(trace["frequency_hz"], dtype=float)[last]
+    _draw_panels(
+        (ax_psi, ax_f, ax_q), t, psi, psi_max, t[last], freq, gap, out, ramping, legends=True
+    )
+
+    ax_m.plot(t, np.asarray(trace["silo_mass_kg"], dtype=float), color="tab:brown", lw=1.2)
+    ax_m.set_ylabel("silo mass (kg)")
+    ax_m.set_ylim(bottom=0.0)
+    ax_m.set_xlabel(f"time ({unit})")
+    ax_m.set_xlim(0.0, max(duration / scale, 1e-9))
+    for ax in (ax_psi, ax_f, ax_q, ax_m):
+        ax.grid(True, alpha=0.3)
+
+    if cycle is not None:
+        t0, t1 = cycle
+        rows = (t_s >= t0) & (t_s <= t1)
+        keep = rows[last]
+        _draw_panels(
+            (z_psi, z_f, z_q),
+            t_s[rows] - t0,
+            psi[rows],
+            psi_max,
+            t_s[last][keep] - t0,
+            freq[keep],
+            gap[keep],
+            out[keep],
+            ramping[keep],
+            legends=False,
+        )
+        z_q.set_xlabel("time in the cycle (s)")
+        z_q.tick_params(labelbottom=True)
+        z_psi.set_xlim(0.0, t1 - t0)
+        z_psi.set_title(f"one cycle, from the drive start at {t0 / scale:.1f} {unit}", fontsize="medium")
+        for ax in (z_psi, z_f, z_q):
+            ax.grid(True, alpha=0.3)
+        z_text.axis("off")
+        z_text.text(
+            0.0, 1.0, _cycle_text(t_s[rows] - t0, psi[rows], np.asarray(trace["drive_state"])[rows], psi_max),
+            va="top", ha="left", fontsize="small", family="monospace", transform=z_text.transAxes,
+        )
+    fig.suptitle(
+        f"{summary['scenario']}: {summary['status']}, "
+        f"mean throughput {summary['mean_throughput_kg_s']:.3f} kg/s, max Ψ {summary['max_psi']:.3f}",
+        fontsize="large",
+    )
+    check()
+    fig.savefig(f_png, format="png")
+
+
+def _draw_panels(axes, t, psi, psi_max, ts, freq, gap, out, ramping, *, legends: bool) -> None:
+    """Ψ with Ψ_max, the drive's frequency and the two flows, on the axes (Ψ, frequency, flows)."""
+    ax_psi, ax_f, ax_q = axes
     ax_psi.plot(t, psi, color="tab:blue", lw=1.0, label="Ψ")
     ax_psi.axhline(psi_max, color="tab:red", ls="--", lw=1.0, label=f"Ψ_max = {psi_max:g}")
     over = psi > psi_max + 1e-9
@@ -186,40 +257,60 @@ def draw_plot(
     ax_psi.set_ylim(0.0, max(1.0, float(np.max(psi, initial=0.0))) * 1.3)
     ax_psi.set_yticks(np.linspace(0.0, 1.0, 6))
     ax_psi.set_ylabel("filling degree Ψ")
-    ax_psi.legend(loc="upper right", fontsize="small", ncols=3)
-
-    last = _last_at_each_instant(t_s)
-    ts = t[last]
-    ramping = np.isin(np.asarray(trace["drive_state"])[last], ("accelerating", "decelerating"))
-    tf, f = _hold_or_ramp(ts, np.asarray(trace["frequency_hz"], dtype=float)[last], ramping)
+    tf, f = _hold_or_ramp(ts, freq, ramping)
     ax_f.plot(tf, f, color="tab:purple", lw=1.0)
     ax_f.set_ylabel("drive (Hz)")
     ax_f.set_ylim(bottom=0.0, top=max(1.0, float(np.max(f, initial=0.0))) * 1.15)
-
-    gap = np.asarray(trace["gap_flow_kg_s"], dtype=float)[last]
-    out = np.asarray(trace["outlet_flow_kg_s"], dtype=float)[last]
     ax_q.plot(*_hold_or_ramp(ts, gap, ramping), color="tab:orange", lw=0.9, label="ṁ_I, gap")
     ax_q.plot(*_hold_or_ramp(ts, out, ramping), color="tab:green", lw=1.2, label="ṁ_II, outlet")
     ax_q.set_ylabel("flow (kg/s)")
     q_max = max(1e-3, float(np.max(gap, initial=0.0)), float(np.max(out, initial=0.0)))
     ax_q.set_ylim(0.0, q_max * 1.4)
-    ax_q.legend(loc="upper right", fontsize="small", ncols=2)
+    if legends:
+        ax_psi.legend(loc="upper right", fontsize="small", ncols=3)
+        ax_q.legend(loc="upper right", fontsize="small", ncols=2)
 
-    ax_m.plot(t, np.asarray(trace["silo_mass_kg"], dtype=float), color="tab:brown", lw=1.2)
-    ax_m.set_ylabel("silo mass (kg)")
-    ax_m.set_ylim(bottom=0.0)
-    ax_m.set_xlabel(f"time ({unit})")
-    ax_m.set_xlim(0.0, max(duration / scale, 1e-9))
 
-    for ax in (ax_psi, ax_f, ax_q, ax_m):
-        ax.grid(True, alpha=0.3)
-    fig.suptitle(
-        f"{summary['scenario']}: {summary['status']}, "
-        f"mean throughput {summary['mean_throughput_kg_s']:.3f} kg/s, max Ψ {summary['max_psi']:.3f}",
-        fontsize="large",
+def steady_cycle(t_s: np.ndarray, drive_state: np.ndarray) -> tuple[float, float] | None:
+    """The pulse cycle to zoom on: from the last drive start at or before half the run to the next start.
+
+    A drive start is a row whose state leaves ``off``; None where the run has fewer than two starts
+    (continuous vibration, one pulse), since then there is no complete cycle to show.
+
+    >>> st = np.array(["off", "running", "off", "running", "off", "running", "off"])
+    >>> steady_cycle(np.array([0.0, 1.0, 20.0, 80.0, 100.0, 160.0, 180.0]), st)
+    (80.0, 160.0)
+    >>> steady_cycle(np.array([0.0, 1.0, 5.0]), np.array(["off", "running", "running"])) is None
+    True
+    """
+    state = np.asarray(drive_state).astype(str)
+    if state.size < 2:
+        return None
+    on = state != "off"
+    starts = t_s[1:][on[1:] & ~on[:-1]]
+    if on[0]:
+        starts = np.r_[t_s[:1], starts]
+    if starts.size < 2:
+        return None
+    middle = 0.5 * float(t_s[-1])
+    k = int(np.searchsorted(starts, middle, side="right")) - 1
+    k = min(max(k, 0), starts.size - 2)
+    return float(starts[k]), float(starts[k + 1])
+
+
+def _cycle_text(t: np.ndarray, psi: np.ndarray, state: np.ndarray, psi_max: float) -> str:
+    """The zoomed cycle in numbers: t_op (drive not off), t_idle, peak and least Ψ."""
+    on = np.asarray(state).astype(str) != "off"
+    stop = t[1:][~on[1:] & on[:-1]]
+    t_op = float(stop[0]) if stop.size else float(t[-1])
+    period = float(t[-1])
+    return (
+        f"t_op   {t_op:7.1f} s  (drive on, ramps included)\n"
+        f"t_idle {period - t_op:7.1f} s\n"
+        f"period {period:7.1f} s\n"
+        f"peak Ψ {float(np.max(psi)):7.3f}   (Ψ_max {psi_max:g})\n"
+        f"least Ψ {float(np.min(psi)):6.3f}"
     )
-    check()
-    fig.savefig(f_png, format="png")
 
 
 def _last_at_each_instant(t_s: np.ndarray) -> np.ndarray:
