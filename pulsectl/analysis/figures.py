@@ -6,6 +6,7 @@ Matplotlib's object-oriented API on the Agg canvas: no pyplot, no global backend
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -203,11 +204,18 @@ def plot_fig6(
     *,
     title: str,
     thresholds_m2: Sequence[float | None] | None = None,
+    paper_axis_top_m_s: float | None = None,
+    readings: Sequence[Sequence[tuple[float, float]] | None] | None = None,
 ) -> None:
     """The Fig. 6 picture: steady gap velocity against A_gap, bridging, region I and II marked.
 
     ``curves`` are (label, sweep rows over hopper.gap_width) pairs; each gets its
-    own panel with its regions shaded.
+    own panel with its regions shaded. What the paper's text gives of its Fig. 6 is drawn
+    where asked: each panel's bridging threshold (``thresholds_m2``, a dotted vertical) and
+    the top of the figure's velocity axis (``paper_axis_top_m_s``, a dash-dot horizontal; the
+    text gives the axis, 0 to 0.03 m/s, and no points). ``readings`` are (A_gap m², v m/s)
+    points per panel read off the figure, which are not in the text: they are drawn only
+    where given, labelled as a hypothetical reading.
     """
     fig = new_figure((5.4 * len(curves) if len(curves) > 1 else 7.5, 5.4))
     axes = np.atleast_1d(fig.subplots(1, len(curves), squeeze=False)[0])
@@ -216,10 +224,33 @@ def plot_fig6(
         thr = None if thresholds_m2 is None else thresholds_m2[k]
         area, region = _fig6_axes(ax, rows, label, "black", thr)
         _shade_regions(ax, area, region)
+        if paper_axis_top_m_s is not None:
+            ax.axhline(
+                paper_axis_top_m_s * 1e3,
+                color="0.35",
+                ls="-.",
+                lw=1.0,
+                label=f"paper (Fig. 6): axis to {paper_axis_top_m_s * 1e3:g} mm/s (the text gives no points)",
+            )
+        read = None if readings is None else readings[k]
+        if read:
+            ax.plot(
+                [a for a, _ in read],
+                [v * 1e3 for _, v in read],
+                "x",
+                color="tab:red",
+                ms=8,
+                mew=2,
+                label="a hypothetical reading of Fig. 6 (not in the paper's text)",
+            )
         ax.set_xlabel("annular gap area A_gap (m²)")
         ax.set_ylabel("steady gap velocity (mm/s)")
         ax.set_xlim(0.0, float(area.max()) * 1.06)
         top = max(float(np.nanmax([r["gap_velocity_m_s"] for r in rows])) * 1e3 * 1.12, 1.0)
+        if paper_axis_top_m_s is not None:
+            top = max(top, paper_axis_top_m_s * 1e3 * 1.08)
+        if read:
+            top = max(top, max(v for _, v in read) * 1e3 * 1.12)
         ax.set_ylim(0.0, top)
         ax.grid(True, alpha=0.3)
         ax.set_title(label, fontsize="medium")
@@ -235,6 +266,19 @@ def plot_fig6(
     save_png(fig, path)
 
 
+def _without_gap(name: str) -> str:
+    """A scenario's name without the gap width it names (a sweep of the gap replaces it).
+
+    >>> _without_gap("Rig A (Coperion), 160 mm gap")
+    'Rig A (Coperion)'
+    >>> _without_gap("Rig B, 90 mm gap, 273 mm outlet")
+    'Rig B, 273 mm outlet'
+    >>> _without_gap("my hopper")
+    'my hopper'
+    """
+    return re.sub(r",?\s*\d+(?:\.\d+)?\s*mm (?:annular )?gap", "", name).strip(" ,")
+
+
 def plot_sweep(path, result) -> bool:
     """A plot of a :class:`pulsectl.analysis.sweep.SweepResult`; False where there is none to draw.
 
@@ -247,7 +291,9 @@ def plot_sweep(path, result) -> bool:
     if not rows:
         return False
     if len(v) == 1 and v[0].key == "hopper.gap_width":
-        plot_fig6(path, [(result.scenario.name, rows)], title="Fig. 6: steady gap velocity against A_gap")
+        mm = [w * 1e3 for w in v[0].si if w is not None]
+        label = f"{_without_gap(result.scenario.name)}: gap width swept {min(mm):g}-{max(mm):g} mm"
+        plot_fig6(path, [(label, rows)], title="Fig. 6: steady gap velocity against A_gap")
         return True
     done = [(idx, r) for idx, r in zip(result.points, result.rows, strict=True) if r is not None]
     if len(v) == 1:
