@@ -110,6 +110,13 @@ def parse_vary(text: str) -> Variation:
     match = _RANGE.match(spec)
     if match:
         return _range(key, kind, unit, match, text)
+    if ":" in spec:  # a range that does not match START:STOP:COUNT (no count, or one part too many)
+        parts = spec.split(":")
+        missing = "no COUNT" if len(parts) == 2 else f"{len(parts)} parts"
+        raise SweepError(
+            f"--vary {key}: a range is START:STOP:COUNT such as {key}=40mm:290mm:26, "
+            f"got {describe_value(spec)} ({missing})"
+        )
     items = [s.strip() for s in spec.split(",")]
     if any(not s for s in items):
         raise SweepError(f"--vary {key}: empty value in {describe_value(spec)}")

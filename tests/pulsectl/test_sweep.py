@@ -145,6 +145,9 @@ def test_parse_vary_ranges_lists_and_units():
         ("sensors.seed=1:2:3", SweepError, "gives non-integers"),
         ("control.mode=a:b:2", SweepError, "a range needs numbers or quantities"),
         ("sensors.level_switches=0.1,0.2", SweepError, "lists cannot be swept"),
+        # A range without its count (a new user's first try) names the form, not the unit.
+        ("hopper.gap_width=40mm:290mm", SweepError, r"a range is START:STOP:COUNT .* \(no COUNT\)"),
+        ("hopper.gap_width=40mm:290mm:2:3", SweepError, r"\(4 parts\)"),
     ],
 )
 def test_parse_vary_errors(text, error, message):
