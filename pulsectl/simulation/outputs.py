@@ -55,6 +55,8 @@ __all__ = [
     "FILE_NAMES",
     "OutputSet",
     "PlotStopped",
+    "draw_cycle_plot",
+    "steady_cycle",
     "write_events_jsonl",
     "write_plot",
     "write_summary_json",
@@ -241,6 +243,45 @@ def draw_plot(
     )
     check()
     fig.savefig(f_png, format="png")
+
+
+def draw_cycle_plot(f_png: IO[bytes], trace: Mapping[str, np.ndarray], summary: Mapping[str, Any]) -> bool:
+    """One steady cycle alone (:func:`steady_cycle`), as PNG into ``f_png``; False where there is none.
+
+    The right-hand column of :func:`draw_plot` as a figure of its own, for the design report.
+    """
+    t_s = np.asarray(trace["t_s"], dtype=float)
+    state = np.asarray(trace["drive_state"])
+    cycle = steady_cycle(t_s, state)
+    if cycle is None:
+        return False
+    t0, t1 = cycle
+    psi = np.asarray(trace["psi"], dtype=float)
+    rows = (t_s >= t0) & (t_s <= t1)
+    last = _last_at_each_instant(t_s)
+    keep = rows[last]
+    ramping = np.isin(state[last], ("accelerating", "decelerating"))
+    fig = new_figure((8.0, 6.4))
+    axes = fig.subplots(3, 1, sharex=True, height_ratios=(1.3, 0.8, 1.0))
+    _draw_panels(
+        axes,
+        t_s[rows] - t0,
+        psi[rows],
+        float(summary["psi_max"]),
+        t_s[last][keep] - t0,
+        np.asarray(trace["frequency_hz"], dtype=float)[last][keep],
+        np.asarray(trace["gap_flow_kg_s"], dtype=float)[last][keep],
+        np.asarray(trace["outlet_flow_kg_s"], dtype=float)[last][keep],
+        ramping[keep],
+        legends=True,
+    )
+    axes[-1].set_xlabel("time in the cycle (s)")
+    axes[0].set_xlim(0.0, t1 - t0)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{summary['scenario']}: one cycle, from the drive start at {t0:.1f} s", fontsize="medium")
+    fig.savefig(f_png, format="png")
+    return True
 
 
 def _draw_panels(axes, t, psi, psi_max, ts, freq, gap, out, ramping, *, legends: bool) -> None:
