@@ -49,10 +49,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``pulsectl`` command line; returns the exit status."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args, extras = parser.parse_known_args(argv)
     except OptionError as exc:  # an option whose action checks its items (--bus-kwargs)
         print(f"pulsectl: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_ERROR
+    if extras:
+        parser.error(f"unrecognized arguments: {' '.join(extras)}{_hint(parser, args.command, extras)}")
     level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
@@ -80,6 +82,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("pulsectl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def _hint(parser: argparse.ArgumentParser, command: str, extras: Sequence[str]) -> str:
+    """What an unrecognized option was likely meant to be: the command's option given before the
+    command (``pulsectl --json design``), or the command's option it is close to (``--output``)."""
+    import difflib
+
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+    known = [o for o in sub._option_string_actions if o.startswith("--")]
+    hints = []
+    for extra in extras:
+        if not extra.startswith("-"):
+            continue
+        name = extra.split("=", 1)[0]
+        if name in sub._option_string_actions:
+            hints.append(f"{name} is an option of {command}: it goes after it, pulsectl {command} ... {name}")
+            continue
+        close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+        if close:
+            hints.append(f"{name}: did you mean {close[0]}? (pulsectl {command} --help lists the options)")
+    return "".join(f"; {h}" for h in hints)
 
 
 #: Packages whose RuntimeError or ValueError means "the numbers went out of range", not a bug of ours.

@@ -80,3 +80,28 @@ def test_help_exits_0_and_prints_to_stdout(capsys):
         main(["plant", "--help"])
     assert exc.value.code == 0
     assert "(default: pulsectl)" in " ".join(capsys.readouterr().out.split())
+
+
+@pytest.mark.parametrize(
+    ("argv", "hint"),
+    [
+        # A close misspelling of one of the command's options names it.
+        (["simulate", "scenarios/rig_a_gap160.toml", "--output", "x"], "--output: did you mean --out?"),
+        # A command's option given before the command says where it goes.
+        (["--json", "design", "scenarios/rig_a_gap160.toml"], "--json is an option of design: it goes after"),
+    ],
+)
+def test_an_unrecognized_option_gets_a_hint(argv, hint, capsys, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1].startswith("pulsectl: error: unrecognized arguments:") and hint in err[-1]
+
+
+def test_an_option_far_from_every_one_gets_no_guess(capsys, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    with pytest.raises(SystemExit):
+        main(["design", "scenarios/rig_a_gap160.toml", "--zzzzzz"])
+    assert capsys.readouterr().err.splitlines()[-1] == "pulsectl: error: unrecognized arguments: --zzzzzz"
