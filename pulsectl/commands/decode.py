@@ -31,7 +31,7 @@ from pulsectl.canbus.bus import read_log
 from pulsectl.canbus.canopen.network import is_connection_set_frame
 from pulsectl.canbus.canopen.traffic import VERDICTS, decode_cia402_frames, format_cia402_record
 from pulsectl.canbus.codec import REJECTIONS, MessageCodec
-from pulsectl.commands.options import node_id_option
+from pulsectl.commands.options import node_id_option, time_option
 from pulsectl.files import dumps_json
 
 
@@ -69,6 +69,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="with --profile cia402: the drive's CANopen node id, 1-127",
     )
+    p.add_argument(
+        "--frames",
+        action="store_true",
+        help="print every frame on a terminal too (without it, and without --id/--from/--until, a terminal "
+        "gets the summary only: frames per message, verdicts, first and last time; a pipe or file always "
+        "gets every frame)",
+    )
+    p.add_argument(
+        "--id",
+        action="append",
+        metavar="ID",
+        dest="ids",
+        help="only frames of this identifier (0x101, 257) or message name (DriveStatus, TPDO1); repeatable",
+    )
+    p.add_argument("--from", dest="t_from", metavar="TIME", help='only frames at or after TIME, e.g. "2 min"')
+    p.add_argument("--until", dest="t_until", metavar="TIME", help='only frames up to TIME, e.g. "3 h"')
     p.set_defaults(run=run)
 
 
@@ -146,8 +162,65 @@ def _noting_canopen(frames: Iterable[can.Message], counts: Counter[bool]) -> Ite
         yield frame
 
 
+def _selector(args: argparse.Namespace):
+    """The frames ``--id``, ``--from`` and ``--until`` keep, as a predicate on a record (None: all)."""
+    t_from = time_option("--from", args.t_from, allow_zero=True)
+    t_until = time_option("--until", args.t_until, allow_zero=True)
+    ids: set[int] = set()
+    names: set[str] = set()
+    for text in args.ids or ():
+        try:
+            ids.add(int(text, 0))
+        except ValueError:
+            names.add(text)
+    if t_from is None and t_until is None and not ids and not names:
+        return None
+
+    def keep(r: dict[str, Any]) -> bool:
+        if t_from is not None and r["t_s"] < t_from:
+            return False
+        if t_until is not None and r["t_s"] > t_until:
+            return False
+        return not (ids or names) or r["id"] in ids or str(r.get("message")) in names
+
+    return keep
+
+
+class _Summary:
+    """Frames per message with their verdicts and their first and last times, for a terminal."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, list[Any]] = {}
+
+    def add(self, r: dict[str, Any]) -> None:
+        name = str(r["message"]) if r.get("message") is not None else f"0x{r['id']:X}"
+        row = self.rows.setdefault(name, [0, r["t_s"], r["t_s"], Counter()])
+        row[0] += 1
+        row[1], row[2] = min(row[1], r["t_s"]), max(row[2], r["t_s"])
+        row[3][r["e2e"]] += 1
+
+    def lines(self) -> list[str]:
+        out = [f"{'message':<20} {'frames':>9} {'first (s)':>13} {'last (s)':>13}  verdicts"]
+        for name, (n, first, last, v) in self.rows.items():
+            verdicts = ", ".join(f"{k} {c}" for k, c in v.most_common())
+            out.append(f"{name:<20} {n:>9} {first:>13.6f} {last:>13.6f}  {verdicts}")
+        return out
+
+
+_NOT_SHOWN = (
+    "(frames not shown on a terminal: --frames shows them all; --id, --from, --until select; "
+    "a pipe or a file gets every frame)"
+)
+
+
 def run(args: argparse.Namespace) -> int:
+    keep = _selector(args)
+    # On a terminal a log of 10^5 frames would scroll for half a minute: the summary, unless asked.
+    summary = (
+        _Summary() if not args.json and not args.frames and keep is None and sys.stdout.isatty() else None
+    )
     verdicts: Counter[str] = Counter()
+    shown = 0
     canopen: Counter[bool] = Counter()  # frames of CANopen's connection set (True) and others, with the DBC
     incomplete: list[str] = []  # filled by read_log after the last frame
     frames = read_log(args.log, incomplete)
@@ -159,14 +232,27 @@ def run(args: argparse.Namespace) -> int:
         records, fmt, reasons = decode_frames(frames), format_record, REJECTIONS
     for record in records:
         verdicts[record["e2e"]] += 1
+        if summary is not None:
+            summary.add(record)
+            continue
+        if keep is not None and not keep(record):
+            continue
+        shown += 1
         line = dumps_json(record) if args.json else fmt(record)
         sys.stdout.write(line + "\n")
+    if summary is not None:
+        sys.stdout.write("\n".join(summary.lines()) + "\n")
     if not args.json:
         total = sum(verdicts.values())
         rejected = ", ".join(f"{verdicts[r]} {r}" for r in reasons if verdicts[r])
         sys.stdout.write(
-            f"{total} frames: {verdicts['ok']} ok" + (f", rejected {rejected}" if rejected else "") + "\n"
+            f"{total} frames: {verdicts['ok']} ok"
+            + (f", rejected {rejected}" if rejected else "")
+            + (f"; {shown} shown (--id, --from, --until)" if keep is not None else "")
+            + "\n"
         )
+        if summary is not None and total:
+            sys.stdout.write(_NOT_SHOWN + "\n")
     if args.profile == "dbc" and verdicts["unknown_id"] == canopen[True] > 0 and not canopen[False]:
         incomplete.insert(0, _CANOPEN_HINT)
     warnings = [f"{args.log}: {text}" for text in incomplete]

@@ -149,3 +149,41 @@ def test_an_unreadable_log_is_one_line_and_exit_2(capsys, tmp_path, name, conten
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"pulsectl: error: cannot read the CAN log {path}")
     assert match in err
+
+
+def _all_records(capsys, log_path) -> list[dict]:
+    assert main(["decode", str(log_path), "--json"]) == 0
+    return [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+
+
+def test_a_terminal_gets_the_summary_not_every_frame(capsys, log_path, monkeypatch):
+    records = _all_records(capsys, log_path)
+    monkeypatch.setattr("sys.stdout.isatty", lambda: True)
+    assert main(["decode", str(log_path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    # One row a message: its frame count and first/last time, counted from the full --json decode.
+    by_name: dict[str, list[float]] = {}
+    for r in records:
+        by_name.setdefault(r["message"], []).append(r["t_s"])
+    rows = {line.split()[0]: line.split() for line in out[1 : 1 + len(by_name)]}
+    assert set(rows) == set(by_name)
+    for name, times in by_name.items():
+        assert int(rows[name][1]) == len(times)
+        assert float(rows[name][2]) == pytest.approx(min(times), abs=1e-6)  # printed to 1 µs
+        assert float(rows[name][3]) == pytest.approx(max(times), abs=1e-6)
+    assert len(out) < 12 and "--frames" in out[-1]
+    # --frames prints them all on a terminal too.
+    assert main(["decode", str(log_path), "--frames"]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == len(records) + 1
+
+
+def test_id_from_and_until_select_frames(capsys, log_path):
+    records = _all_records(capsys, log_path)
+    argv = ["decode", str(log_path), "--json", "--id", "DriveStatus", "--id", "0x100", "--from", "0.5 s"]
+    assert main([*argv, "--until", "1 s"]) == 0
+    got = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    ids = {r["id"] for r in records if r["message"] == "DriveStatus"} | {0x100}
+    want = [r for r in records if r["id"] in ids and 0.5 <= r["t_s"] <= 1.0]
+    assert want and got == want
+    assert main(["decode", str(log_path), "--from", "0"]) == EXIT_ERROR
+    assert "--from" in capsys.readouterr().err
