@@ -432,6 +432,41 @@ class HopperPlant:
         regime = self._regime(q_in, q_out)
         return self._realised(regime, q_in, q_out)
 
+    # -- state snapshot --------------------------------------------------------------
+
+    def snapshot(self) -> dict[str, Any]:
+        """The plant's state at ``env.now`` as plain numbers, lists and dicts (JSON-able).
+
+        A new plant of the same config on an environment that starts at the snapshot's time
+        takes it with :meth:`restore` and runs on as this one does from here. Taking a snapshot
+        is a command that changes nothing: the event due now is taken and the plant plans
+        anew, as after :meth:`command` (so this plant and a restored one plan from one state).
+        """
+        self._catch_up()
+        self._poke()
+        state = {name: _plain(getattr(self, name)) for name in _SNAPSHOT_FIELDS}
+        state["rng"] = _plain(self._rng.bit_generator.state)
+        state["hopper_rng"] = _plain(self._hopper_rng.bit_generator.state)
+        state["done"] = self.done.triggered
+        return state
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Take a :meth:`snapshot` into this plant, new on an environment at the snapshot's time.
+
+        Raises ModelError where the plant has already run or the clock is not the snapshot's.
+        """
+        if self.env.now != state["t_s"]:
+            raise ModelError(f"a snapshot of t = {state['t_s']!r} s restored at t = {self.env.now!r} s")
+        if self._planned is not None or self.event_count:
+            raise ModelError("a snapshot is restored into a new plant, not into one that has run")
+        for name in _SNAPSHOT_FIELDS:
+            value = state[name]
+            setattr(self, name, list(value) if isinstance(value, list) else value)
+        self._rng.bit_generator.state = state["rng"]
+        self._hopper_rng.bit_generator.state = state["hopper_rng"]
+        if state["done"] and not self.done.triggered:
+            self.done.succeed(self.t_s)
+
     # -- the process -------------------------------------------------------------
 
     def _run(self):
@@ -844,3 +879,70 @@ class HopperPlant:
         if self.rate_hz_s == 0.0:
             return self._available(self.frequency_hz)
         return self._available(self._frequency_after(min(1e-9, 0.5 * self._ramp_left_s())))
+
+
+#: What changes as a plant runs: :meth:`HopperPlant.snapshot` keeps these (and the sensors' random
+#: streams); everything else of a plant follows from its config and environment (_REBUILT).
+_SNAPSHOT_FIELDS = (
+    "t_s",
+    "silo_kg",
+    "hopper_kg",
+    "discharged_kg",
+    "frequency_hz",
+    "target_hz",
+    "rate_hz_s",
+    "run_requested",
+    "commanded_hz",
+    "fault",
+    "exposure_s",
+    "consolidated",
+    "max_psi",
+    "_peak_psi",
+    "_run_peaks",
+    "_run_peak",
+    "_runs",
+    "time_above_psi_max_vibrating_s",
+    "time_full_vibrating_s",
+    "gap_bridged_time_s",
+    "silo_empty_time_s",
+    "event_count",
+    "_switches",
+    "initial_mass_kg",
+)
+#: A plant's attributes that a new plant of the same config and environment has as they were:
+#: its config and what follows from it, its sinks, SimPy's events and process, the random streams.
+_REBUILT = (
+    "env",
+    "config",
+    "flows",
+    "capacity_kg",
+    "record",
+    "on_event",
+    "max_events",
+    "max_event_rate_hz",
+    "_rng",
+    "_hopper_rng",
+    "_levels",
+    "rows",
+    "events",
+    "_row_sink",
+    "_event_sink",
+    "changed",
+    "done",
+    "_wake",
+    "_planned",
+    "process",
+)
+
+
+def _plain(value: Any) -> Any:
+    """A copy of a state value as JSON's types: dicts, lists, floats, ints, bools, strings, None."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (bool, int, float, str)) or value is None:
+        return value
+    if isinstance(value, np.generic):
+        return value.item()
+    raise ModelError(f"a plant state of type {type(value).__name__} is not a plain value: {value!r}")
