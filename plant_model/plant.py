@@ -296,7 +296,8 @@ class HopperPlant:
         """
         if not self._runs:
             return []
-        self._catch_up()
+        # Not _catch_up(): an event it took without a re-plan would be taken again by the process.
+        self._advance(self.env.now)
         return [*self._run_peaks, max(self._run_peak, self.psi)]
 
     def _note_psi(self, psi: float) -> None:

@@ -88,3 +88,15 @@ def test_restore_refuses_a_plant_that_has_run_or_another_time(config):
         HopperPlant(simpy.Environment(), config).restore(state)
     with pytest.raises(ModelError, match="new plant"):
         plant.restore(state)
+
+
+def test_run_peaks_at_an_event_instant_leave_the_event_to_the_plant(config):
+    """run_peaks_psi() read at the very instant of a planned event (the ramp's end, 3 s after the
+    start) must not take it: the plant's process takes it, once (taken twice, it is logged twice)."""
+    env = simpy.Environment()
+    plant = HopperPlant(env, config)
+    plant.command(True)
+    env.run(until=3.0)  # stops before the plant's own events at 3.0
+    assert plant.run_peaks_psi()
+    env.run(until=5.0)
+    assert [e.kind for e in plant.events].count("drive_running") == 1
