@@ -11,6 +11,7 @@ x``). The rooms and what each may import:
 - ``simulation``: one run; it does not know CAN (the CAN loop is handed to it);
 - ``canbus``: the CAN side; it does not know the simulation that may run it;
 - ``analysis``, ``report``: on top of the simulation, without CAN;
+- ``fmu``: the plant as an FMU, on the simulation, without CAN;
 - ``commands`` and ``cli``: wire everything together.
 
 Within ``canbus``, exactly one module speaks cantools (``codec``) and one
@@ -37,7 +38,9 @@ ALLOWED = {
     "canbus": {"plant_model", "base", "control", "scenario"},
     "analysis": {"plant_model", "base", "control", "scenario", "simulation"},
     "report": {"plant_model", "base", "control", "scenario", "simulation", "analysis"},
-    "commands": {"plant_model", "base", "control", "scenario", "simulation", "canbus", "analysis", "report"},
+    "fmu": {"plant_model", "base", "control", "scenario", "simulation"},
+    "commands": {"plant_model", "base", "control", "scenario", "simulation", "canbus", "analysis", "report"}
+    | {"fmu"},
     "cli": {"plant_model", "base", "commands"},
 }
 #: Rooms that may import a bus library at all.

@@ -1,5 +1,5 @@
 """The sub-commands of ``pulsectl``; each module has ``add_parser(subparsers)`` and sets ``run``."""
 
-from pulsectl.commands import calibrate, dbc, decode, design, eds, node, simulate, sweep, tune
+from pulsectl.commands import calibrate, dbc, decode, design, eds, fmu, node, simulate, sweep, tune
 
-COMMANDS = (design, simulate, node, dbc, eds, decode, tune, sweep, calibrate)
+COMMANDS = (design, simulate, node, dbc, eds, decode, tune, sweep, calibrate, fmu)

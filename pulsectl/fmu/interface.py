@@ -233,6 +233,14 @@ def _outputs(scenario: Scenario) -> tuple[Variable, ...]:
             None,
             lambda p, o: p.psi,
         ),
+        _out(
+            "psi_run_peak",
+            "Real",
+            "continuous",
+            "highest Ψ since the last run request after a stop: this cycle's peak so far (dimensionless)",
+            None,
+            lambda p, o: (p.run_peaks_psi() or [p.psi])[-1],
+        ),
         _out("silo_mass", "Real", "continuous", "powder in the silo", "kg", lambda p, o: p.silo_kg),
         _out(
             "hopper_mass",
