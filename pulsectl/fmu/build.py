@@ -31,9 +31,17 @@ Needs a Python with pulsectl installed; the scenario is resources/scenario.toml.
 
 from pulsectl.fmu.slave import HopperSlave
 
+#: pythonfmu 0.7's loader (findClass) releases a reference to this module's namespace that it does not
+#: own, once per instantiation; each instance takes one back, or the namespace is freed under the module.
+_NAMESPACE_REFERENCES = []
+
 
 class PulsectlHopper(HopperSlave):
     """The plant of the scenario in this FMU's resources."""
+
+    def __init__(self, **kwargs):
+        _NAMESPACE_REFERENCES.append(globals())
+        super().__init__(**kwargs)
 '''
 #: The scenario's name inside the FMU.
 SCENARIO_FILE = "scenario.toml"

@@ -210,8 +210,9 @@ class HopperSlave(Fmi2Slave):
 
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
         try:
-            self._parameters = dict(state["parameters"])
-            self._inputs = dict(state["inputs"])
+            # In place: the variables' getters and setters hold these dicts.
+            for mine, theirs in ((self._parameters, state["parameters"]), (self._inputs, state["inputs"])):
+                mine.update({name: theirs[name] for name in mine})
             self._refused = dict(state["refused"])
             self._stepper = None
             stepper = self._ensure_stepper()
