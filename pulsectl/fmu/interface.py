@@ -216,7 +216,7 @@ def _inputs(scenario: Scenario) -> tuple[Variable, ...]:
             "Boolean",
             "input",
             "discrete",
-            "a rising edge clears a latched drive fault; the drive then waits for drive.run",
+            "a rising edge clears a latched drive fault; the drive then starts on a rising edge of drive.run",
             start=False,
         ),
     )

@@ -122,6 +122,7 @@ class PlantStepper:
         self.time_s = float(start_time_s)
         self._new_plant(self.time_s)
         self._reset_input = False
+        self._run_armed = True  # False from a fault reset to the next drive.run = false
         #: The outputs at the present communication point, by name.
         self.values: dict[str, Any] = self.read()
 
@@ -147,14 +148,22 @@ class PlantStepper:
         self.values = self.read()
 
     def apply(self, inputs: DriveInputs) -> None:
-        """Command the drive as ``inputs`` say, now: a rising fault_reset clears a fault first."""
+        """Command the drive as ``inputs`` say, now.
+
+        A rising fault_reset clears a latched fault; after it the drive starts only on a rising edge
+        of ``run`` (a run request held through the reset does not restart it), as the DBC's drive.
+        """
         frequency_hz = check_frequency(inputs.frequency_hz)
         plant = self.plant
         if inputs.fault_reset and not self._reset_input:
             plant.reset()
+            self._run_armed = False
         self._reset_input = bool(inputs.fault_reset)
-        if (bool(inputs.run), frequency_hz) != (plant.run_requested, plant.commanded_hz):
-            plant.command(bool(inputs.run), frequency_hz)
+        if not inputs.run:
+            self._run_armed = True
+        run = bool(inputs.run) and self._run_armed
+        if (run, frequency_hz) != (plant.run_requested, plant.commanded_hz):
+            plant.command(run, frequency_hz)
 
     def read(self) -> dict[str, Any]:
         """The outputs now (sensors read once, their noise drawn once, at each communication point)."""
@@ -169,6 +178,7 @@ class PlantStepper:
         return {
             "time_s": self.time_s,
             "reset_input": self._reset_input,
+            "run_armed": self._run_armed,
             "values": dict(self.values),
             "plant": self.plant.snapshot(),
         }
@@ -180,4 +190,5 @@ class PlantStepper:
         self.plant.restore(plant_state)
         self.time_s = float(state["time_s"])
         self._reset_input = bool(state["reset_input"])
+        self._run_armed = bool(state["run_armed"])
         self.values = dict(state["values"])
