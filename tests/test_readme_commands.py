@@ -137,3 +137,37 @@ def test_the_readme_cia402_excerpt_is_what_the_commands_print(tmp_path, capsys):
     assert len(excerpt) >= 15
     missing = [line for line in excerpt if line not in printed]
     assert not missing, missing
+
+
+def test_the_readme_fmu_walk_through_runs(tmp_path):
+    """Build, inspect, simulate and plot as the README's FMU section writes them (runs/ in a temporary
+    folder): the FMU is made, fmpy reads and runs it on the input file, the plot is drawn."""
+    pytest.importorskip("pythonfmu")
+    pytest.importorskip("fmpy")
+    import csv
+
+    def here(command: str) -> list[str]:
+        return [str(tmp_path / w) if w.startswith("runs/") else w for w in shlex.split(command)[1:]]
+
+    (build,) = shell_lines("pulsectl fmu ")
+    (info,) = shell_lines("fmpy info ")
+    (simulate,) = shell_lines("fmpy simulate ")
+    for argv in (
+        [sys.executable, "-m", "pulsectl", *here(build)],
+        [sys.executable, "-m", "fmpy", *here(info)],
+    ):
+        done = run(argv)
+        assert done.returncode == 0, done.stderr
+    assert "drive.run" in done.stdout and "Co-Simulation" in done.stdout
+    done = run([sys.executable, "-m", "fmpy", *here(simulate)])
+    assert done.returncode == 0, done.stderr
+    with open(tmp_path / "runs" / "rig_a_fmu.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert float(rows[-1]["time"]) == pytest.approx(400.0)
+    assert max(float(r["psi"]) for r in rows) > 0.5  # it pulsed
+    lines = README.splitlines()
+    start = lines.index("    import csv")
+    end = next(i for i in range(start, len(lines)) if lines[i].startswith("    fig.savefig("))
+    script = "\n".join(line[4:] for line in lines[start : end + 1]).replace('"runs/', f'"{tmp_path}/runs/')
+    exec(compile(script, "README.md", "exec"), {})
+    assert (tmp_path / "runs" / "rig_a_fmu.png").stat().st_size > 0

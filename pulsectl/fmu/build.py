@@ -80,8 +80,11 @@ def build_fmu(scenario_path: str | os.PathLike[str], fmu_path: str | os.PathLike
     target = Path(fmu_path)
     if target.suffix != ".fmu":
         raise OutputError(f"-o {target}: an FMU file name must end in .fmu")
-    if not target.parent.is_dir():
-        raise OutputError(f"-o {target}: the directory {target.parent} does not exist")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        reason = exc.strerror or exc
+        raise OutputError(f"-o {target}: cannot make the directory {target.parent}: {reason}") from exc
     with tempfile.TemporaryDirectory(prefix="pulsectl_fmu_") as tmp:
         src = Path(tmp) / "src"
         src.mkdir()
