@@ -116,14 +116,18 @@ def run_plant(scenario, t_op: float, t_idle: float, end_s: float) -> float:
     return time.perf_counter() - start
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description=__doc__.split("\n")[0], formatter_class=DefaultsHelpFormatter
     )
     parser.add_argument("--steps", type=float, nargs="+", default=[0.01, 0.1, 1.0], help="step sizes, s")
     parser.add_argument("--span", type=float, default=0.0, help="simulated seconds (0: the whole discharge)")
     parser.add_argument("--check-goals", action="store_true", help="exit 1 where a goal is missed")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     scenario = load_scenario(SCENARIO)
     design = design_scenario(scenario)
     t_op, t_idle = schedule_times(scenario, design)
