@@ -61,6 +61,7 @@ class HopperSlave(Fmi2Slave):
         self._stepper_parameters: dict[str, float] | None = None
         self._start_time_s = 0.0
         self._initialized = False
+        self._types = {v.name: v.type for v in self.interface.variables}
         for v in self.interface.variables:
             self.register_variable(self._variable(v), nested=False)
 
@@ -119,17 +120,19 @@ class HopperSlave(Fmi2Slave):
 
     def _output(self, name: str) -> Any:
         stepper = self._ensure_stepper()
-        if stepper is None:
-            return math.nan if name not in ("drive.state", "drive.fault_code", "gap_bridged") else 0
-        value = stepper.values[name]
-        return math.nan if value is None else value
+        value = None if stepper is None else stepper.values[name]
+        if value is None:  # no plant (its parameters are refused): NaN, or 0 for Integer and Boolean
+            return math.nan if self._types[name] == "Real" else 0
+        return value
 
     def _ensure_stepper(self) -> PlantStepper | None:
         """The plant of the present parameters, built (again) where they changed before the
-        initialization ended; None where the scenario refuses them."""
+        initialization ended; None where the scenario refuses them (tried again once one is set)."""
         if self._stepper is not None and (self._initialized or self._stepper_parameters == self._parameters):
             return self._stepper
         self._stepper = None
+        if "parameters" in self._refused:
+            return None
         try:
             self._stepper = PlantStepper(
                 self.scenario, parameters=self._parameters, start_time_s=self._start_time_s
@@ -170,6 +173,8 @@ class HopperSlave(Fmi2Slave):
     # -- FMI calls -------------------------------------------------------------------
 
     def setup_experiment(self, start_time: float, stop_time: float | None, tolerance: float | None) -> None:
+        if float(start_time) != self._start_time_s and not self._initialized:
+            self._stepper = None  # a plant read before now started at 0 s
         self._start_time_s = float(start_time)
 
     def exit_initialization_mode(self) -> None:

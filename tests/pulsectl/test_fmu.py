@@ -388,5 +388,26 @@ def test_a_parameter_the_scenario_refuses_is_an_fmi_error_naming_it(fmus):
     assert raised.value.status == fmi2Discard
     errors = [m for status, m in log.messages if status == 3]
     assert any("gap_width must be < diameter/2" in m and "hopper.gap_width" in m for m in errors), errors
+    fmu.getReal([vr["psi"], vr["silo_mass"]])  # outputs of no plant: the plant is not tried again
+    fmu.getReal([vr["psi"]])
+    # Once when the plant was built at the end of the initialization, once for the refused step.
+    assert sum("gap_width must be" in m for m in (m for _, m in log.messages)) == 2
     fmu.terminate()
     fmu.freeInstance()
+
+
+def test_a_start_time_other_than_zero(fmus):
+    """FMPy from 100 s: the plant starts at 100 s (setupExperiment) and runs from there, so Ψ at 110 s
+    is Ψ after 10 s of running from an empty hopper (below full: the check sees the start time)."""
+    from pulsectl.fmu.signals import SIGNAL_DTYPE
+
+    signal = np.array([(100.0, True, 25.0, False), (130.0, True, 25.0, False)], dtype=SIGNAL_DTYPE)
+    result = simulate_fmu(
+        fmus["rig_a_gap160"], start_time=100.0, stop_time=130.0, output_interval=1.0, input=signal
+    )
+    assert result["time"][0] == 100.0 and result["time"][-1] == pytest.approx(130.0)
+    oracle = PlantStepper(load_scenario(ROOT / "scenarios" / "rig_a_gap160.toml"))
+    oracle.step(0.0, 10.0, DriveInputs(run=True, frequency_hz=25.0))
+    at_110 = result["psi"][np.isclose(result["time"], 110.0)]
+    assert 0.0 < oracle.values["psi"] < 0.9
+    np.testing.assert_allclose(at_110, oracle.values["psi"], rtol=1e-12)
