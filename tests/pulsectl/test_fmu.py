@@ -411,3 +411,29 @@ def test_a_start_time_other_than_zero(fmus):
     at_110 = result["psi"][np.isclose(result["time"], 110.0)]
     assert 0.0 < oracle.values["psi"] < 0.9
     np.testing.assert_allclose(at_110, oracle.values["psi"], rtol=1e-12)
+
+
+def test_running_an_fmu_needs_no_pythonfmu_installed(fmus, tmp_path):
+    """In a fresh Python where ``import pythonfmu`` from the installed packages fails, FMPy still runs
+    the FMU: it loads the copy of pythonfmu's Python part in its own resources (as the README says)."""
+    import os
+    import subprocess
+    import sys
+
+    fake = tmp_path / "blocked" / "pythonfmu"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('pythonfmu is not installed here')\n")
+    code = (
+        "import sys\n"
+        "from fmpy import simulate_fmu\n"
+        f"r = simulate_fmu({fmus['rig_a_gap160']!r}, stop_time=2.0, output_interval=1.0)\n"
+        "print(r['silo_mass'][-1], sys.modules['pythonfmu'].__file__)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(tmp_path / "blocked")}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    mass, where = done.stdout.split()
+    assert float(mass) == pytest.approx(
+        load_scenario(ROOT / "scenarios" / "rig_a_gap160.toml").initial_mass_kg
+    )
+    assert Path(where).parent.parent.name == "resources"  # the FMU's own copy
