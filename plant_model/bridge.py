@@ -107,3 +107,103 @@ def powder_minimum_outlet_width(
         flow_factor=powder.flow_factor,
         bulk_density_kg_m3=powder.bulk_density_kg_m3,
     )
+
+
+def eq6_shape_factor(shape: ArrayLike, *, half_angle_rad: ArrayLike, wall_friction_angle_rad: ArrayLike):
+    """The shape factor (m+1)·sin 2(θ + φ_W) of Eq. 6, the paper's counterpart of Jenike's H(θ).
+
+    Eq. 6 is b_min = (m+1)·sin 2(θ + φ_W)·σ_c,crit/(ρ_b·g), Jenike's b_min = H(θ)·σ_c,crit/(ρ_b·g)
+    (:func:`jenike_minimum_outlet_width`): the two differ by this factor alone.
+
+    Examples
+    --------
+    >>> import math
+    >>> round(float(eq6_shape_factor(CONE, half_angle_rad=math.radians(30),
+    ...                              wall_friction_angle_rad=math.radians(22))), 4)
+    1.9406
+    """
+    m = np.asarray(shape, dtype=float)
+    return np.asarray(
+        (m + 1.0) * np.sin(2.0 * (np.asarray(half_angle_rad) + np.asarray(wall_friction_angle_rad))), dtype=float
+    )
+
+
+def jenike_cone_shape_factor(half_angle_rad: ArrayLike) -> NDArray[np.float64]:
+    """Jenike's H(θ) of a conical hopper, approximated as 2 + θ/60° (θ in degrees).
+
+    Notes
+    -----
+    Jenike's arching criterion for a conical mass-flow hopper is
+    b_min = H(θ)·σ_c,crit/(ρ_b·g) (A. W. Jenike, *Storage and Flow of Solids*, Bulletin 123,
+    University of Utah, 1964), with H(θ) read from a chart; the straight line 2 + θ/60° is the
+    approximation of that chart used in the design literature (D. Schulze, *Powders and Bulk
+    Solids*, Springer 2008, ch. 10). Only the conical H is implemented: the plane-flow chart is not
+    reproduced here.
+
+    Examples
+    --------
+    >>> import math
+    >>> float(jenike_cone_shape_factor(math.radians(30)))
+    2.5
+    """
+    return np.asarray(2.0 + np.degrees(np.asarray(half_angle_rad, dtype=float)) / 60.0, dtype=float)
+
+
+def critical_major_stress(
+    *,
+    internal_friction_angle_rad: ArrayLike,
+    stationary_friction_angle_rad: ArrayLike,
+    tensile_strength_pa: ArrayLike,
+    flow_factor: ArrayLike,
+) -> NDArray[np.float64]:
+    """Major principal stress σ_1 at the critical outlet, where Jenike's σ_c = σ_1/ff meets Tomas's
+    consolidation function (docs/model.md §6.8), in Pa.
+
+    σ_1,crit = 2·ff·(1 + sin φ_i)·sin φ_st·σ0 / [1 − sin φ_st·sin φ_i − (sin φ_st − sin φ_i)(2ff − 1)]:
+    the stress behind Eq. 6, b_min = (m+1)·sin 2(θ + φ_W)·σ_1,crit/(ff·ρ_b·g). The bracket is Eq. 6's
+    and must be > 0 (:func:`minimum_outlet_width` refuses it otherwise).
+
+    Examples
+    --------
+    >>> import math
+    >>> round(float(critical_major_stress(internal_friction_angle_rad=math.radians(32),
+    ...     stationary_friction_angle_rad=math.radians(40), tensile_strength_pa=814.0, flow_factor=1.35)))
+    4623
+    """
+    sin_i = np.sin(internal_friction_angle_rad)
+    sin_st = np.sin(stationary_friction_angle_rad)
+    ff = np.asarray(flow_factor, dtype=float)
+    bracket = 1.0 - sin_st * sin_i - (sin_st - sin_i) * (2.0 * ff - 1.0)
+    if np.any(bracket <= 0.0):
+        raise NoArchFreeOutletError(
+            f"Eq. 6's bracket must be > 0 for a critical outlet stress to exist, got {float(np.min(bracket)):.4g}"
+        )
+    sigma0 = np.asarray(tensile_strength_pa, dtype=float)
+    return np.asarray(2.0 * ff * (1.0 + sin_i) * sin_st * sigma0 / bracket, dtype=float)
+
+
+def jenike_minimum_outlet_width(*, half_angle_rad: ArrayLike, powder) -> NDArray[np.float64]:
+    """Jenike's b_min of a conical outlet, H(θ)·σ_c,crit/(ρ_b·g), for the powder of Eq. 6, in m.
+
+    The same σ_c,crit = σ_1,crit/ff as Eq. 6 (:func:`critical_major_stress`) with Jenike's H(θ)
+    (:func:`jenike_cone_shape_factor`) in place of Eq. 6's 2·sin 2(θ + φ_W): at θ = 30°,
+    φ_W = 22° Jenike's 2.5 against Eq. 6's 1.94, so Jenike's width is 29 % larger.
+
+    Examples
+    --------
+    >>> import math
+    >>> from plant_model.materials import REFERENCE_LIMESTONE
+    >>> round(float(jenike_minimum_outlet_width(half_angle_rad=math.radians(30),
+    ...                                         powder=REFERENCE_LIMESTONE)), 3)
+    1.162
+    """
+    sigma_1 = critical_major_stress(
+        internal_friction_angle_rad=powder.internal_friction_angle_rad,
+        stationary_friction_angle_rad=powder.stationary_friction_angle_rad,
+        tensile_strength_pa=powder.tensile_strength_pa,
+        flow_factor=powder.flow_factor,
+    )
+    return np.asarray(
+        jenike_cone_shape_factor(half_angle_rad) * sigma_1 / (powder.flow_factor * powder.bulk_density_kg_m3 * G),
+        dtype=float,
+    )

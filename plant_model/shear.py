@@ -152,6 +152,8 @@ class YieldLocusFit:
     n_loci: int
     success: bool
     message: str
+    #: σ_pre of each locus, in Pa: the stresses the test covers (not in :meth:`to_dict`).
+    pre_shear_normal_stress_pa: tuple[float, ...] = ()
 
     def to_dict(self) -> dict[str, object]:
         """The fit for JSON: each parameter's value and standard error, angles in degrees."""
@@ -336,6 +338,7 @@ def fit_yield_loci(
         n_loci=int(sigma_pre.size),
         success=bool(result.success),
         message=str(result.message),
+        pre_shear_normal_stress_pa=tuple(float(x) for x in sigma_pre),
     )
 
 
@@ -356,12 +359,94 @@ def _start(
     return np.array([np.arctan(slope_i), np.arctan(slope_st), max(float(intercept) / slope_st, 0.0)])
 
 
+def effective_friction_angle(
+    major_stress_pa: ArrayLike, *, stationary_friction_angle_rad: ArrayLike, tensile_strength_pa: ArrayLike
+) -> NDArray[np.float64]:
+    """Jenike's effective angle of internal friction φ_e at a major stress, from Tomas's stationary locus.
+
+    Parameters
+    ----------
+    major_stress_pa : array_like
+        σ_1 of the steady-state Mohr circle, in Pa; > sin φ_st·σ0.
+    stationary_friction_angle_rad : array_like
+        φ_st, in rad.
+    tensile_strength_pa : array_like
+        σ0, in Pa; >= 0.
+
+    Returns
+    -------
+    ndarray
+        φ_e in rad, broadcast over the inputs: φ_st where σ0 = 0, rising with σ0/σ_1.
+
+    Raises
+    ------
+    ShearTestError
+        Where σ_1 <= sin φ_st·σ0 or the locus puts φ_e at or beyond 90° (no effective yield locus).
+
+    Notes
+    -----
+    The steady-state Mohr circle of centre σ_M,st touches the stationary yield locus,
+    σ_R,st = sin φ_st·(σ_M,st + σ0), and its major stress is σ_1 = σ_M,st + σ_R,st, so
+    σ_M,st = (σ_1 − sin φ_st·σ0)/(1 + sin φ_st). Jenike's effective yield locus is the line
+    through the origin tangent to the same circle: sin φ_e = σ_R,st/σ_M,st
+    = sin φ_st·(σ_M,st + σ0)/σ_M,st.
+
+    Examples
+    --------
+    The reference limestone at its critical outlet stress (σ_1 = 4623 Pa,
+    :func:`plant_model.bridge.critical_major_stress`):
+
+    >>> import math
+    >>> phi_e = effective_friction_angle(4623.0, stationary_friction_angle_rad=math.radians(40),
+    ...                                  tensile_strength_pa=814.0)
+    >>> round(math.degrees(float(phi_e)), 1)
+    58.5
+    """
+    sigma_1 = np.asarray(major_stress_pa, dtype=float)
+    sin_st = np.sin(np.asarray(stationary_friction_angle_rad, dtype=float))
+    sigma0 = np.asarray(tensile_strength_pa, dtype=float)
+    centre = (sigma_1 - sin_st * sigma0) / (1.0 + sin_st)
+    if np.any(~(centre > 0.0)):
+        raise ShearTestError(
+            "major_stress_pa", "must be > sin φ_st·σ0 for a steady-state Mohr circle on the stationary locus"
+        )
+    sine = sin_st * (centre + sigma0) / centre
+    if np.any(~(sine < 1.0)):
+        raise ShearTestError(
+            "major_stress_pa", "must leave the stationary locus an effective friction angle below 90°"
+        )
+    return np.asarray(np.arcsin(sine), dtype=float)
+
+
+def pre_shear_major_stress(
+    pre_shear_normal_stress_pa: ArrayLike, *, stationary_friction_angle_rad: ArrayLike, tensile_strength_pa: ArrayLike
+) -> NDArray[np.float64]:
+    """σ_1 of the steady-state Mohr circle of each pre-shear (the range a shear test covers), in Pa.
+
+    With the pre-shear point where the circle touches the stationary locus (docs/model.md §6.8):
+    σ_M,st + σ0 = (σ_pre + σ0)/cos² φ_st and σ_1 = σ_M,st + sin φ_st·(σ_M,st + σ0).
+
+    Examples
+    --------
+    >>> import math
+    >>> round(float(pre_shear_major_stress(1000.0, stationary_friction_angle_rad=math.radians(40),
+    ...                                    tensile_strength_pa=814.0)))
+    4264
+    """
+    sin_st = np.sin(np.asarray(stationary_friction_angle_rad, dtype=float))
+    sigma0 = np.asarray(tensile_strength_pa, dtype=float)
+    shifted = (np.asarray(pre_shear_normal_stress_pa, dtype=float) + sigma0) / (1.0 - sin_st**2)
+    return np.asarray(shifted - sigma0 + sin_st * shifted, dtype=float)
+
+
 __all__ = [
     "MIN_LOCI",
     "MIN_POINTS_PER_LOCUS",
     "YieldLocusFit",
     "check_yield_loci",
+    "effective_friction_angle",
     "fit_yield_loci",
+    "pre_shear_major_stress",
     "stationary_shear_stress",
     "yield_locus_shear_stress",
 ]
