@@ -123,9 +123,8 @@ def eq6_shape_factor(shape: ArrayLike, *, half_angle_rad: ArrayLike, wall_fricti
     1.9406
     """
     m = np.asarray(shape, dtype=float)
-    return np.asarray(
-        (m + 1.0) * np.sin(2.0 * (np.asarray(half_angle_rad) + np.asarray(wall_friction_angle_rad))), dtype=float
-    )
+    angle = np.asarray(half_angle_rad) + np.asarray(wall_friction_angle_rad)
+    return np.asarray((m + 1.0) * np.sin(2.0 * angle), dtype=float)
 
 
 def jenike_cone_shape_factor(half_angle_rad: ArrayLike) -> NDArray[np.float64]:
@@ -176,7 +175,8 @@ def critical_major_stress(
     bracket = 1.0 - sin_st * sin_i - (sin_st - sin_i) * (2.0 * ff - 1.0)
     if np.any(bracket <= 0.0):
         raise NoArchFreeOutletError(
-            f"Eq. 6's bracket must be > 0 for a critical outlet stress to exist, got {float(np.min(bracket)):.4g}"
+            "Eq. 6's bracket must be > 0 for a critical outlet stress to exist, "
+            f"got {float(np.min(bracket)):.4g}"
         )
     sigma0 = np.asarray(tensile_strength_pa, dtype=float)
     return np.asarray(2.0 * ff * (1.0 + sin_i) * sin_st * sigma0 / bracket, dtype=float)
@@ -203,7 +203,5 @@ def jenike_minimum_outlet_width(*, half_angle_rad: ArrayLike, powder) -> NDArray
         tensile_strength_pa=powder.tensile_strength_pa,
         flow_factor=powder.flow_factor,
     )
-    return np.asarray(
-        jenike_cone_shape_factor(half_angle_rad) * sigma_1 / (powder.flow_factor * powder.bulk_density_kg_m3 * G),
-        dtype=float,
-    )
+    weight = powder.flow_factor * powder.bulk_density_kg_m3 * G
+    return np.asarray(jenike_cone_shape_factor(half_angle_rad) * sigma_1 / weight, dtype=float)

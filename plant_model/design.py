@@ -5,7 +5,10 @@ hopper, powder and drive: what ``pulsectl design`` prints. It also says where
 those equations stop holding (:attr:`HopperDesign.schedule_applies`,
 :attr:`HopperDesign.warnings`): a gap that does not bridge at rest, an outlet
 that stops while the drive is off, funnel flow (Jenike's mass-flow limit) and
-the permeation regime of Eq. 14.
+the permeation regime of Eq. 14. Beside them it gives what no powder parameter moves
+(:func:`ratio_floor`, the t76 identity of :attr:`HopperDesign.t76_t_idle_s2`), Jenike's own
+criterion at the stresses that act (:func:`jenike_check`) and whether the vibrated b_min is an
+extrapolation of the vibration curve (:meth:`plant_model.vibration.VibrationCurve.extrapolation`).
 """
 
 from __future__ import annotations
@@ -16,7 +19,16 @@ from typing import Any
 
 import numpy as np
 
-from plant_model.bridge import CONE, WEDGE, powder_minimum_outlet_width
+from plant_model.bridge import (
+    CONE,
+    WEDGE,
+    G,
+    critical_major_stress,
+    eq6_shape_factor,
+    jenike_cone_shape_factor,
+    jenike_minimum_outlet_width,
+    powder_minimum_outlet_width,
+)
 from plant_model.discharge import discharge_time, incipient_time, steady_discharge_velocity
 from plant_model.errors import ModelError
 from plant_model.hopper import HopperGeometry, idle_time, mass_flow, operation_time
@@ -31,7 +43,8 @@ from plant_model.permeation import (
     viscous_share,
 )
 from plant_model.settings import OUTLET_IDLE_BEHAVIOURS
-from plant_model.vibration import VibrationCurve
+from plant_model.shear import YieldLocusFit, effective_friction_angle, pre_shear_major_stress
+from plant_model.vibration import Extrapolation, VibrationCurve
 
 
 @dataclass(frozen=True)
@@ -70,6 +83,166 @@ class Bottleneck:
             "regime": str(flow_regime(self.reynolds)) if self.velocity_m_s > 0.0 else None,
             "viscous_share": self.viscous_share,
         }
+
+
+#: Where the effective angle of internal friction φ_e comes from (``mass_flow.phi_e_source``).
+PHI_E_SOURCES = ("given", "shear_test", "yield_locus")
+#: :data:`PHI_E_SOURCES` in words.
+PHI_E_SOURCE_WORDS = {
+    "given": "[powder] effective_friction_angle",
+    "shear_test": "the shear test's stationary locus at the outlet's σ_1",
+    "yield_locus": "Tomas's stationary locus at the outlet's σ_1",
+}
+#: The annular gap is plane flow; its mass-flow limit is not computed (see :func:`jenike_check`).
+PLANE_FLOW_NOT_CHECKED = "not checked"
+
+
+@dataclass(frozen=True)
+class JenikeCheck:
+    """Jenike's criteria at the stresses that act on the outlet (:func:`jenike_check`), SI units.
+
+    ``phi_e_source`` is one of :data:`PHI_E_SOURCES`; ``tested_major_stress_pa`` the σ_1 range of a
+    shear test's pre-shears (None without one); ``plane_flow`` is :data:`PLANE_FLOW_NOT_CHECKED`.
+    """
+
+    phi_e_rad: float
+    phi_e_source: str
+    outlet_major_stress_pa: float
+    theta_max_cone_rad: float
+    eq6_shape_factor_cone: float
+    jenike_h_cone: float
+    eq6_b_min_cone_m: float
+    jenike_b_min_cone_m: float
+    flow_factor: float
+    plane_flow_factor: float
+    plane_flow_factor_given: bool
+    tested_major_stress_pa: tuple[float, float] | None = None
+    plane_flow: str = PLANE_FLOW_NOT_CHECKED
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "phi_e_deg": math.degrees(self.phi_e_rad),
+            "phi_e_source": self.phi_e_source,
+            "outlet_major_stress_pa": self.outlet_major_stress_pa,
+            "tested_major_stress_pa": None
+            if self.tested_major_stress_pa is None
+            else list(self.tested_major_stress_pa),
+            "eq6_shape_factor_cone": self.eq6_shape_factor_cone,
+            "jenike_h_cone": self.jenike_h_cone,
+            "eq6_b_min_cone_m": self.eq6_b_min_cone_m,
+            "jenike_b_min_cone_m": self.jenike_b_min_cone_m,
+            "flow_factor": self.flow_factor,
+            "plane_flow_factor": self.plane_flow_factor,
+            "plane_flow_factor_given": self.plane_flow_factor_given,
+            "plane_flow_mass_flow": self.plane_flow,
+        }
+
+
+def effective_friction(powder: Powder, shear_test: YieldLocusFit | None = None) -> tuple[float, str, float]:
+    """φ_e for Jenike's mass-flow limit, where it comes from, and the outlet's major stress σ_1 (Pa).
+
+    ``given`` where the powder carries φ_e; else Tomas's stationary yield locus at the critical
+    outlet's σ_1 (:func:`plant_model.bridge.critical_major_stress`,
+    :func:`plant_model.shear.effective_friction_angle`), ``shear_test`` where φ_st and σ0 are the
+    shear test's fit, ``yield_locus`` where they are the powder's own keys. σ0 = 0 gives φ_st exactly.
+
+    >>> from plant_model.materials import REFERENCE_LIMESTONE
+    >>> phi, source, sigma_1 = effective_friction(REFERENCE_LIMESTONE)
+    >>> round(math.degrees(phi), 2), source, round(sigma_1)
+    (58.48, 'yield_locus', 4623)
+    """
+    sigma_1 = float(
+        critical_major_stress(
+            internal_friction_angle_rad=powder.internal_friction_angle_rad,
+            stationary_friction_angle_rad=powder.stationary_friction_angle_rad,
+            tensile_strength_pa=powder.tensile_strength_pa,
+            flow_factor=powder.flow_factor,
+        )
+    )
+    if powder.effective_friction_angle_rad is not None:
+        return powder.effective_friction_angle_rad, "given", sigma_1
+    source = "shear_test" if shear_test is not None else "yield_locus"
+    if powder.tensile_strength_pa == 0.0:
+        return powder.stationary_friction_angle_rad, source, sigma_1
+    phi_e = effective_friction_angle(
+        sigma_1,
+        stationary_friction_angle_rad=powder.stationary_friction_angle_rad,
+        tensile_strength_pa=powder.tensile_strength_pa,
+    )
+    return float(phi_e), source, sigma_1
+
+
+def jenike_check(
+    powder: Powder, half_angle_rad: float, shear_test: YieldLocusFit | None = None
+) -> JenikeCheck:
+    """φ_e at the acting stress, the conical mass-flow limit with it, and Jenike's b_min beside Eq. 6's.
+
+    Plane flow (the annular gap, a wedge) is not checked: Jenike's plane-flow boundary is a chart,
+    its radial stress field exists far beyond any hopper angle of interest, so no closed-form limit
+    follows from it, and no approximation of the chart could be taken from a primary source here.
+    """
+    phi_e, source, sigma_1 = effective_friction(powder, shear_test)
+    tested = None
+    if shear_test is not None and shear_test.pre_shear_normal_stress_pa:
+        s1 = pre_shear_major_stress(
+            np.asarray(shear_test.pre_shear_normal_stress_pa),
+            stationary_friction_angle_rad=shear_test.stationary_friction_angle_rad,
+            tensile_strength_pa=shear_test.tensile_strength_pa,
+        )
+        tested = (float(np.min(s1)), float(np.max(s1)))
+    theta_max = float(conical_mass_flow_limit(phi_e, powder.wall_friction_angle_rad))
+    eq6_factor = float(
+        eq6_shape_factor(
+            CONE, half_angle_rad=half_angle_rad, wall_friction_angle_rad=powder.wall_friction_angle_rad
+        )
+    )
+    eq6_cone = float(powder_minimum_outlet_width(CONE, half_angle_rad=half_angle_rad, powder=powder))
+    return JenikeCheck(
+        phi_e_rad=float(phi_e),
+        phi_e_source=source,
+        outlet_major_stress_pa=sigma_1,
+        theta_max_cone_rad=theta_max,
+        eq6_shape_factor_cone=eq6_factor,
+        jenike_h_cone=float(jenike_cone_shape_factor(half_angle_rad)),
+        eq6_b_min_cone_m=eq6_cone,
+        jenike_b_min_cone_m=float(jenike_minimum_outlet_width(half_angle_rad=half_angle_rad, powder=powder)),
+        flow_factor=powder.flow_factor,
+        plane_flow_factor=powder.plane_flow_factor_or_default,
+        plane_flow_factor_given=powder.plane_flow_factor is not None,
+        tested_major_stress_pa=tested,
+    )
+
+
+def ratio_floor(
+    *,
+    gap_width_m: float,
+    outlet_width_m: float,
+    gap_b_min_m: float,
+    outlet_b_min_m: float,
+    gap_area_m2: float,
+    outlet_area_m2: float,
+) -> float | None:
+    """A_gap/A_outlet where it bounds ṁ_I/ṁ_II from below for any powder, else None.
+
+    Eq. 14 is g(1 − b_min/b) = (2(m+1)·tan θ/b)·v² + (dp/dh_B)(v)/ρ_b, with one drag law
+    (dp/dh_B)(v) and one ρ_b for gap (m = 0) and outlet (m = 1). Where b_gap >= b_outlet/2 the
+    gap's inertial coefficient 2·tan θ/b_gap is at most the outlet's 4·tan θ/b_outlet, and where
+    b_min,gap/b_gap <= b_min,outlet/b_outlet its drive is at least the outlet's; then at every v
+    the gap's resistance is below the outlet's and its drive above, so v_gap >= v_outlet whatever
+    the drag, ε, d_eff or ρ_b, and ṁ_I/ṁ_II = (A_gap·v_gap)/(A_outlet·v_outlet) >= A_gap/A_outlet.
+    (With b_min,cone = 2·b_min,wedge, Eq. 6 and the vibration curve, both conditions are
+    b_gap >= b_outlet/2.) Eqs. 33-34 then give t_op/t_idle = 1/(ṁ_I/ṁ_II − 1), so
+    t_op <= t_idle/(A_gap/A_outlet − 1).
+
+    >>> round(ratio_floor(gap_width_m=0.16, outlet_width_m=0.273, gap_b_min_m=0.0454, outlet_b_min_m=0.0908,
+    ...                   gap_area_m2=0.2212, outlet_area_m2=0.05853), 2)
+    3.78
+    """
+    if gap_width_m < 0.5 * outlet_width_m or gap_b_min_m / gap_width_m > outlet_b_min_m / outlet_width_m:
+        return None
+    if gap_width_m <= gap_b_min_m or outlet_width_m <= outlet_b_min_m:
+        return None
+    return gap_area_m2 / outlet_area_m2
 
 
 @dataclass(frozen=True)
@@ -133,6 +306,17 @@ class HopperDesign:
     eqs_33_34_t_op_s: float | None = None
     eqs_33_34_t_idle_s: float | None = None
     eq23_silo_discharge_time_s: float | None = None
+    ratio_floor: float | None = None
+    t_op_ceiling_s: float | None = None
+    t76_t_idle_s2: float | None = None
+    jenike: JenikeCheck | None = None
+    vibration_extrapolation: Extrapolation | None = None
+
+    @property
+    def mass_flow_ratio(self) -> float | None:
+        """ṁ_I/ṁ_II, None where the outlet passes nothing."""
+        m2 = self.outlet.mass_flow_kg_s
+        return self.gap.mass_flow_kg_s / m2 if m2 > 0.0 else None
 
     @property
     def bridges_at_rest(self) -> dict[str, bool]:
@@ -170,7 +354,25 @@ class HopperDesign:
             "mass_flow": {
                 "theta_max_cone_deg": math.degrees(self.theta_max_cone_rad),
                 "cone": self.cone_flow,
+                **(
+                    {}
+                    if self.jenike is None
+                    else {
+                        "phi_e_deg": math.degrees(self.jenike.phi_e_rad),
+                        "phi_e_source": self.jenike.phi_e_source,
+                        "plane_flow": self.jenike.plane_flow,
+                    }
+                ),
             },
+            "ratio_floor": self.ratio_floor,
+            "mass_flow_ratio": self.mass_flow_ratio,
+            "t_op_ceiling_s": self.t_op_ceiling_s,
+            "t76_t_idle_s2": self.t76_t_idle_s2,
+            "jenike_b_min_cone_m": None if self.jenike is None else self.jenike.jenike_b_min_cone_m,
+            "jenike": None if self.jenike is None else self.jenike.to_dict(),
+            "vibration_extrapolation": (
+                None if self.vibration_extrapolation is None else self.vibration_extrapolation.to_dict()
+            ),
             "flow_regime": {
                 "gap": self.gap.regime_dict(),
                 "outlet": self.outlet.regime_dict(),
@@ -190,12 +392,14 @@ def design_hopper(
     psi_max: float = 0.8,
     silo_fill_volume_m3: float = 0.0,
     outlet_when_idle: str = "keeps_flowing",
+    shear_test: YieldLocusFit | None = None,
 ) -> HopperDesign:
     """Both bottlenecks at the given vibration and the Ψ_max pulse schedule (Eqs. 6-34).
 
     ``outlet_when_idle`` is ``keeps_flowing`` (Eq. 34's assumption) or
     ``bridges_below_b_min`` (the outlet follows the present vibration, so it
-    discharges its at-rest flow, often 0, while the drive is off).
+    discharges its at-rest flow, often 0, while the drive is off). ``shear_test``, the fit of
+    ``[powder.shear_test]`` where the scenario has one, names the source of φ_e.
 
     Examples
     --------
@@ -206,7 +410,9 @@ def design_hopper(
     >>> d.limiting, round(d.t_op_s, 1), round(d.t_idle_s), d.schedule_applies
     ('outlet', 19.6, 60, True)
     >>> d.cone_flow, round(math.degrees(d.theta_max_cone_rad), 1)
-    ('funnel', 24.2)
+    ('funnel', 23.4)
+    >>> round(d.ratio_floor, 2), round(d.t_op_ceiling_s, 1), round(d.t76_t_idle_s2 / d.hopper_volume_m3, 2)
+    (3.78, 21.5, 2.09)
     """
     if outlet_when_idle not in OUTLET_IDLE_BEHAVIOURS:
         raise ModelError(
@@ -246,8 +452,9 @@ def design_hopper(
     silo_time = None
     if throughput > 0.0 and silo_fill_volume_m3 > 0.0:
         silo_time = float(discharge_time(silo_fill_volume_m3, neck.area_m2, neck.velocity_m_s, neck.t76_s))
-    phi_e = powder.effective_friction_angle_or_default_rad
-    theta_max = float(conical_mass_flow_limit(phi_e, powder.wall_friction_angle_rad))
+    jenike = jenike_check(powder, hopper.half_angle_rad, shear_test)
+    phi_e = jenike.phi_e_rad
+    theta_max = jenike.theta_max_cone_rad
     pulsed = m1 > 0.0 and t_op is not None  # the drive must stop now and then
     outlet_idle_kg_s = outlet_rest.mass_flow_kg_s if outlet_when_idle == "bridges_below_b_min" else m2
     warnings, applies = _applicability(
@@ -266,10 +473,29 @@ def design_hopper(
         warnings.append(
             f"funnel flow at rest: the half-angle θ {math.degrees(hopper.half_angle_rad):.1f}° is above "
             f"Jenike's conical mass-flow limit {math.degrees(theta_max):.1f}° "
-            f"(φ_e {math.degrees(phi_e):.1f}°, φ_W {math.degrees(powder.wall_friction_angle_rad):.1f}°); "
+            f"(φ_e {math.degrees(phi_e):.1f}° from {PHI_E_SOURCE_WORDS[jenike.phi_e_source]}, "
+            f"φ_W {math.degrees(powder.wall_friction_angle_rad):.1f}°); "
             "Eq. 6 (b_min) and the discharge rates of Eqs. 14-28 presume mass flow and do not hold in "
             "funnel flow (vibration raises the limit, the paper's Fig. 4, by an amount it does not give)"
         )
+    extrapolation = curve.extrapolation(float(peak_velocity_m_s), b_min_rest_wedge_m=float(rest[0]))
+    if extrapolation.extrapolated:
+        warnings.append(_extrapolation_warning(extrapolation))
+    floor = ratio_floor(
+        gap_width_m=hopper.gap_width_m,
+        outlet_width_m=hopper.outlet_width_m,
+        gap_b_min_m=gap.b_min_m,
+        outlet_b_min_m=outlet.b_min_m,
+        gap_area_m2=gap.area_m2,
+        outlet_area_m2=outlet.area_m2,
+    )
+    ceiling = None
+    if floor is not None and floor > 1.0 and t_idle is not None and t_idle > 0.0:
+        ceiling = t_idle / (floor - 1.0)
+    identity = None
+    if outlet.width_m > outlet.b_min_m:
+        # t76·t_idle with v_st cancelled: Eq. 17 times Eq. 34, free of the drag law.
+        identity = psi_max * volume / (outlet.area_m2 * G * (1.0 - outlet.b_min_m / outlet.width_m))
     return HopperDesign(
         gap=gap,
         outlet=outlet,
@@ -296,6 +522,27 @@ def design_hopper(
         eqs_33_34_t_op_s=t_op,
         eqs_33_34_t_idle_s=t_idle,
         eq23_silo_discharge_time_s=silo_time,
+        ratio_floor=floor,
+        t_op_ceiling_s=ceiling,
+        t76_t_idle_s2=identity,
+        jenike=jenike,
+        vibration_extrapolation=extrapolation,
+    )
+
+
+def _extrapolation_warning(x: Extrapolation) -> str:
+    lo, hi = x.calibrated_at_m_s
+    where = f"{lo:.3f} m/s" if lo == hi else f"{lo:.3f}-{hi:.3f} m/s"
+    text = (
+        f"b_min under vibration is extrapolated: v_peak {x.peak_velocity_m_s:.3f} m/s is away from where the "
+        f"vibration curve was set ({where})"
+    )
+    spread = x.spread_m
+    if spread is None:
+        return text + "; the table holds its end value there"
+    return (
+        text + f"; curve shapes through the same points give the gap b_min {spread[0] * 1e3:.1f}-"
+        f"{spread[1] * 1e3:.1f} mm (the cone twice that), so the flows and times rest on the curve's shape"
     )
 
 

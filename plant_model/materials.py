@@ -7,6 +7,7 @@ this set reproduces their b_min and rig A's pulse times).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -14,6 +15,10 @@ from plant_model.errors import ModelError
 
 #: Largest packing density (1 - ε) that Eq. 12 allows: 0.95³.
 MAX_PACKING_DENSITY = 0.95**3
+#: ρ_b = ρ_s·(1 − ε) must hold to this share of ρ_b where all three are given: three values read to
+#: three digits (751 kg/m³, 2700 kg/m³, ε 0.722 ± 0.0005, which alone moves ρ_s·(1 − ε) 0.18 %) agree to
+#: about 0.2 %; 0.5 % admits that rounding and refuses a ρ_b set apart from ε (a 13 % change, say).
+DENSITY_TOLERANCE = 0.005
 
 
 def _positive(name: str, value: float) -> None:
@@ -67,8 +72,18 @@ class Powder:
         Jenike's ff, dimensionless, >= 1.
     effective_friction_angle_rad : float, optional
         φ_e, Jenike's effective angle of internal friction, in rad, in (0, π/2);
-        only the mass-flow limit uses it. None (the default) stands for φ_st,
-        see :attr:`effective_friction_angle_or_default_rad`.
+        only the mass-flow limit uses it. None (the default): ``design`` takes it from
+        Tomas's stationary yield locus at the outlet's major stress
+        (:func:`plant_model.design.effective_friction`); :attr:`effective_friction_angle_or_default_rad`
+        is φ_st.
+    particle_density_kg_m3 : float, optional
+        ρ_s, in kg/m³, > 0. Where given, ρ_b = ρ_s·(1 − ε) must hold within
+        :data:`DENSITY_TOLERANCE`, and :meth:`with_porosity` / :meth:`with_bulk_density` move
+        ρ_b and ε together.
+    plane_flow_factor : float, optional
+        Jenike's ff of plane flow (the wedge, the annular gap), >= 1. None (the default): the
+        conical ``flow_factor``, as the paper's Eq. 6 has one ff for both. Only ``design``'s Jenike
+        comparison uses it (:func:`plant_model.design.jenike_check`); the model's Eq. 6 keeps one ff.
     """
 
     bulk_density_kg_m3: float
@@ -80,6 +95,43 @@ class Powder:
     tensile_strength_pa: float
     flow_factor: float
     effective_friction_angle_rad: float | None = None
+    particle_density_kg_m3: float | None = None
+    plane_flow_factor: float | None = None
+
+    @property
+    def plane_flow_factor_or_default(self) -> float:
+        """Jenike's plane-flow ff as given, else the conical ``flow_factor``."""
+        return self.flow_factor if self.plane_flow_factor is None else self.plane_flow_factor
+
+    def density_mismatch(self) -> float | None:
+        """ρ_b/(ρ_s·(1 − ε)) − 1 where ρ_s is given, else None."""
+        if self.particle_density_kg_m3 is None:
+            return None
+        return self.bulk_density_kg_m3 / (self.particle_density_kg_m3 * (1.0 - self.porosity)) - 1.0
+
+    def with_porosity(self, porosity: float) -> Powder:
+        """This powder at another ε; where ρ_s is given, ρ_b = ρ_s·(1 − ε) moves with it.
+
+        >>> p = dataclasses.replace(REFERENCE_LIMESTONE, particle_density_kg_m3=2700.0,
+        ...                         bulk_density_kg_m3=2700.0 * (1 - 0.722))
+        >>> round(p.with_porosity(0.70).bulk_density_kg_m3, 6)
+        810.0
+        """
+        if self.particle_density_kg_m3 is None:
+            return dataclasses.replace(self, porosity=porosity)
+        return dataclasses.replace(
+            self, porosity=porosity, bulk_density_kg_m3=self.particle_density_kg_m3 * (1.0 - porosity)
+        )
+
+    def with_bulk_density(self, bulk_density_kg_m3: float) -> Powder:
+        """This powder at another ρ_b; where ρ_s is given, ε = 1 − ρ_b/ρ_s moves with it."""
+        if self.particle_density_kg_m3 is None:
+            return dataclasses.replace(self, bulk_density_kg_m3=bulk_density_kg_m3)
+        return dataclasses.replace(
+            self,
+            bulk_density_kg_m3=bulk_density_kg_m3,
+            porosity=1.0 - bulk_density_kg_m3 / self.particle_density_kg_m3,
+        )
 
     @property
     def effective_friction_angle_or_default_rad(self) -> float:
@@ -109,6 +161,19 @@ class Powder:
             raise ModelError(f"tensile_strength_pa must be >= 0, got {self.tensile_strength_pa!r}")
         if not (math.isfinite(self.flow_factor) and self.flow_factor >= 1.0):
             raise ModelError(f"flow_factor must be >= 1, got {self.flow_factor!r}")
+        ff_plane = self.plane_flow_factor
+        if ff_plane is not None and not (math.isfinite(ff_plane) and ff_plane >= 1.0):
+            raise ModelError(f"plane_flow_factor must be >= 1, got {ff_plane!r}")
+        if self.particle_density_kg_m3 is not None:
+            _positive("particle_density_kg_m3", self.particle_density_kg_m3)
+            off = self.density_mismatch()
+            if abs(off) > DENSITY_TOLERANCE:
+                raise ModelError(
+                    f"bulk_density_kg_m3 must equal particle_density_kg_m3·(1 − porosity) = "
+                    f"{self.particle_density_kg_m3:g}·(1 − {self.porosity:g}) = "
+                    f"{self.particle_density_kg_m3 * (1.0 - self.porosity):.4g} kg/m³ within "
+                    f"{DENSITY_TOLERANCE:.1%}, got {self.bulk_density_kg_m3:.4g} kg/m³ ({off:+.1%})"
+                )
 
 
 #: The calibrated default powder of docs/model.md §7 (ultrafine limestone).

@@ -419,7 +419,10 @@ def effective_friction_angle(
 
 
 def pre_shear_major_stress(
-    pre_shear_normal_stress_pa: ArrayLike, *, stationary_friction_angle_rad: ArrayLike, tensile_strength_pa: ArrayLike
+    pre_shear_normal_stress_pa: ArrayLike,
+    *,
+    stationary_friction_angle_rad: ArrayLike,
+    tensile_strength_pa: ArrayLike,
 ) -> NDArray[np.float64]:
     """σ_1 of the steady-state Mohr circle of each pre-shear (the range a shear test covers), in Pa.
 

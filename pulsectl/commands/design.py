@@ -8,7 +8,7 @@ import sys
 from typing import Any
 
 from plant_model.bridge import G
-from plant_model.design import HopperDesign
+from plant_model.design import PHI_E_SOURCE_WORDS, HopperDesign
 from pulsectl.commands.options import load_checked
 from pulsectl.files import dumps_json
 from pulsectl.scenario.adapters import design_scenario
@@ -65,8 +65,11 @@ def format_design(scenario: Scenario, d: HopperDesign) -> str:
         "",
         f"vibration        {drive.frequency_hz:g} Hz x {drive.amplitude_m * 1e3:g} mm -> "
         f"v_peak {d.peak_velocity_m_s:.3f} m/s, {accel_g:.2f} g",
+        "                 (f and A act on b_min only through v_peak = 2π·f·A; the acceleration does "
+        "not enter)",
         f"b_min at rest    wedge (gap) {d.b_min_rest_wedge_m * 1e3:.0f} mm, "
         f"cone (outlet) {d.b_min_rest_cone_m * 1e3:.0f} mm",
+        *_jenike_rows(d),
         *_shear_test_rows(scenario),
         "",
         f"{'':18}{'gap (I, m=0)':>16}{'outlet (II, m=1)':>18}",
@@ -139,8 +142,41 @@ def format_design(scenario: Scenario, d: HopperDesign) -> str:
         rows.append(
             f"silo empty after {t:.0f} s ({t / 3600:.2f} h) for {d.silo_fill_volume_m3:g} m³ (Eq. 23)"
         )
+    rows += _floor_rows(d)
     rows += _applicability_rows(scenario, d)
     return "\n".join(rows) + "\n"
+
+
+def _jenike_rows(d: HopperDesign) -> list[str]:
+    """Jenike's conical b_min (his H(θ)) beside Eq. 6's, at the same critical outlet stress."""
+    j = d.jenike
+    if j is None:
+        return []
+    return [
+        f"  Jenike, cone   {j.jenike_b_min_cone_m * 1e3:.0f} mm (H(θ) {j.jenike_h_cone:.2f} against Eq. 6's "
+        f"(m+1)·sin 2(θ+φ_W) {j.eq6_shape_factor_cone:.2f}, σ_1 at the outlet "
+        f"{j.outlet_major_stress_pa:.0f} Pa)",
+    ]
+
+
+def _floor_rows(d: HopperDesign) -> list[str]:
+    """What geometry alone fixes: the floor on ṁ_I/ṁ_II and the ceiling on t_op it puts."""
+    ratio = d.mass_flow_ratio
+    here = "" if ratio is None else f" (here {ratio:.2f})"
+    if d.ratio_floor is None:
+        return [
+            "ratio floor      none: ṁ_I/ṁ_II >= A_gap/A_outlet needs b_gap >= b_outlet/2 "
+            f"({d.outlet.width_m * 5e2:.1f} mm) and a flowing gap{here}"
+        ]
+    rows = [
+        f"ratio floor      ṁ_I/ṁ_II >= A_gap/A_outlet = {d.ratio_floor:.2f} for any powder{here}: "
+        "no powder key moves it"
+    ]
+    if d.t_op_ceiling_s is not None:
+        rows.append(
+            f"                 so t_op <= t_idle/(ratio floor − 1) = {d.t_op_ceiling_s:.1f} s at this t_idle"
+        )
+    return rows
 
 
 def _shear_test_rows(scenario: Scenario) -> list[str]:
@@ -161,12 +197,18 @@ def _shear_test_rows(scenario: Scenario) -> list[str]:
 
 def _applicability_rows(scenario: Scenario, d: HopperDesign) -> list[str]:
     """Mass-flow limit, permeation regime and the warnings: where the paper's equations stop holding."""
-    phi_e = math.degrees(scenario.powder.effective_friction_angle_or_default_rad)
+    j = d.jenike
+    phi_e = math.degrees(
+        scenario.powder.effective_friction_angle_or_default_rad if j is None else j.phi_e_rad
+    )
+    source = "" if j is None else f" ({PHI_E_SOURCE_WORDS[j.phi_e_source]})"
     phi_w = math.degrees(scenario.powder.wall_friction_angle_rad)
     theta, limit = math.degrees(d.half_angle_rad), math.degrees(d.theta_max_cone_rad)
     rows = [
-        f"mass-flow limit  cone θ_max {limit:.1f}° (Jenike, φ_e {phi_e:.1f}°, φ_W {phi_w:.1f}°): "
-        f"θ {theta:.1f}° gives {d.cone_flow.upper()} FLOW at rest"
+        f"mass-flow limit  cone θ_max {limit:.1f}° (Jenike, φ_e {phi_e:.1f}°{source}, φ_W {phi_w:.1f}°): "
+        f"θ {theta:.1f}° gives {d.cone_flow.upper()} FLOW at rest",
+        "                 annular gap (plane flow): NOT CHECKED, Jenike's plane-flow boundary is a chart "
+        "and is not computed here",
     ]
     regimes = {b.regime_dict()["regime"] for b in (d.gap, d.outlet) if b.velocity_m_s > 0.0}
     if regimes:
@@ -175,10 +217,15 @@ def _applicability_rows(scenario: Scenario, d: HopperDesign) -> list[str]:
             f"permeation       {'/'.join(sorted(regimes))} (Re < 1 laminar, > 1000 turbulent: "
             "the Stokes and Newton regimes of a sphere, Eq. 8)"
         )
-        if "laminar" in regimes:
+        rows.append(
+            f"t76              {'-'.join(t76)} ms = v_st/(g(1 − b_min/b)) (Eq. 17): kinematic, any drag "
+            "law at this v_st gives it"
+        )
+        if d.t76_t_idle_s2 is not None:
             rows.append(
-                f"                 the paper's closed forms presume turbulent permeation; here t76 is "
-                f"{'-'.join(t76)} ms, against its \"tenths of a second to seconds\""
+                "                 t76·t_idle = Ψ_max·V/(A_outlet·g·(1 − b_min/b)) = "
+                f"{d.t76_t_idle_s2:.4g} s² ({d.t76_t_idle_s2 / d.hopper_volume_m3:.3g} s²/m³ × V), "
+                "free of the powder's drag"
             )
     rows += [f"WARNING: {w}" for w in d.warnings]
     return rows

@@ -39,6 +39,7 @@ def design_scenario(scenario: Scenario) -> HopperDesign:
         psi_max=scenario.control.psi_max,
         silo_fill_volume_m3=scenario.fill_volume_m3,
         outlet_when_idle=scenario.outlet_when_idle,
+        shear_test=scenario.shear_test,
     )
 
 

@@ -31,7 +31,7 @@ from collections.abc import Mapping
 from plant_model.errors import ShearTestError
 from plant_model.hopper import HopperGeometry
 from plant_model.mass_flow import MIN_EFFECTIVE_FRICTION_ANGLE_RAD
-from plant_model.materials import MAX_PACKING_DENSITY, Fluid, Powder
+from plant_model.materials import DENSITY_TOLERANCE, MAX_PACKING_DENSITY, Fluid, Powder
 from plant_model.settings import (
     CONSOLIDATION_MODELS,
     OUTLET_IDLE_BEHAVIOURS,
@@ -39,7 +39,7 @@ from plant_model.settings import (
     SensorSettings,
 )
 from plant_model.shear import YieldLocusFit, check_yield_loci, fit_yield_loci
-from plant_model.vibration import Drive, VibrationCurve, unbalance_amplitude
+from plant_model.vibration import CALIBRATION_PEAK_VELOCITY_M_S, Drive, VibrationCurve, unbalance_amplitude
 from pulsectl import units
 from pulsectl.control.adaptive import AdaptiveSettings
 from pulsectl.errors import QuantityError, ScenarioError, describe_value, show_value
@@ -275,6 +275,21 @@ def _fit_shear_test(v: SectionValues) -> YieldLocusFit | None:
         raise _shear_test_error(v, exc) from exc
 
 
+def _check_particle_density(v: SectionValues) -> None:
+    """ρ_b = ρ_s·(1 − ε) within :data:`~plant_model.materials.DENSITY_TOLERANCE` where all three are given."""
+    if not (v.given("particle_density") and v.given("bulk_density") and v.given("porosity")):
+        return
+    rho_s, eps, rho_b = v["particle_density"], v["porosity"], v["bulk_density"]
+    expected = rho_s * (1.0 - eps)
+    if abs(rho_b / expected - 1.0) > DENSITY_TOLERANCE:
+        raise v.error(
+            "bulk_density",
+            f"must equal particle_density·(1 − porosity) = {v.shown('particle_density')}·(1 − {eps:g}) = "
+            f"{v.in_unit_of('bulk_density', expected)} within {DENSITY_TOLERANCE:.1%}, "
+            f"got {v.shown('bulk_density')} ({rho_b / expected - 1.0:+.1%})",
+        )
+
+
 def _build_powder(v: SectionValues) -> dict[str, object]:
     """[powder], with φ_i, φ_st and σ0 from [powder.shear_test] where it is given (never both)."""
     shear = v.subsection("shear_test")
@@ -308,6 +323,8 @@ def _build_powder(v: SectionValues) -> dict[str, object]:
             tensile_strength_pa=derived["tensile_strength"],
             flow_factor=v["flow_factor"],
             effective_friction_angle_rad=v["effective_friction_angle"],
+            particle_density_kg_m3=v["particle_density"],
+            plane_flow_factor=v["plane_flow_factor"],
         ),
         "primary_particle_size_m": v["primary_particle_size"],
         "shear_test": fit,
@@ -447,7 +464,10 @@ SECTIONS: dict[str, Section] = {
             "flow_factor": Key(
                 NUMBER, required=True, rule=Rule(lambda x: x >= 1, "must be >= 1"), example="1.35"
             ),
+            "plane_flow_factor": Key(NUMBER, rule=Rule(lambda x: x >= 1, "must be >= 1"), example="1.5"),
+            "particle_density": Key("density", rule=POSITIVE),
         },
+        checks=(_check_particle_density,),
         build=_build_powder,
     ),
     "powder.shear_test": Section(
@@ -475,6 +495,7 @@ SECTIONS: dict[str, Section] = {
             "v_c": Key("velocity", default="0.05 m/s", rule=POSITIVE),
             "table_peak_velocity": Key("velocity", many=True, rule=NON_NEGATIVE),
             "table_wedge_b_min": Key("length", many=True, rule=POSITIVE),
+            "calibrated_at": Key("velocity", default=f"{CALIBRATION_PEAK_VELOCITY_M_S!r} m/s", rule=POSITIVE),
         },
         required=False,
         checks=(_check_vibration_table,),
@@ -484,6 +505,7 @@ SECTIONS: dict[str, Section] = {
                 v_c=v["v_c"],
                 table_peak_velocity_m_s=v["table_peak_velocity"],
                 table_wedge_b_min_m=v["table_wedge_b_min"],
+                calibrated_at_peak_velocity_m_s=v["calibrated_at"],
             )
         },
     ),

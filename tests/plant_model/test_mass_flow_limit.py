@@ -67,14 +67,21 @@ def test_effective_angle_outside_the_formula_is_an_error():
 
 
 def test_design_reports_funnel_flow_for_the_rigs_and_mass_flow_below_the_limit(limestone):
-    """The rigs' 30° is beyond 24.2° (funnel at rest); 20° is within it, and the funnel warning goes."""
+    """The rigs' 30° is beyond 23.4° (funnel at rest); 20° is within it, and the funnel warning goes.
+
+    φ_e defaults to Tomas's stationary locus at the critical outlet stress, by hand:
+    σ_1 = 2·1.35·1.52992·0.64279·814/0.46749 = 2161.4/0.46749 = 4623 Pa (0.46749 Eq. 6's bracket),
+    σ_M = (4623 − 0.64279·814)/1.64279 = 2496 Pa, sin φ_e = 0.64279·3310/2496 = 0.8525, φ_e 58.48°;
+    then (1 − 0.8525)/1.7051 = 0.08648, arccos 85.04°; arcsin(0.37461/0.8525) = 26.07°;
+    90 − 42.52 − (22 + 26.07)/2 = 23.45°."""
     v = 2.0 * math.pi * 25.0 * 1e-3
     funnel = design_hopper(HopperGeometry(0.6, 0.16, 0.273, 30.0 * DEG), limestone, peak_velocity_m_s=v)
     mass = design_hopper(HopperGeometry(0.6, 0.16, 0.273, 20.0 * DEG), limestone, peak_velocity_m_s=v)
     assert funnel.cone_flow == "funnel" and any("funnel flow" in w for w in funnel.warnings)
     assert mass.cone_flow == "mass" and not any("funnel flow" in w for w in mass.warnings)
     assert funnel.to_dict()["mass_flow"]["cone"] == "funnel"
-    assert_allclose(funnel.to_dict()["mass_flow"]["theta_max_cone_deg"], 24.24, atol=0.01)
+    assert_allclose(funnel.to_dict()["mass_flow"]["theta_max_cone_deg"], 23.45, atol=0.01)
+    assert_allclose(funnel.to_dict()["mass_flow"]["phi_e_deg"], 58.48, atol=0.01)
 
 
 # -- the permeation regime of Eq. 14 -------------------------------------------------------------

@@ -82,12 +82,18 @@ def test_warnings_is_an_empty_list_where_everything_holds(capsys, tmp_path):
     assert out["mass_flow"]["cone"] == "mass"
 
 
-def test_effective_friction_angle_defaults_to_the_stationary_angle_and_moves_the_limit(capsys, tmp_path):
-    """φ_e defaults to φ_st = 40° (24.24°). φ_e = 60°, by hand: (1 − 0.8660)/1.7321 = 0.07735,
+def test_effective_friction_angle_given_moves_the_limit_and_names_its_source(capsys, tmp_path):
+    """Without the key φ_e comes from Tomas's stationary locus at the outlet stress (58.48°, 23.45°).
+    φ_e = 40° given, by hand: (1 − 0.64279)/1.28558 = 0.27786, arccos = 73.868°; arcsin(0.37461/0.64279)
+    = 35.645°; 90 − 36.934 − (22 + 35.645)/2 = 24.24°. φ_e = 60°: (1 − 0.8660)/1.7321 = 0.07735,
     arccos = 85.564°; arcsin(0.37461/0.86603) = 25.630°; 90 − 42.782 − (22 + 25.630)/2 = 23.40°."""
-    default = design_json(capsys, RIG_A_160)["mass_flow"]["theta_max_cone_deg"]
+    default = design_json(capsys, RIG_A_160)["mass_flow"]
+    assert default["phi_e_source"] == "yield_locus"
+    assert_allclose(default["theta_max_cone_deg"], 23.45, atol=0.01)
     same = write_variant(tmp_path, RIG_A_160, **{"powder.effective_friction_angle": "40 deg"})
-    assert design_json(capsys, same)["mass_flow"]["theta_max_cone_deg"] == default
+    given_40 = design_json(capsys, same)["mass_flow"]
+    assert given_40["phi_e_source"] == "given" and given_40["phi_e_deg"] == pytest.approx(40.0, abs=1e-12)
+    assert_allclose(given_40["theta_max_cone_deg"], 24.24, atol=0.01)
     path = write_variant(tmp_path, RIG_A_160, **{"powder.effective_friction_angle": "60 deg"})
     assert_allclose(design_json(capsys, path)["mass_flow"]["theta_max_cone_deg"], 23.40, atol=0.01)
 
