@@ -54,8 +54,13 @@ def _wall_angle(q0: float, phi_e: float, phi_w: float) -> float:
     wall.terminal, wall.direction = True, 1
     start = 1e-6
     sol = solve_ivp(
-        _rhs, (start, math.radians(89.0)), [q0, 0.5 * math.pi + a * start], args=(sin_e,),
-        events=wall, rtol=1e-9, atol=1e-12,
+        _rhs,
+        (start, math.radians(89.0)),
+        [q0, 0.5 * math.pi + a * start],
+        args=(sin_e,),
+        events=wall,
+        rtol=1e-9,
+        atol=1e-12,
     )
     return float(sol.t_events[0][0]) if sol.t_events[0].size else math.nan
 
