@@ -1,21 +1,23 @@
-"""§6 of the validation report: calibrate on rig A's paper data, predict rig B, and test the frustum.
+"""§6 and §7 of the validation report: the paper's text data fitted on rig A, and one reading, conditionally.
 
-``python -m pulsectl.report`` runs :func:`pulsectl.analysis.calibration.calibrate`, the code of
-``pulsectl calibrate``, on the paper's rig A files (``<scenarios>/data/paper/rig_a_*.csv``:
-Fig. 6 velocities, the measured pulse times, the bridging threshold), writes the calibrated
-scenario beside the report, and predicts rig B's files with the fitted powder and vibration keys.
-It also checks the reading of issue 11 that Fig. 6's velocities and the measured pulse times
-together contradict the frustum volume below the gap whatever the permeation model, from two
-identities of the mass balance (Eqs. 27, 32-34) that hold for any Eq. 14:
+§6 runs :func:`pulsectl.analysis.calibration.calibrate`, the code of ``pulsectl calibrate``, on
+what the paper's text gives for rig A (``<scenarios>/data/paper/rig_a_cycle_times.csv``, the
+measured pulse-time ranges; ``rig_a_bridging.csv``, the bridging threshold), writes the
+calibrated scenario beside the report and predicts rig B's files with it. On these data the
+ratio t_op/t_idle = 1/(ṁ_I/ṁ_II − 1) is fixed by geometry and the vibrated b_min, and d_eff and
+the volume below the gap enter only together: the report shows the free fit's correlation and
+fits d_eff with the volume held at the frustum.
+
+§7 is the only place that uses ``rig_a_fig6_gap_velocity.csv``, a hypothetical reading of
+Fig. 6 (the text gives no point of it): *if* the points were 20-25 mm/s, two identities of the
+mass balance (Eqs. 27, 32-34) that hold for any Eq. 14 say what would follow:
 
 - continuous running with the volume below the gap full (region II): the realised gap velocity
   v measures ṁ_II = ρ_b·A_gap·v, so t_idle = Ψ_max·ρ_b·V/ṁ_II = Ψ_max·V/(A_gap·v);
-  where the gap limits (region I) ṁ_II is larger still, so t_idle ≤ Ψ_max·V/(A_gap·v);
 - pulsed running, v measured while the drive runs (ṁ_I = ρ_b·A_gap·v): Eqs. 33-34 give
   1/t_op + 1/t_idle = ṁ_I/(Ψ_max·ρ_b·V), so V = A_gap·v/(Ψ_max·(1/t_op + 1/t_idle)).
 
-Neither has ρ_b, d_eff or ε in it. The report checks the first on the model over a grid of
-d_eff and ε (:func:`identity_check`) and evaluates both at the ends of the paper's ranges.
+Neither has ρ_b, d_eff or ε in it; :func:`identity_check` checks the first on the model.
 """
 
 from __future__ import annotations
@@ -27,18 +29,27 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.optimize import brentq
 
 from plant_model import annular_gap_area
 from plant_model.hopper import frustum_volume
 from pulsectl.analysis import calibration as cal
 from pulsectl.files import atomic_write
-from pulsectl.report.paper import PAPER_BRIDGING_M2, PAPER_T_IDLE_MEASURED_S
+from pulsectl.report.paper import (
+    PAPER_BRIDGING_M2,
+    PAPER_FIG6_READING_M_S,
+    PAPER_T_IDLE_MEASURED_S,
+    PAPER_T_IDLE_S,
+    PAPER_T_OP_MEASURED_S,
+)
+from pulsectl.scenario.adapters import design_scenario
 from pulsectl.scenario.load import load_scenario
 from pulsectl.scenario.settings import Scenario
 
 __all__ = [
     "FIT_KEYS",
     "PaperFit",
+    "admissible_sizes",
     "fit_paper_data",
     "frustum_bounds",
     "identity_check",
@@ -47,23 +58,33 @@ __all__ = [
 
 #: Below ``--scenarios``: the paper's data files.
 PAPER_DATA_DIR = Path("data") / "paper"
-#: The report's choices: the scenario each rig's rows start from, the keys fitted on rig A.
+#: The report's choices: the scenario each rig's rows start from, the files of the text's data.
 RIG_FILES = {"A": "rig_a_gap160.toml", "B": "rig_b_gap160_outlet273.toml"}
-DATA_FILES = ("fig6_gap_velocity", "cycle_times", "bridging")
-FIT_KEYS = ("powder.permeation_size", "hopper.volume_below_gap", "vibration.k_inf")
+TEXT_FILES = ("cycle_times", "bridging")
+#: The hypothetical reading of Fig. 6 (its header says so), used only in §7.
+READING_FILE = "fig6_gap_velocity"
+#: Rig B's Fig. 6 file holds only the plotted axis (0-30 mm/s): a bound the text gives.
+AXIS_FILE = "fig6_gap_velocity"
+#: The keys fitted on the text's data with the volume held at the frustum (§6, the written scenario).
+FIT_KEYS = ("powder.permeation_size", "vibration.k_inf")
+#: The volume freed as well: on the text's data it cannot be told from d_eff (§6); with the reading, §7.
+FREE_KEYS = ("powder.permeation_size", "hopper.volume_below_gap", "vibration.k_inf")
 #: The keys that describe the powder and the vibration, carried from rig A to rig B.
-TRANSFERRED = ("powder.permeation_size", "vibration.k_inf")
-#: The grid of the identity check: d_eff in m and ε.
+TRANSFERRED = FIT_KEYS
+#: The grid of the identity check: d_eff in m and ε; rig A's flowing gaps, m.
 IDENTITY_SIZES_M = (10e-6, 33e-6, 70e-6, 150e-6, 400e-6)
 IDENTITY_POROSITIES = (0.5, 0.722, 0.85)
+IDENTITY_GAPS_M = (0.090, 0.160, 0.170)
+#: d_eff values of the table of §6, m.
+SIZE_TABLE_M = (29e-6, 29.5e-6, 30e-6, 30.5e-6, 33e-6)
 #: Where the report writes the calibrated scenario and its figure, below ``--out``.
 CALIBRATED_FILE = Path("calibration") / "rig_a_paper.toml"
 FIGURE_FILE = Path("figures") / "calibration_rig_a_paper.png"
 
 
-def data_files(folder: Path, rig: str) -> list[Path]:
-    """The paper's data files of one rig below the scenarios ``folder``."""
-    return [folder / PAPER_DATA_DIR / f"rig_{rig.lower()}_{name}.csv" for name in DATA_FILES]
+def data_file(folder: Path, rig: str, name: str) -> Path:
+    """One of the paper's data files of a rig below the scenarios ``folder``."""
+    return folder / PAPER_DATA_DIR / f"rig_{rig.lower()}_{name}.csv"
 
 
 @dataclass(frozen=True)
@@ -78,14 +99,16 @@ class Prediction:
 
 @dataclass(frozen=True)
 class PaperFit:
-    """The fit on rig A, the fit with the frustum held, and the predictions for rig B."""
+    """The text-data fits on rig A, the conditional fit with the reading, and rig B predicted."""
 
     rig_a: Scenario
-    result: cal.CalibrationResult
-    frustum_result: cal.CalibrationResult  # volume_below_gap held at the frustum
+    result: cal.CalibrationResult  # text data, volume held at the frustum: the written scenario
+    free_result: cal.CalibrationResult  # text data, volume free: d_eff and V not separable
+    conditional_result: cal.CalibrationResult  # text data and the reading of Fig. 6, volume free
     data_a: list[cal.DataSet]
+    reading: cal.DataSet
     data_b: list[cal.DataSet]
-    predictions: list[Prediction]
+    prediction: Prediction
     threshold_a_m2: float
 
 
@@ -97,36 +120,63 @@ def _threshold(scenario: Scenario) -> float:
 
 
 def fit_paper_data(folder: str | Path) -> PaperFit:
-    """Fit :data:`FIT_KEYS` on rig A's paper data; predict rig B's with :data:`TRANSFERRED` (see module)."""
+    """The fits of §6 and §7 on rig A's files, and rig B predicted with :data:`TRANSFERRED`."""
     folder = Path(folder)
     rig_a = load_scenario(folder / RIG_FILES["A"])
     rig_b = load_scenario(folder / RIG_FILES["B"])
-    data_a = [cal.read_data(p, rig_a) for p in data_files(folder, "A")]
-    data_b = [cal.read_data(p, rig_b) for p in data_files(folder, "B")]
+    data_a = [cal.read_data(data_file(folder, "A", n), rig_a) for n in TEXT_FILES]
+    reading = cal.read_data(data_file(folder, "A", READING_FILE), rig_a)
+    data_b = [cal.read_data(data_file(folder, "B", n), rig_b) for n in (AXIS_FILE, *TEXT_FILES)]
     keys = cal.parse_fit([",".join(FIT_KEYS)])
+    free = cal.parse_fit([",".join(FREE_KEYS)])
     result = cal.calibrate(rig_a, data_a, keys)
-    held = cal.parse_fit([",".join(k for k in FIT_KEYS if k != "hopper.volume_below_gap")])
-    frustum_result = cal.calibrate(rig_a, data_a, held)
-    fitted = dict(zip(FIT_KEYS, result.values, strict=True))
-    moved = [k for k in keys if k.key in TRANSFERRED]
-    b_values = [fitted[k.key] for k in moved]
-    own = cal.with_values(rig_b, moved, b_values, source=f"{rig_b.source} with rig A's fit")
-    # The volume below the gap as the same share of the cone as the fit found on rig A.
-    scale = fitted["hopper.volume_below_gap"] / rig_a.hopper.hopper_volume_m3
-    volume = next(k for k in keys if k.key == "hopper.volume_below_gap")
-    scaled = cal.with_values(
-        own, [volume], [scale * own.hopper.hopper_volume_m3], source=f"{own.source}, V scaled"
+    free_result = cal.calibrate(rig_a, data_a, free)
+    conditional = cal.calibrate(rig_a, [reading, *data_a], free)
+    own = cal.with_values(rig_b, keys, list(result.values), source=f"{rig_b.source} with rig A's fit")
+    prediction = Prediction(
+        "rig B's frustum", own, {Path(ds.path).stem: cal.model_of(own, ds) for ds in data_b}, _threshold(own)
     )
-    predictions = [
-        Prediction(
-            label,
-            s,
-            {Path(ds.path).stem: cal.model_of(s, ds) for ds in data_b},
-            _threshold(s),
-        )
-        for label, s in (("rig B's frustum", own), ("V scaled as on rig A", scaled))
-    ]
-    return PaperFit(rig_a, result, frustum_result, data_a, data_b, predictions, _threshold(result.scenario))
+    return PaperFit(
+        rig_a,
+        result,
+        free_result,
+        conditional,
+        data_a,
+        reading,
+        data_b,
+        prediction,
+        _threshold(result.scenario),
+    )
+
+
+def _with_size(scenario: Scenario, size_m: float) -> Scenario:
+    key = cal.parse_fit(["powder.permeation_size"])
+    return cal.with_values(scenario, key, [size_m], source=f"d_eff {size_m * 1e6:g} um")
+
+
+def admissible_sizes(scenario: Scenario) -> tuple[float, float]:
+    """The d_eff interval (m) in which t_op and t_idle of Eqs. 33-34 both lie in the measured ranges.
+
+    Both times fall as d_eff grows (the velocities rise with it); t_idle = 80 s sets the lower end,
+    t_op = 20 s the upper (where t_op = 30 s or t_idle = 40 s comes first, that end instead).
+    """
+
+    def time(size: float, which: str) -> float:
+        d = design_scenario(_with_size(scenario, size))
+        return float(d.eqs_33_34_t_op_s if which == "op" else d.eqs_33_34_t_idle_s)
+
+    lo_s, hi_s = 5e-6, 500e-6
+    op_lo, op_hi = PAPER_T_OP_MEASURED_S
+    idle_lo, idle_hi = PAPER_T_IDLE_MEASURED_S
+    lower = max(
+        brentq(lambda d: time(d, "idle") - idle_hi, lo_s, hi_s, xtol=1e-12),
+        brentq(lambda d: time(d, "op") - op_hi, lo_s, hi_s, xtol=1e-12),
+    )
+    upper = min(
+        brentq(lambda d: time(d, "idle") - idle_lo, lo_s, hi_s, xtol=1e-12),
+        brentq(lambda d: time(d, "op") - op_lo, lo_s, hi_s, xtol=1e-12),
+    )
+    return lower, upper
 
 
 def identity_check(scenario: Scenario, widths_m: np.ndarray) -> tuple[int, float]:
@@ -154,44 +204,35 @@ def identity_check(scenario: Scenario, widths_m: np.ndarray) -> tuple[int, float
 
 
 def frustum_bounds(fit: PaperFit) -> dict[str, float]:
-    """The two identities at the ends of the paper's ranges, on rig A's geometry (see the module)."""
+    """The two identities at the ends of the reading's and the measured ranges, on rig A (module)."""
     a = fit.rig_a
-    vel = next(ds for ds in fit.data_a if ds.kind == "steady_flows")
+    vel = fit.reading
     cyc = next(ds for ds in fit.data_a if ds.kind == "cycle_times")
     v, sv = vel.columns["gap_velocity_m_s"], vel.columns["gap_velocity_m_s_sigma"]
     area = annular_gap_area(a.hopper.diameter_m, vel.columns["gap_width_m"])
     low_av, high_av = float(area.min() * (v - sv).min()), float(area.max() * (v + sv).max())
     psi, rho = a.control.psi_max, a.powder.bulk_density_kg_m3
-    t_op = (
-        (cyc.columns["t_op_s"] - cyc.columns["t_op_s_sigma"])[0],
-        (cyc.columns["t_op_s"] + cyc.columns["t_op_s_sigma"])[0],
-    )
-    t_idle = (
-        (cyc.columns["t_idle_s"] - cyc.columns["t_idle_s_sigma"])[0],
-        (cyc.columns["t_idle_s"] + cyc.columns["t_idle_s_sigma"])[0],
-    )
+    t_op_low = float((cyc.columns["t_op_s"] - cyc.columns["t_op_s_sigma"])[0])
+    t_idle_low = float((cyc.columns["t_idle_s"] - cyc.columns["t_idle_s_sigma"])[0])
     frustum = a.hopper.hopper_volume_m3
-    rate_high = 1 / t_op[0] + 1 / t_idle[0]  # the shortest times: the largest 1/t_op + 1/t_idle
-    ref = float(annular_gap_area(a.hopper.diameter_m, a.hopper.gap_width_m))
+    rate_high = 1 / t_op_low + 1 / t_idle_low  # the shortest times: the largest 1/t_op + 1/t_idle
     return {
-        "av_low_m3_s": low_av,
-        "av_high_m3_s": high_av,
+        "gap_m": float(vel.columns["gap_width_m"][0]),
+        "area_m2": float(area[0]),
         "m_ii_low_kg_s": rho * low_av,
         "m_ii_high_kg_s": rho * high_av,
         "t_idle_high_s": psi * frustum / low_av,
         "t_idle_low_s": psi * frustum / high_av,
-        "v_needed_idle_low_m3": t_idle[0] * low_av / psi,  # region II, at the shortest measured idle
+        "v_needed_idle_low_m3": t_idle_low * low_av / psi,  # region II, at the shortest measured idle
         "v_needed_pulsed_low_m3": low_av / (psi * rate_high),
-        "v_needed_pulsed_ref_m3": ref * float((v - sv).min()) / (psi * rate_high),
-        "ref_gap_m": a.hopper.gap_width_m,
         "frustum_m3": frustum,
         "cone_m3": float(frustum_volume(a.hopper.diameter_m, 0.0, a.hopper.half_angle_rad)),
-        "t_op_low_s": t_op[0],
-        "t_idle_low_s_measured": t_idle[0],
+        "t_op_low_s": t_op_low,
+        "t_idle_low_s_measured": t_idle_low,
     }
 
 
-# ----------------------------------------------------------------------- the section
+# ----------------------------------------------------------------------- the sections
 
 
 def _si(x: float, unit: str) -> str:
@@ -203,7 +244,7 @@ def _si(x: float, unit: str) -> str:
 
 
 def _table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    """A markdown table (the report's tables, §1-§6, all go through this one)."""
+    """A markdown table (the report's tables, §1-§7, all go through this one)."""
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
@@ -211,6 +252,21 @@ def _table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 def _file(ds: cal.DataSet) -> str:
     return f"`{Path(ds.path).name}`"
+
+
+def _params(r: cal.CalibrationResult) -> list[list[str]]:
+    rows = []
+    for i, k in enumerate(r.keys):
+        se = "—" if r.std_errors is None else _si(float(r.std_errors[i]), k.unit)
+        rows.append(
+            [
+                f"`{k.key}`",
+                _si(r.initial[i], k.unit),
+                f"{_si(r.values[i], k.unit)} ± {se}",
+                f"{r.values[i] / r.initial[i]:.2f}×",
+            ]
+        )
+    return rows
 
 
 def _residual_rows(result: cal.CalibrationResult, data: list[cal.DataSet]) -> list[list[str]]:
@@ -224,22 +280,26 @@ def _residual_rows(result: cal.CalibrationResult, data: list[cal.DataSet]) -> li
 
 
 def _prediction_rows(fit: PaperFit) -> list[list[str]]:
-    """Rig B's measured columns against each prediction, with (model − measured)/σ."""
+    """Rig B's measured columns against the prediction, with (model − measured)/σ."""
     rows = []
+    p = fit.prediction
     for ds in fit.data_b:
         stem = Path(ds.path).stem
         if ds.kind == "bridging":
             continue
         for m in ds.measured:
             sigma = ds.sigma(m)
+            scale, unit = (1e3, "mm/s") if m == "gap_velocity_m_s" else (1.0, "s")
             for i in range(ds.n):
-                cells = [f"{ds.columns['gap_width_m'][i] * 1e3:.0f} mm", m]
-                scale, unit = (1e3, "mm/s") if m == "gap_velocity_m_s" else (1.0, "s")
-                cells.append(f"{ds.columns[m][i] * scale:.1f} ± {sigma[i] * scale:.1f} {unit}")
-                for p in fit.predictions:
-                    x = float(p.rows[stem][m][i])
-                    cells.append(f"{x * scale:.1f} {unit} ({(x - ds.columns[m][i]) / sigma[i]:+.1f} σ)")
-                rows.append(cells)
+                x = float(p.rows[stem][m][i])
+                rows.append(
+                    [
+                        f"{ds.columns['gap_width_m'][i] * 1e3:.0f} mm",
+                        m,
+                        f"{ds.columns[m][i] * scale:.1f} ± {sigma[i] * scale:.1f} {unit}",
+                        f"{x * scale:.1f} {unit} ({(x - ds.columns[m][i]) / sigma[i]:+.1f} σ)",
+                    ]
+                )
     return rows
 
 
@@ -260,11 +320,23 @@ def _z(value: float, ds: cal.DataSet, column: str) -> float:
     return (value - float(ds.columns[column][0])) / float(ds.sigma(column)[0])
 
 
+def _max_correlation(r: cal.CalibrationResult, a: int, b: int) -> float:
+    return float("nan") if r.correlation is None else float(r.correlation[a][b])
+
+
+def _command(files: Sequence[cal.DataSet], keys: Sequence[str]) -> str:
+    return (
+        f"    pulsectl calibrate scenarios/{RIG_FILES['A']} "
+        + " ".join(f"--data scenarios/data/paper/{Path(ds.path).name}" for ds in files)
+        + f" --fit {','.join(keys)}\n\n"
+    )
+
+
 def section_paper_calibration(folder: str | Path, out: Path) -> str:
-    """§6 as markdown; writes ``out/calibration/rig_a_paper.toml`` and ``out/figures/...png``."""
+    """§6 and §7 as markdown; writes ``out/calibration/rig_a_paper.toml`` and ``out/figures/...png``."""
     folder = Path(folder)
     fit = fit_paper_data(folder)
-    r, held = fit.result, fit.frustum_result
+    r = fit.result
     for made in (CALIBRATED_FILE, FIGURE_FILE):
         (out / made).parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(out / CALIBRATED_FILE) as f:
@@ -272,123 +344,153 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
         source = f"scenarios/{RIG_FILES['A']}"
         f.write(cal.calibrated_toml(r, [ds.path for ds in fit.data_a], dated=False, source=source))
     cal.plot_calibration(out / FIGURE_FILE, r)
-    bounds = frustum_bounds(fit)
-    velocities = next(ds for ds in fit.data_a if ds.kind == "steady_flows")
-    points, worst = identity_check(fit.rig_a, velocities.columns["gap_width_m"])
+    return _section_6(fit, folder) + "\n" + _section_7(fit)
+
+
+def _section_6(fit: PaperFit, folder: Path) -> str:
+    r, free = fit.result, fit.free_result
     fitted = dict(zip(FIT_KEYS, r.values, strict=True))
     se = dict(zip(FIT_KEYS, r.std_errors, strict=True))
-    params = [
-        [
-            f"`{k.key}`",
-            _si(r.initial[i], k.unit),
-            f"{_si(r.values[i], k.unit)} ± {_si(r.std_errors[i], k.unit)}",
-            f"{r.values[i] / r.initial[i]:.2f}×",
-        ]
-        for i, k in enumerate(r.keys)
-    ]
-    held_d = dict(zip([k.key for k in held.keys], held.values, strict=True))
-    held_res = {x["column"]: x["rms"] for x in held.residuals}
-    own, scaled = fit.predictions
-    cone, frustum = bounds["cone_m3"], bounds["frustum_m3"]
-    outlet_mm = fit.rig_a.hopper.outlet_width_m * 1e3
-    idle = PAPER_T_IDLE_MEASURED_S
-    vel_b = next(x for x in fit.data_b if x.kind == "steady_flows")
-    v_b, s_b = vel_b.columns["gap_velocity_m_s"], vel_b.sigma("gap_velocity_m_s")
-    vel_b_low, vel_b_high = float((v_b - s_b).min()), float((v_b + s_b).max())
-    files = ", ".join(_file(ds) for ds in fit.data_a)
-    p = len(FIT_KEYS)
-    corr = max(abs(r.correlation[i][j]) for i in range(p) for j in range(p) if i != j)
-    v_fit = fitted["hopper.volume_below_gap"]
-    vel_model = cal.model_of(r.scenario, fit.data_a[0])["gap_velocity_m_s"]
-    widths = ", ".join(f"{b * 1e3:.0f}" for b in fit.data_a[0].columns["gap_width_m"])
-    bridging_b = next(x for x in fit.data_b if x.kind == "bridging")
+    d_fit = design_scenario(r.scenario)
+    lower, upper = admissible_sizes(fit.rig_a)
+    rows = []
+    for size in SIZE_TABLE_M:
+        d = design_scenario(_with_size(fit.rig_a, size))
+        inside = (
+            PAPER_T_OP_MEASURED_S[0] <= d.eqs_33_34_t_op_s <= PAPER_T_OP_MEASURED_S[1]
+            and PAPER_T_IDLE_MEASURED_S[0] <= d.eqs_33_34_t_idle_s <= PAPER_T_IDLE_MEASURED_S[1]
+        )
+        rows.append(
+            [
+                f"{size * 1e6:g} µm",
+                f"{d.eqs_33_34_t_op_s:.1f} s",
+                f"{d.eqs_33_34_t_idle_s:.1f} s",
+                "both inside" if inside else "outside",
+            ]
+        )
+    d_lo = design_scenario(_with_size(fit.rig_a, lower))
+    d_hi = design_scenario(_with_size(fit.rig_a, upper))
+    corr = _max_correlation(free, 0, 1)
     cyc_b = next(x for x in fit.data_b if x.kind == "cycle_times")
     stem = Path(cyc_b.path).stem
+    own = fit.prediction
     own_t = {m: float(own.rows[stem][m][0]) for m in cyc_b.measured}
     own_z = {m: _z(own_t[m], cyc_b, m) for m in cyc_b.measured}
-    scaled_z = {m: _z(float(scaled.rows[stem][m][0]), cyc_b, m) for m in cyc_b.measured}
-    ref_idle_b = float(cal.model_of(load_scenario(folder / RIG_FILES["B"]), cyc_b)["t_idle_s"][0])
-    cone_words = "no volume that fits below rig A's gap" if v_fit > cone else "a volume that fits in the cone"
-    command = (
-        f"    pulsectl calibrate scenarios/{RIG_FILES['A']} "
-        + " ".join(f"--data scenarios/data/paper/{Path(ds.path).name}" for ds in fit.data_a)
-        + f" --fit {','.join(FIT_KEYS)}\n\n"
-    )
+    ref_b = load_scenario(folder / RIG_FILES["B"])
+    ref_idle_b = float(cal.model_of(ref_b, cyc_b)["t_idle_s"][0])
+    axis_b = next(x for x in fit.data_b if x.kind == "steady_flows")
+    v_b, s_b = axis_b.columns["gap_velocity_m_s"], axis_b.sigma("gap_velocity_m_s")
+    bridging_b = next(x for x in fit.data_b if x.kind == "bridging")
+    files = ", ".join(_file(ds) for ds in fit.data_a)
+    t_op, t_idle = d_fit.eqs_33_34_t_op_s, d_fit.eqs_33_34_t_idle_s
     return (
-        "## 6. Calibrated on rig A's data, predicted for rig B\n\n"
-        "The paper's data as files (`scenarios/data/paper/`, each header says how its numbers were read "
-        "off the paper): Fig. 6's measured gap velocities, the measured pulse times of the full-scale "
-        "tests and the bridging thresholds, for each rig. `python -m pulsectl.report` runs `pulsectl "
-        f"calibrate` on rig A's files ({files}) from `scenarios/{RIG_FILES['A']}`, fitting "
-        f"{', '.join(f'`{k}`' for k in FIT_KEYS)}; it writes the calibrated scenario to "
-        f"[{CALIBRATED_FILE.as_posix()}]({CALIBRATED_FILE.as_posix()}) and the fit's figure below. The "
-        "same command:\n\n"
-        + command
-        + f"{_table(['key', 'initial', 'fitted ± std error', 'moved'], params)}\n\n"
-        f"{r.evaluations} model evaluations; identifiable: {'yes' if r.identifiable else 'no'} "
-        f"(largest correlation {corr:.2f}). Residuals (fitted − measured, rms):\n\n"
+        "## 6. Calibrated on the text's data of rig A, predicted for rig B\n\n"
+        "The paper's data as files (`scenarios/data/paper/`, each header says how its numbers were read). "
+        f"What the text gives for rig A is {files}: the measured pulse times, operation 20-30 s and idle "
+        "40-80 s (the sentence names no rig and no gap; the 160 mm gap is our assignment), and the "
+        "bridging threshold, A_gap < 0.08 m². The paper's own model values, 30 s and 60 s, are not "
+        "measurements and are not fitted. `python -m pulsectl.report` runs `pulsectl calibrate` on these "
+        f"files from `scenarios/{RIG_FILES['A']}`.\n\n"
+        "**d_eff and the volume are not separable on these data.** Freeing "
+        f"{', '.join(f'`{k}`' for k in FREE_KEYS)}:\n\n"
+        + _command(fit.data_a, FREE_KEYS)
+        + f"gives a correlation of {corr:+.3f} between d_eff and the volume (identifiable: "
+        f"{'yes' if free.identifiable else 'no'}). The reason is in Eqs. 33-34: t_op/t_idle = "
+        "1/(ṁ_I/ṁ_II − 1) is fixed by the geometry and the vibrated b_min (in the laminar regime v_gap and "
+        "v_outlet both grow as d_eff², so their ratio does not move), and the times themselves scale as "
+        "V/d_eff². The pulse times can fix V/d_eff², not d_eff and V apart.\n\n"
+        f"**With the volume held at the frustum** ({fit.rig_a.hopper.hopper_volume_m3:.4f} m³, §6.1 of "
+        f"model.md), fitting {', '.join(f'`{k}`' for k in FIT_KEYS)}:\n\n"
+        + _command(fit.data_a, FIT_KEYS)
+        + _table(["key", "initial", "fitted ± std error", "moved"], _params(r))
+        + f"\n\n{r.evaluations} model evaluations; identifiable: {'yes' if r.identifiable else 'no'}. "
+        "Residuals (fitted − measured, rms):\n\n"
         f"{_table(['file', 'column', 'rows', 'rms'], _residual_rows(r, fit.data_a))}\n\n"
-        f"![rig A's paper data against the fit](figures/{FIGURE_FILE.name})\n\n"
-        f"**Which parameters moved.** d_eff from {_si(r.initial[0], 'm')} to {_si(fitted[FIT_KEYS[0]], 'm')} "
-        "(the gap and outlet velocities grow with it, about as d_eff² while the permeation stays laminar), "
-        f"and the volume below the gap from the frustum's {r.initial[1]:.4f} m³ to {v_fit:.3f} ± "
-        f"{se[FIT_KEYS[1]]:.3f} m³, {v_fit / r.initial[1]:.1f} times the frustum and "
-        f"{v_fit / cone:.1f} times the whole cone of the {fit.rig_a.hopper.diameter_m * 1e3:.0f} mm "
-        f"vibrating hopper down to its apex ({cone:.4f} m³): {cone_words}. k_inf goes from "
-        f"{r.initial[2]:g} to "
-        f"{fitted[FIT_KEYS[2]]:.4f} ± {se[FIT_KEYS[2]]:.4f}, fitted to rig A's bridging threshold (A_gap "
-        f"{fit.threshold_a_m2:.3f} m² against the paper's {PAPER_BRIDGING_M2['A']:g} m²).\n\n"
-        "**What still does not fit.** With the volume free the pulse times come within their ranges, but "
-        "the velocities do not take Fig. 6's shape as read: in region II the model's realised velocity "
-        f"falls as 1/A_gap ({', '.join(f'{x * 1e3:.1f}' for x in vel_model)} mm/s at {widths} mm) where "
-        "the reading has one value for all three gaps. With the volume held at the frustum (fitting d_eff "
-        f"and k_inf only) the best compromise is d_eff {_si(held_d[FIT_KEYS[0]], 'm')}, with the velocities "
-        f"off by {held_res['gap_velocity_m_s'] * 1e3:.1f} mm/s rms and t_op, t_idle off by "
-        f"{held_res['t_op_s']:.1f} s and {held_res['t_idle_s']:.1f} s: no permeation size reproduces the "
-        "velocities and the pulse times on the frustum.\n\n"
-        "**Rig B, predicted** (no rig B data fitted) with rig A's d_eff and k_inf, on rig B's own frustum "
-        f"({own.scenario.hopper.hopper_volume_m3:.3f} m³), and with the volume scaled as on rig A "
-        f"({scaled.scenario.hopper.hopper_volume_m3:.2f} m³, the same {v_fit / r.initial[1]:.1f}× the "
-        "frustum):\n\n"
-        + _table(
-            ["gap", "column", "rig B's data (read)", f"model, {own.label}", f"model, {scaled.label}"],
-            _prediction_rows(fit),
-        )
+        f"![rig A's text data against the fit](figures/{FIGURE_FILE.name})\n\n"
+        f"The calibrated scenario, [{CALIBRATED_FILE.as_posix()}]({CALIBRATED_FILE.as_posix()}), has d_eff "
+        f"{_si(fitted[FIT_KEYS[0]], 'm')} ± {_si(se[FIT_KEYS[0]], 'm')} and gives t_op {t_op:.1f} s, "
+        f"t_idle {t_idle:.1f} s: both inside the measured ranges. k_inf goes to {fitted[FIT_KEYS[1]]:.4f} ± "
+        f"{se[FIT_KEYS[1]]:.4f} on rig A's threshold (A_gap {fit.threshold_a_m2:.3f} m² against the paper's "
+        f"{PAPER_BRIDGING_M2['A']:g} m²). On the frustum, every d_eff from {lower * 1e6:.1f} to "
+        f"{upper * 1e6:.1f} µm puts both times inside their ranges (t_op {d_hi.eqs_33_34_t_op_s:.1f}-"
+        f"{d_lo.eqs_33_34_t_op_s:.1f} s, t_idle {d_hi.eqs_33_34_t_idle_s:.1f}-"
+        f"{d_lo.eqs_33_34_t_idle_s:.1f} s):\n\n"
+        + _table(["d_eff", "t_op (Eq. 33)", "t_idle (Eq. 34)", "against 20-30 s, 40-80 s"], rows)
+        + "\n\n"
+        f"The shipped reference limestone's d_eff of 33 µm was set to give the paper's *model* idle time of "
+        f"{PAPER_T_IDLE_S:g} s; the 160 mm gap's t_op then comes out below 20 s. So §1's t_op does not "
+        "disagree with the measurements: it follows only from fitting t_idle to the paper's model value. "
+        "On the text's data, rig A's pulse times are reproduced by the frustum and a d_eff in the range "
+        "above.\n\n"
+        "**Rig B, predicted** (no rig B data fitted) with rig A's d_eff and k_inf on rig B's own frustum "
+        f"({own.scenario.hopper.hopper_volume_m3:.3f} m³). Rig B's velocity file holds only Fig. 6's "
+        f"plotted axis ({(v_b - s_b).min() * 1e3:g}-{(v_b + s_b).max() * 1e3:g} mm/s), a bound the text "
+        "gives; its cycle times are the same sentence, assigned to rig B by us:\n\n"
+        + _table(["gap", "column", "rig B's data", f"model, {own.label}"], _prediction_rows(fit))
         + f"\n\nBridging threshold: the model puts it at A_gap {own.threshold_m2:.3f} m² on rig B against "
         f"the paper's {PAPER_BRIDGING_M2['B']:g} m² ({_file(bridging_b)}), "
         f"{own.threshold_m2 / PAPER_BRIDGING_M2['B'] - 1:+.0%}: one vibration curve for both rigs at one "
-        "drive setting cannot give rig B the lower threshold Fig. 6 shows (rig B's drive setting is not in "
-        "the paper). The rig B velocities sit inside the only bounds their reading gives "
-        f"({vel_b_low * 1e3:g}-{vel_b_high * 1e3:g} mm/s), "
-        "which tests little. The pulse times: on rig B's own frustum rig A's d_eff brings t_idle to "
-        f"{own_t['t_idle_s']:.0f} s (the reference limestone gives {ref_idle_b:.0f} s) and t_op to "
-        f"{own_t['t_op_s']:.1f} s, {own_z['t_idle_s']:+.1f} σ and {own_z['t_op_s']:+.1f} σ from the measured "
-        f"ranges; with the volume scaled as on rig A both lie far above them ({scaled_z['t_idle_s']:+.1f} σ, "
-        f"{scaled_z['t_op_s']:+.1f} σ). Rig B's pulse times do not follow from rig A's fit under either "
-        "volume; what the volume below rig B's gap is, only a measurement there can tell.\n\n"
-        "**The frustum contradiction, checked.** Issue 11 reads the numbers as: with the frustum volume, "
-        "20-25 mm/s at A_gap = 0.14-0.23 m² would give ṁ_II = 2.2-4.3 kg/s and t_idle 6-12 s whatever the "
-        "permeation model. It holds, and the reason is the mass balance alone. Read as Fig. 6's realised "
-        "velocity of continuous running (region II, the volume below the gap full), v measures ṁ_II = "
-        f"ρ_b·A_gap·v = {bounds['m_ii_low_kg_s']:.2f}-{bounds['m_ii_high_kg_s']:.2f} kg/s, and Eq. 34 gives "
-        f"t_idle = Ψ_max·V/(A_gap·v) = {bounds['t_idle_low_s']:.1f}-{bounds['t_idle_high_s']:.1f} s on the "
-        f"frustum ({frustum:.4f} m³), against the measured {idle[0]:g}-{idle[1]:g} s: neither ρ_b nor "
-        "d_eff nor ε is in that expression (where the gap limits, region I, ṁ_II is larger and t_idle "
-        "shorter still). The model "
-        f"obeys it: over d_eff of {', '.join(f'{d * 1e6:g}' for d in IDENTITY_SIZES_M)} µm and ε of "
-        f"{', '.join(f'{e:g}' for e in IDENTITY_POROSITIES)} at rig A's flowing gaps, its {points} region-II "
-        f"points give t_idle·A_gap·v/(Ψ_max·V) = 1 within {worst:.0e}. A {idle[0]:g} s idle at the slowest "
-        f"reading needs V = {bounds['v_needed_idle_low_m3']:.3f} m³. Read instead as the gap's ṁ_I "
-        "while the drive runs in pulses, Eqs. 33-34 give V = A_gap·v/(Ψ_max·(1/t_op + 1/t_idle)), "
-        "again free of the permeation "
-        f"model: at the most favourable ends (20 mm/s, t_op {bounds['t_op_low_s']:g} s, t_idle "
-        f"{bounds['t_idle_low_s_measured']:g} s) V ≥ {bounds['v_needed_pulsed_low_m3']:.4f} m³ at the 90 mm "
-        f"gap, {_against(bounds['v_needed_pulsed_low_m3'], frustum, cone, outlet_mm)}, and "
-        f"{bounds['v_needed_pulsed_ref_m3']:.4f} m³ at {bounds['ref_gap_m'] * 1e3:.0f} mm, "
-        f"{_against(bounds['v_needed_pulsed_ref_m3'], frustum, cone, outlet_mm)}. So the paper's "
-        "velocities and pulse times together contradict the frustum volume, not d_eff; in the second "
-        "reading only just at the smallest gap and the ends of every range, clearly at the others. "
-        "What could lift it, beyond our model: a bulk density at the gap below that in the volume (the "
-        "paper assumes one ρ_b), pulses that overfill past Ψ_max, or velocities measured at another "
-        "drive setting than the pulse times.\n"
+        "drive setting cannot give rig B the lower threshold the text states (rig B's drive setting is "
+        "not in the paper). The velocities sit inside the axis, which tests little. The pulse times: on rig "
+        f"B's frustum rig A's d_eff gives t_idle {own_t['t_idle_s']:.0f} s (the reference limestone "
+        f"{ref_idle_b:.0f} s) and t_op {own_t['t_op_s']:.1f} s, {own_z['t_idle_s']:+.1f} σ and "
+        f"{own_z['t_op_s']:+.1f} σ from the measured ranges: if the sentence describes rig B too, its volume "
+        "below the gap is not its frustum, or its outlet passes far more than Eq. 14 gives; the text does "
+        "not say which rig the sentence describes.\n"
+    )
+
+
+def _section_7(fit: PaperFit) -> str:
+    c = fit.conditional_result
+    reading = fit.reading
+    cond = dict(zip(FREE_KEYS, c.values, strict=True))
+    se = dict(zip(FREE_KEYS, c.std_errors, strict=True))
+    bounds = frustum_bounds(fit)
+    points, worst = identity_check(fit.rig_a, np.asarray(IDENTITY_GAPS_M))
+    cone, frustum = bounds["cone_m3"], bounds["frustum_m3"]
+    outlet_mm = fit.rig_a.hopper.outlet_width_m * 1e3
+    idle = PAPER_T_IDLE_MEASURED_S
+    lo, hi = PAPER_FIG6_READING_M_S
+    v_text = float(cal.model_of(fit.result.scenario, reading)["gap_velocity_m_s"][0])
+    v_ref = float(cal.model_of(fit.rig_a, reading)["gap_velocity_m_s"][0])
+    v_fit = cond["hopper.volume_below_gap"]
+    gap_mm = bounds["gap_m"] * 1e3
+    return (
+        f"## 7. If Fig. 6's points were {lo * 1e3:.0f}-{hi * 1e3:.0f} mm/s, then ...\n\n"
+        "The text gives no point of Fig. 6. `rig_a_fig6_gap_velocity.csv` holds a reading of the plotted "
+        f"points made for this project, {lo * 1e3:.0f}-{hi * 1e3:.0f} mm/s, as **one datum** (one row, at "
+        f"the {gap_mm:.0f} mm gap, A_gap {bounds['area_m2']:.4f} m²): a hypothesis, not the paper's data. "
+        "Nothing above rests on it. *If* it held, the following would follow.\n\n"
+        f"1. **The model's velocities would be low.** With the text's fit (§6) the realised gap velocity of "
+        f"continuous running at {gap_mm:.0f} mm is {v_text * 1e3:.1f} mm/s, with the reference limestone "
+        f"{v_ref * 1e3:.1f} mm/s: {lo / v_text:.1f}-{hi / v_text:.1f} times below the reading.\n"
+        "2. **The reading and the measured pulse times would contradict the frustum, whatever the "
+        "permeation model.** Read as the realised velocity of continuous running (region II, the volume "
+        f"below the gap full), v measures ṁ_II = ρ_b·A_gap·v = {bounds['m_ii_low_kg_s']:.2f}-"
+        f"{bounds['m_ii_high_kg_s']:.2f} kg/s, and Eq. 34 gives t_idle = Ψ_max·V/(A_gap·v) = "
+        f"{bounds['t_idle_low_s']:.1f}-{bounds['t_idle_high_s']:.1f} s on the frustum ({frustum:.4f} m³), "
+        f"against the measured {idle[0]:g}-{idle[1]:g} s: neither ρ_b nor d_eff nor ε is in that expression. "
+        f"The model obeys it: over d_eff of {', '.join(f'{d * 1e6:g}' for d in IDENTITY_SIZES_M)} µm and ε "
+        f"of {', '.join(f'{e:g}' for e in IDENTITY_POROSITIES)} at rig A's flowing gaps, its {points} "
+        f"region-II points give t_idle·A_gap·v/(Ψ_max·V) = 1 within {worst:.0e}. A {idle[0]:g} s idle at "
+        f"the slow end of the reading needs V = {bounds['v_needed_idle_low_m3']:.3f} m³. Read instead as "
+        "the gap's ṁ_I while the drive runs in pulses, Eqs. 33-34 give V = A_gap·v/(Ψ_max·(1/t_op + "
+        f"1/t_idle)): at the most favourable ends ({lo * 1e3:.0f} mm/s, t_op {bounds['t_op_low_s']:g} s, "
+        f"t_idle {bounds['t_idle_low_s_measured']:g} s) V ≥ {bounds['v_needed_pulsed_low_m3']:.4f} m³, "
+        f"{_against(bounds['v_needed_pulsed_low_m3'], frustum, cone, outlet_mm)}.\n"
+        "3. **A fit would put the volume far outside the hopper.** Fitting d_eff, the volume and k_inf to "
+        "the reading and the text's data together:\n\n"
+        + _command([reading, *fit.data_a], FREE_KEYS)
+        + f"gives d_eff {_si(cond['powder.permeation_size'], 'm')} ± "
+        f"{_si(se['powder.permeation_size'], 'm')} "
+        f"and V = {v_fit:.3f} ± {se['hopper.volume_below_gap']:.3f} m³, {v_fit / frustum:.1f} times the "
+        f"frustum and {v_fit / cone:.1f} times the whole cone to its apex ({cone:.4f} m³) (identifiable: "
+        f"{'yes' if c.identifiable else 'no'}, {c.evaluations} evaluations). With the reading entered once "
+        "per flowing gap instead, as three rows of one reading, the fit would count it three times and "
+        "move V by its weight, not by new information.\n\n"
+        "What could lift these, beyond our model, if the reading held: a bulk density at the gap below "
+        "that in the volume (the paper assumes one ρ_b), pulses that overfill past Ψ_max, velocities "
+        "measured at another drive setting than the pulse times. The paper itself says that its "
+        'calculated and real mass flow rates differ ("the fit between calculated and real mass flow rates '
+        'should be improved", section 3.2), without saying by how much.\n'
     )

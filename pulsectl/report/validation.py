@@ -7,8 +7,9 @@ them, with a verdict that tells what was fitted (no test) from what was predicte
 Sections: the paper's statements against rigs A and B; the Fig. 6 curves
 of both rigs; a pulsed against a continuous run of the same silo; pulse timing
 with drive ramps and the tuned schedule; the known tension of the
-calibration, stated, not hidden; and the paper's data fitted on rig A and
-predicted for rig B (:mod:`pulsectl.report.paper_fit`).
+calibration, stated, not hidden; the paper's text data fitted on rig A and
+predicted for rig B; and what would follow from a reading of Fig. 6 that the
+text does not give, kept apart and conditional (:mod:`pulsectl.report.paper_fit`).
 
 Geometry, drive, powder, limits and schedules come from the scenario files
 (``--scenarios DIR``) and the model (:mod:`plant_model`); the only numbers
@@ -30,7 +31,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from scipy.optimize import brentq
+
 from plant_model import annular_gap_area, peak_velocity
+from plant_model.bridge import G
 from plant_model.design import HopperDesign
 from pulsectl import __version__
 from pulsectl.analysis.cycles import RampCycleMap, plant_cycles
@@ -42,14 +46,15 @@ from pulsectl.files import atomic_write
 from pulsectl.report.paper import (  # the paper's numbers, typed once
     PAPER_B_MIN_REST_M,
     PAPER_BRIDGING_M2,
-    PAPER_FIG6_PEAK_M_S,
+    PAPER_FIG6_AXIS_M_S,
+    PAPER_FLOW_CAVEAT,
     PAPER_T76_S,
     PAPER_T_IDLE_MEASURED_S,
     PAPER_T_IDLE_S,
     PAPER_T_OP_MEASURED_S,
     PAPER_T_OP_S,
 )
-from pulsectl.report.paper_fit import _table, section_paper_calibration
+from pulsectl.report.paper_fit import _table, admissible_sizes, section_paper_calibration
 from pulsectl.scenario.adapters import design_scenario, plant_inputs
 from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
 from pulsectl.scenario.settings import Scenario
@@ -76,8 +81,6 @@ FIG6_SWEEP_TO_M = 0.400
 #: that estimate had its peak reach EARLY_ESTIMATE_PEAK within three cycles.
 KNIFE_PROBE_T_OP_S = 21.0
 EARLY_ESTIMATE_PEAK = 0.94
-#: The permeation size of the "wider air channels" variant of §5, µm.
-WIDE_PERMEATION_SIZE_UM = 70
 #: Ψ is plotted over the first this many seconds of the runs of §3.
 PSI_WINDOW_S = 400.0
 
@@ -229,7 +232,11 @@ def _section_header(sc: ReportScenarios) -> str:
         "Verdicts: **fitted** marks a number the parameter set was chosen to reproduce (σ0 for b_min at "
         "rest, the vibration curve k_inf and v_c for rig A's bridging threshold, d_eff for rig A's idle "
         "time); reproducing it tests nothing. Only predictions, numbers that no parameter was tuned to, "
-        "are called **agrees** or **does not agree**.\n"
+        "are called **agrees** or **does not agree**. Every conclusion below follows from numbers the "
+        "paper's text gives (its equations, Table 1, the thresholds, the pulse-time ranges, Fig. 6's axes) "
+        "unless it says which reading it rests on; the one reading of Fig. 6's points that the text does "
+        "not give is used only in §7, conditionally. The paper itself says that its calculated and "
+        f"measured flows differ: \"{PAPER_FLOW_CAVEAT}\" (section 3.2).\n"
     )
 
 
@@ -260,7 +267,8 @@ def _statement_rows(sc: ReportScenarios) -> list[list[str]]:
     theta = math.degrees(a.hopper.half_angle_rad)
     t_op_m, t_idle_m = PAPER_T_OP_S, PAPER_T_IDLE_S
     idle_hi = PAPER_T_IDLE_MEASURED_S[1]
-    t76_lo, t76_hi = PAPER_T76_S
+    t76_lo = PAPER_T76_S[0]
+    facts = _geometry_facts(sc)
     return [
         [
             "b_min at rest, annular gap (wedge, Eq. 6)",
@@ -296,51 +304,76 @@ def _statement_rows(sc: ReportScenarios) -> list[list[str]]:
             f"model {t_op_m:g} s; measured {_range(PAPER_T_OP_MEASURED_S)} s",
             t_op_a,
             t_op_b,
-            f"A does not agree: {g_hi1}/{g_hi2} mm give {_s(d_hi1.t_op_s)}/{_s(d_hi2.t_op_s)}, below the "
-            f"measured {_range(PAPER_T_OP_MEASURED_S)} s, not in it; "
-            f"{flowing_a[0][0]} mm far above",
+            f"A: with d_eff fitted to the paper's *model* idle of {t_idle_m:g} s, {g_hi1}/{g_hi2} mm give "
+            f"{_s(d_hi1.t_op_s)}/{_s(d_hi2.t_op_s)}, below the measured {_range(PAPER_T_OP_MEASURED_S)} s; "
+            "that follows from the fit to a model value, not from the measurements: on the text's data "
+            f"(§6) d_eff {facts['size_lo_um']:.1f}-{facts['size_hi_um']:.1f} µm puts t_op and t_idle both "
+            "inside their ranges, so no disagreement follows from the text",
         ],
         [
             "idle time t_idle (Eq. 34)",
             f"model {t_idle_m:g} s; measured {_range(PAPER_T_IDLE_MEASURED_S)} s",
             _s(d_a.t_idle_s),
             _idle_b(sc),
-            f"A **fitted** (d_eff = {_um(a.powder.permeation_size_m)} chosen to give it); B, predicted, "
-            "**does not agree** (see §5)",
+            f"A **fitted** (d_eff = {_um(a.powder.permeation_size_m)} chosen to give the paper's model "
+            f"value {t_idle_m:g} s); B, predicted, **does not agree** if the measured range is rig B's "
+            "(the sentence names no rig; see §5)",
         ],
         [
             f"flows behind {t_op_m:g}/{t_idle_m:g} s",
             "ṁ_I = 3·ṁ_II, duty 1/3, throughput ṁ_II",
             f"{REFERENCE_GAP_MM} mm: ṁ_I = {d_a.gap.mass_flow_kg_s / d_a.outlet.mass_flow_kg_s:.2f}·ṁ_II, "
-            f"duty {d_a.duty_cycle:.3f}, throughput ṁ_II = {d_a.outlet.mass_flow_kg_s:.3f} kg/s",
+            f"duty {d_a.duty_cycle:.3f}, throughput ṁ_II = {d_a.outlet.mass_flow_kg_s:.3f} kg/s; geometry "
+            f"alone: ṁ_I/ṁ_II >= A_gap/A_outlet = {facts['floor'][160]:.2f} (160 mm), "
+            f"{facts['floor'][170]:.2f} (170 mm) for any powder",
             f"{REFERENCE_GAP_MM} mm: ṁ_I = {d_b.gap.mass_flow_kg_s / d_b.outlet.mass_flow_kg_s:.2f}·ṁ_II",
-            "throughput = ṁ_II holds by construction of Eqs. 33-34; the ratio, predicted, does not agree",
+            "throughput = ṁ_II holds by construction of Eqs. 33-34. The ratio 3 is out of reach of rig A's "
+            "160 and 170 mm gaps with any powder: for b_gap >= b_outlet/2 = "
+            f"{facts['half_outlet_mm']:.1f} mm the gap is never slower than the outlet (Eq. 14), so "
+            f"ṁ_I/ṁ_II >= A_gap/A_outlet >= {facts['floor_half']:.2f} and t_op <= t_idle/"
+            f"{facts['floor_half'] - 1:.2f}. The model's t_op reaches {t_op_m:g} s at b_gap "
+            f"{facts['gap_30_mm']:.0f} mm (reference limestone); the geometric floor A_gap/A_outlet = 3 "
+            f"falls at {facts['gap_floor3_mm']:.0f} mm, below b_outlet/2, where the floor does not bind",
         ],
         [
             "incipient time t76 (Eq. 17)",
             "tenths of a second to seconds",
             f"gap {_ms(d_a.gap.t76_s)}, outlet {_ms(d_a.outlet.t76_s)}",
             f"gap {_ms(d_b.gap.t76_s)}, outlet {_ms(d_b.outlet.t76_s)}",
-            f"does not agree: {t76_lo / d_a.outlet.t76_s:.0f}-{t76_hi / d_a.outlet.t76_s:.0f} times shorter"
-            ", because the permeation is laminar (next row)",
+            f"does not agree, and the paper's own numbers contradict it: t76 = v_st/(g(1 − b_min/b)) "
+            "(Eq. 17) is kinematic, the same for any drag law at the same v_st; at Fig. 6's "
+            f"v_st <= {PAPER_FIG6_AXIS_M_S * 1e3:g} mm/s it is <= {facts['t76_axis_ms']:.1f} ms at rig A's "
+            f"flowing openings; \"tenths of a second\" needs v_st >= {facts['v_for_tenth_m_s']:.2f} m/s at "
+            f"the outlet (without any drag {facts['v_free_m_s']:.2f} m/s, t76 {facts['t76_free_s']:.3f} s). "
+            f"Free of the permeation model, t76·t_idle = Ψ_max·V/(A_outlet·g·(1 − b_min/b)) = "
+            f"{facts['identity_per_m3']:.2f} s²/m³ × V on rig A: t76 >= {t76_lo:g} s with t_idle >= "
+            f"{PAPER_T_IDLE_MEASURED_S[0]:g} s needs V >= {facts['v_for_tenth_m3']:.1f} m³ "
+            f"(the frustum {d_a.hopper_volume_m3:.4f} m³)",
         ],
         [
             "permeation regime of Eq. 14: Re of Eq. 10 at v_st",
-            "closed forms of Eqs. 14-24 presume turbulent permeation (drag ∝ v²)",
+            "closed forms of Eqs. 14-24 written for turbulent permeation (drag ∝ v²)",
             f"gap {_re(d_a.gap)}, outlet {_re(d_a.outlet)}",
             f"gap {_re(d_b.gap)}, outlet {_re(d_b.outlet)}",
-            "does not agree: laminar (Re < 1, the Stokes bound of Eq. 8), the viscous term "
-            f"{d_a.outlet.viscous_share:.0%} of Eu_B; Eq. 14 is solved with the full Eq. 13, so v_st holds, "
-            "but the paper's reading of t76 does not",
+            "laminar (Re < 1, the Stokes bound of Eq. 8), the viscous term "
+            f"{d_a.outlet.viscous_share:.0%} of Eu_B, as it must be at these velocities: Re = 1 at "
+            f"{PAPER_FIG6_AXIS_M_S * 1e3:g} mm/s needs pores >= {facts['pore_re1_mm']:.2f} mm. Eq. 14 is "
+            "solved with the full Eq. 13, so v_st holds; the regime does not change t76 (row above)",
         ],
         [
-            f"mass flow at rig A's θ = {theta:.0f}° (Jenike's conical limit, φ_e = φ_st, φ_x = φ_W)",
+            f"mass flow at rig A's θ = {theta:.0f}° (Jenike's conical limit, φ_x = φ_W)",
             "Eq. 6 is Jenike's criterion for mass-flow hoppers",
-            f"θ_max,cone {math.degrees(d_a.theta_max_cone_rad):.1f}° < {theta:.0f}°: {d_a.cone_flow} flow "
-            "at rest",
+            f"φ_e {math.degrees(d_a.jenike.phi_e_rad):.1f}° (Tomas's stationary locus at the outlet's "
+            f"σ_1 {d_a.jenike.outlet_major_stress_pa:.0f} Pa): θ_max,cone "
+            f"{math.degrees(d_a.theta_max_cone_rad):.1f}° < {theta:.0f}°: {d_a.cone_flow} flow at rest; "
+            f"Jenike's cone b_min (H(θ) {d_a.jenike.jenike_h_cone:.2f}) "
+            f"{_mm(d_a.jenike.jenike_b_min_cone_m)} against Eq. 6's {_mm(d_a.b_min_rest_cone_m)} "
+            f"(shape factor {d_a.jenike.eq6_shape_factor_cone:.2f}); the annular gap (plane flow) not "
+            "checked",
             f"{d_b.cone_flow} flow at rest (same θ and powder)",
             "does not agree at rest: Eq. 6 and the discharge rates are outside their ground; vibration "
-            "raises the limit (the paper's Fig. 4) by an amount the paper does not give",
+            "raises the limit (the paper's Fig. 4) by an amount the paper does not give. Eq. 6's shape "
+            "factor is below Jenike's H(θ), so Eq. 6 is the less conservative of the two",
         ],
         [
             f"d_eff = the primary size d50 = {_um(a.primary_particle_size_m)} (no fit)",
@@ -353,6 +386,14 @@ def _statement_rows(sc: ReportScenarios) -> list[list[str]]:
             "dilating bridge, the paper's remark)",
         ],
         [
+            "calculated against measured flows",
+            f"\"{PAPER_FLOW_CAVEAT}\" (the paper's own caveat)",
+            "—",
+            "—",
+            "the paper says its model and its measurements differ, not by how much: the text gives no "
+            "measured flow rate to compare with",
+        ],
+        [
             "continuous vibration lowers the discharge rate",
             "yes",
             "only through the optional consolidation model (§3)",
@@ -360,6 +401,50 @@ def _statement_rows(sc: ReportScenarios) -> list[list[str]]:
             "not in the paper's equations; a modelling choice of ours",
         ],
     ]
+
+
+def _geometry_facts(sc: ReportScenarios) -> dict[str, Any]:
+    """The numbers of §1 that no powder parameter moves, and the gap at which t_op = 30 s."""
+    a, d_a = sc.a, sc.d_a
+    out_b = a.hopper.outlet_width_m
+    area_out = math.pi / 4.0 * out_b**2
+    floors = {g: _gap_area(sc.rig_a[g]) / area_out for g in (160, 170)}
+
+    def t_op_at(b_m: float) -> float:
+        probe = _variant(a, "t_op probe", **{"hopper.gap_width": f"{b_m * 1e3:.9g} mm"})
+        return design_scenario(probe).t_op_s
+
+    gap_30 = brentq(lambda b: t_op_at(b) - PAPER_T_OP_S, 0.10, 0.16, xtol=1e-7)
+    # A_gap/A_outlet = 3: π(D·b − b²) = 3·A_outlet, the smaller root.
+    diameter = a.hopper.diameter_m
+    gap_floor3 = (diameter - math.sqrt(diameter**2 - 4.0 * 3.0 * area_out / math.pi)) / 2.0
+    flowing = [(s, d) for s, d in ((sc.rig_a[g], sc.design_a[g]) for g in RIG_A_GAPS_MM) if not d.gap.bridges]
+    drives = [G * (1.0 - d.gap.b_min_m / d.gap.width_m) for _, d in flowing]
+    drives.append(G * (1.0 - d_a.outlet.b_min_m / d_a.outlet.width_m))
+    outlet_drive = drives[-1]
+    v_free = math.sqrt(
+        out_b * outlet_drive / (4.0 * math.tan(a.hopper.half_angle_rad))
+    )  # Eq. 14 without the drag term, the cone (m = 1)
+    per_m3 = d_a.t76_t_idle_s2 / d_a.hopper_volume_m3
+    # Re = (v/ε)·d·ρ_f/η = 1 at the axis's top velocity: the pore size that would leave the laminar regime.
+    pore_re1 = a.powder.porosity * a.air.viscosity_pa_s / (PAPER_FIG6_AXIS_M_S * a.air.density_kg_m3)
+    sizes = admissible_sizes(a)
+    return {
+        "floor": floors,
+        "half_outlet_mm": out_b * 5e2,
+        "floor_half": _gap_area(a, out_b / 2.0) / area_out,
+        "gap_30_mm": gap_30 * 1e3,
+        "gap_floor3_mm": gap_floor3 * 1e3,
+        "t76_axis_ms": PAPER_FIG6_AXIS_M_S / min(drives) * 1e3,
+        "v_for_tenth_m_s": PAPER_T76_S[0] * outlet_drive,
+        "v_free_m_s": v_free,
+        "t76_free_s": v_free / outlet_drive,
+        "identity_per_m3": per_m3,
+        "v_for_tenth_m3": PAPER_T76_S[0] * PAPER_T_IDLE_MEASURED_S[0] / per_m3,
+        "pore_re1_mm": pore_re1 * 1e3,
+        "size_lo_um": sizes[0] * 1e6,
+        "size_hi_um": sizes[1] * 1e6,
+    }
 
 
 def _rig_a_table(sc: ReportScenarios) -> str:
@@ -455,10 +540,11 @@ def section_fig6(sc: ReportScenarios, figures: Path, points: int) -> tuple[str, 
         "is the paper's bridging threshold. Shape as in the paper: bridging, a rise to a maximum, then the "
         "fall of region II.\n\n"
         + _table(["curve", "bridges below", "region II from", "highest realised v_gap"], rows)
-        + "\n\nThe paper's measured points reach "
-        f"{PAPER_FIG6_PEAK_M_S[0] * 1e3:.0f}-{PAPER_FIG6_PEAK_M_S[1] * 1e3:.0f} mm/s; "
-        "the model's curves stay "
-        "far below: see §5.\n"
+        + "\n\nWhat the text gives of Fig. 6 is its axes (v_st,gap 0 to "
+        f"{PAPER_FIG6_AXIS_M_S:g} m/s over A_gap 0 to 1 m²), the thresholds (compared in §1) and the shape; "
+        "the model's curves lie within the axes and have the shape. The text gives no measured point, so "
+        "no comparison of the velocities follows from it; what a reading of the plotted points would imply "
+        "is §7, conditionally.\n"
     )
     return text, summaries
 
@@ -598,18 +684,9 @@ def section_tuning(sc: ReportScenarios, figures: Path) -> str:
 
 
 def section_tension(sc: ReportScenarios, summaries: list[tuple[str, dict]], points: int) -> str:
-    """§5: what one parameter set for two rigs cannot reproduce, stated plainly."""
-    a, d_a = sc.a, sc.d_a
-    o1, o2 = RIG_B_OUTLETS_MM
-    wide = _variant(
-        a,
-        f"d_eff {WIDE_PERMEATION_SIZE_UM} um",
-        **{"powder.permeation_size": f"{WIDE_PERMEATION_SIZE_UM} um"},
-    )
-    d_wide = design_scenario(wide)
-    peak_wide = max(x["realised_gap_velocity_m_s"] for x in _fig6_rows(wide, points))
-    peak_a = summaries[0][1]["peak_v_m_s"]
-    peak_b = max(x["peak_v_m_s"] for _, x in summaries[1:])
+    """§5: what one parameter set for two rigs cannot reproduce, stated plainly, with what it rests on."""
+    a = sc.a
+    o1 = RIG_B_OUTLETS_MM[0]
     # V_hopper = t_idle·ṁ_II/(Ψ_max·ρ_b), Eq. 34 solved for the volume at the paper's idle time.
     v_needed = {
         o: PAPER_T_IDLE_S
@@ -617,40 +694,46 @@ def section_tension(sc: ReportScenarios, summaries: list[tuple[str, dict]], poin
         / (sc.b(o).control.psi_max * sc.b(o).powder.bulk_density_kg_m3)
         for o in RIG_B_OUTLETS_MM
     }
-    fig6 = f"{PAPER_FIG6_PEAK_M_S[0] * 1e3:.0f}-{PAPER_FIG6_PEAK_M_S[1] * 1e3:.0f} mm/s"
-    d_eff = _um(a.powder.permeation_size_m)
+    o2 = RIG_B_OUTLETS_MM[1]
     thr_b = _gap_area(sc.b(o1), sc.d_b(o1).gap.b_min_m)
     return (
         "## 5. Known tension: what this calibration cannot reproduce\n\n"
-        "Stated plainly; they follow from one estimated powder parameter set for two rigs.\n\n"
-        f"1. **Fig. 6 velocities against d_eff = {d_eff}.** With the calibrated permeation size the realised "
-        f"gap velocity peaks at {peak_a * 1e3:.1f} mm/s on rig A and {peak_b * 1e3:.1f} mm/s on rig B "
-        f"({o2} mm), "
-        f"while Fig. 6's measured points reach {fig6}: {_words(round(PAPER_FIG6_PEAK_M_S[0] / peak_a))} to "
-        f"{_words(round(PAPER_FIG6_PEAK_M_S[1] / peak_a))} times more. With d_eff = "
-        f"{WIDE_PERMEATION_SIZE_UM} µm rig A's "
-        f"peak rises to {peak_wide * 1e3:.1f} mm/s, but then ṁ_II = {d_wide.outlet.mass_flow_kg_s:.2f} kg/s "
-        f"and the pulse times fall to t_op {_s(d_wide.t_op_s)} and t_idle {_s(d_wide.t_idle_s)}, "
-        f"{d_a.t_op_s / d_wide.t_op_s:.1f} and {d_a.t_idle_s / d_wide.t_idle_s:.1f} times shorter than with "
-        f"{d_eff} and far below the measured {_range(PAPER_T_OP_MEASURED_S)} s and "
-        f"{_range(PAPER_T_IDLE_MEASURED_S)} s. No single "
-        "d_eff fits both figures; "
-        "the air channels of the dilating "
-        "bridge are not a constant pore size.\n"
-        f"2. **Rig B's idle times.** The frustum below rig B's gap ({sc.d_b(o1).hopper_volume_m3:.3f} m³) "
-        f"gives t_idle {_idle_b(sc)} by Eq. 34, far above the measured {_range(PAPER_T_IDLE_MEASURED_S)} s; "
-        f"the paper's {PAPER_T_OP_S:g}/{PAPER_T_IDLE_S:g} s most likely "
-        f"describe rig A. A {PAPER_T_IDLE_S:g} s idle on rig B needs V_hopper = t_idle·ṁ_II/(Ψ_max·ρ_b) = "
+        "Stated plainly, each with what it rests on; they follow from one estimated powder parameter set "
+        "for two rigs.\n\n"
+        f"1. **Rig B's idle times** (rests on assigning the measured ranges to rig B: the sentence names no "
+        f"rig). The frustum below rig B's gap ({sc.d_b(o1).hopper_volume_m3:.3f} m³) "
+        f"gives t_idle {_idle_b(sc)} by Eq. 34, far above the measured {_range(PAPER_T_IDLE_MEASURED_S)} s. "
+        f"A {PAPER_T_IDLE_S:g} s idle on rig B needs V_hopper = t_idle·ṁ_II/(Ψ_max·ρ_b) = "
         f"{v_needed[o1]:.4f} m³ ({o1} mm) or {v_needed[o2]:.4f} m³ ({o2} mm): the volume a pulse fills "
-        "there is far smaller than the cone, or the outlet passes far more than Eq. 14 gives. Set "
-        '`[hopper] volume_below_gap` from a measured idle time (scenarios/README.md, "Calibrating").\n'
-        f"3. **Rig B's bridging threshold** comes out at {thr_b:.3f} m² against the paper's "
-        f"{PAPER_BRIDGING_M2['B']:g} m²: the "
+        "there is far smaller than the cone, or the outlet passes far more than Eq. 14 gives, or the "
+        "ranges are rig A's alone. Set `[hopper] volume_below_gap` from a measured idle time "
+        '(scenarios/README.md, "Calibrating").\n'
+        f"2. **Rig B's bridging threshold** (the text's data) comes out at {thr_b:.3f} m² against the "
+        f"paper's {PAPER_BRIDGING_M2['B']:g} m²: the "
         f"vibration curve (k_inf {a.vibration.k_inf:g}, v_c {a.vibration.v_c:g} m/s) was set on rig A; rig "
         "B's drive and vibrating mass are not in the paper.\n"
+        "3. **The vibration curve is set on one point.** k_inf and v_c were chosen on rig A's threshold at "
+        "one drive setting; away from it b_min is an extrapolation, and curve shapes through the same "
+        "point differ (`design` warns and gives the spread: at v_peak 0.10 m/s the gap's b_min is "
+        f"{_spread_mm(a, 0.10)} over three shapes, so the 90 mm gap flows or bridges depending on the "
+        "shape).\n"
         "4. **The throughput loss of continuous vibration** is not in the paper's equations (§3); its size "
         "here is that of our optional consolidation model.\n"
+        "5. **Fig. 6's velocities** are not in the text; what a reading of them would imply is §7, "
+        "conditionally.\n"
     )
+
+
+def _spread_mm(s: Scenario, v_peak_m_s: float) -> str:
+    d = design_hopper_at(s, v_peak_m_s)
+    lo, hi = d.vibration_extrapolation.spread_m
+    return f"{lo * 1e3:.0f}-{hi * 1e3:.0f} mm"
+
+
+def design_hopper_at(s: Scenario, v_peak_m_s: float) -> HopperDesign:
+    """The scenario's design at another v_peak (the drive's amplitude scaled to it)."""
+    amplitude = v_peak_m_s / (2.0 * math.pi * s.drive.frequency_hz)
+    return design_scenario(_variant(s, "v_peak probe", **{"drive.amplitude": f"{amplitude * 1e3:.9g} mm"}))
 
 
 def build_report(out: Path, *, fig6_points: int = 120, scenarios: str | Path | None = None) -> Path:

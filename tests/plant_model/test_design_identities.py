@@ -184,3 +184,32 @@ def test_frequency_and_amplitude_act_only_through_v_peak():
     b = design_hopper(RIG_A_160, REFERENCE_LIMESTONE, peak_velocity_m_s=float(peak_velocity(50.0, 0.5e-3)))
     assert (2 * math.pi * 50) ** 2 * 0.5e-3 / G > 1.9 * (2 * math.pi * 25) ** 2 * 1e-3 / G
     assert a.to_dict() == b.to_dict()
+
+
+def _eq14_by_hand(width_m, b_min_m, m, d_m, *, rho_b=751.0, eps=0.722, rho_f=1.2, eta=1.8e-5, theta=30 * DEG):
+    """Eq. 14 with Eqs. 9, 10, 12, 13 written out from the paper and solved by bisection (brentq)."""
+    x = (1 - eps) ** (1 / 3) / (0.95 - (1 - eps) ** (1 / 3))
+
+    def residual(v):
+        re = v / eps * d_m * rho_f / eta
+        eu = (
+            24 / re * (1 + 0.692 * (x + x * x / 2))
+            + 4 / math.sqrt(re) * (1 + 0.12 * x**1.5)
+            + 0.4
+            + 0.891 * x * re**-0.1
+        )
+        dp = 0.75 * eu * rho_f / d_m * (1 - eps) / eps**2 * v * v
+        return G * (1 - b_min_m / width_m) - (2 * (m + 1) * math.tan(theta) / width_m * v * v + dp / rho_b)
+
+    return brentq(residual, 1e-15, 10.0, xtol=1e-20, rtol=1e-13)
+
+
+def test_primary_particle_sizes_give_0_014_to_0_085_mm_s_at_the_outlet():
+    """docs/model.md §6.6: d50 = 1.2-3 µm as d_ST gives rig A's outlet 0.0136-0.0847 mm/s (an earlier
+    0.06-0.23 mm/s was wrong). Oracle: Eq. 14 solved here from the paper's equations."""
+    for d_m, expected_mm_s in ((1.2e-6, 0.01356), (3e-6, 0.08474)):
+        powder = dataclasses.replace(REFERENCE_LIMESTONE, permeation_size_m=d_m)
+        d = design_hopper(RIG_A_160, powder, peak_velocity_m_s=V_PEAK)
+        by_hand = _eq14_by_hand(0.273, d.outlet.b_min_m, 1, d_m)
+        assert_allclose(d.outlet.velocity_m_s, by_hand, rtol=1e-9)
+        assert_allclose(by_hand * 1e3, expected_mm_s, rtol=1e-3)

@@ -2,7 +2,8 @@
 
 Oracles: Table 1 of Tomas & Kache 2012 (the installed gaps of each rig), Eq. 30 solved by hand
 for the gap width at the bridging thresholds the text gives (0.08 m², 0.15 m²), the ranges of the
-full-scale tests (20-30 s, 40-80 s) and the reading 20-25 mm/s of Fig. 6 stated in the headers.
+full-scale tests (20-30 s, 40-80 s), and the hypothetical reading 20-25 mm/s of Fig. 6 that its
+header marks as such: one datum, one row.
 """
 
 from __future__ import annotations
@@ -63,10 +64,15 @@ def test_bridging_rows_are_the_texts_threshold_and_table_1s_gaps(rig):
     assert np.array_equal(bridged[2:] == 1, area < threshold)
 
 
-def test_fig6_rows_of_rig_a_are_its_flowing_gaps_at_the_read_range():
-    ds = cal.read_data(PAPER / "rig_a_fig6_gap_velocity.csv", load_scenario(RIGS["a"][0]))
+def test_the_fig6_reading_of_rig_a_is_one_hypothetical_datum():
+    """The text gives no point of Fig. 6: the file says so and holds the reading once, not per gap."""
+    path = PAPER / "rig_a_fig6_gap_velocity.csv"
+    header = path.read_text(encoding="utf-8")
+    assert "HYPOTHETICAL READING" in header and "NOT A NUMBER OF THE PAPER'S TEXT" in header
+    ds = cal.read_data(path, load_scenario(RIGS["a"][0]))
+    assert ds.n == 1
     b = ds.columns["gap_width_m"]
-    assert_allclose(math.pi * (0.6 * b - b**2), [0.1442, 0.2212, 0.2297], atol=5e-5)  # 0.14-0.23 m²
+    assert_allclose(math.pi * (0.6 * b - b**2), [0.2212], atol=5e-5)  # the 160 mm gap
     v, s = ds.columns["gap_velocity_m_s"], ds.columns["gap_velocity_m_s_sigma"]
     assert_allclose(v - s, 0.020)  # the ends of 20-25 mm/s
     assert_allclose(v + s, 0.025)
@@ -113,47 +119,56 @@ def test_the_shipped_calibrated_scenario_is_what_the_report_writes_now(section):
 
 
 def test_the_frustum_contradiction_numbers_by_hand(section):
-    """ṁ_II = ρ_b·A·v, t_idle = Ψ_max·V/(A·v) at the ends of 20-25 mm/s and 0.144-0.230 m² (Eqs. 30, 34)."""
+    """§7, conditional on the reading: ṁ_II = ρ_b·A·v, t_idle = Ψ_max·V/(A·v) at the ends of 20-25 mm/s
+    on the 160 mm gap's 0.22117 m² (Eqs. 30, 34); and V = A·v/(Ψ(1/t_op + 1/t_idle)), pulsed."""
     _, text = section
+    section_7 = text.split("## 7. If Fig. 6's points were 20-25 mm/s, then ...", 1)[1]
     r, h = 0.3, 0.1365
     frustum = math.pi * ((r - h) / math.tan(math.radians(30))) / 3 * (r * r + r * h + h * h)
-    low, high = 0.1442 * 0.020, 0.2297 * 0.025  # A_gap·v, m³/s
-    assert f"ρ_b·A_gap·v = {751 * low:.2f}-{751 * high:.2f} kg/s" in text
+    area = math.pi * (0.6 * 0.16 - 0.16**2)
+    low, high = area * 0.020, area * 0.025  # A_gap·v, m³/s
+    assert f"ρ_b·A_gap·v = {751 * low:.2f}-{751 * high:.2f} kg/s" in section_7
     shortest, longest = 0.8 * frustum / high, 0.8 * frustum / low
-    assert f"= {shortest:.1f}-{longest:.1f} s on the frustum ({frustum:.4f} m³)" in text
-    assert 6 <= shortest < longest <= 12.5  # the issue's 6-12 s
-    # Pulsed reading: V = A·v/(Ψ(1/t_op + 1/t_idle)) at 20 mm/s, 20 s and 40 s.
-    assert f"V ≥ {low / (0.8 * (1 / 20 + 1 / 40)):.4f} m³ at the 90 mm gap" in text
+    assert f"= {shortest:.1f}-{longest:.1f} s on the frustum ({frustum:.4f} m³)" in section_7
+    assert f"V ≥ {low / (0.8 * (1 / 20 + 1 / 40)):.4f} m³" in section_7
     cone = math.pi * (r / math.tan(math.radians(30))) / 3 * r * r
-    assert f"whole cone ({cone:.4f} m³)" in text
+    assert f"whole cone ({cone:.4f} m³)" in section_7
+    # Nothing before §7 uses the reading.
+    before = text.split("## 7.", 1)[0]
+    assert "rig_a_fig6_gap_velocity.csv" not in before and "20-25 mm/s" not in before
 
 
-def test_the_calibrated_scenario_loads_and_rig_b_follows_from_it_by_the_volumes(section):
-    """Same outlet, same powder: ṁ_II is rig A's, so t_idle on rig B's frustum = t_idle,A·V_B/V_A (Eq. 34)."""
+def test_the_text_data_cannot_tell_the_volume_from_d_eff_and_the_frustum_fit_is_inside_the_ranges(section):
+    """On pulse times alone t_op/t_idle = 1/(ṁ_I/ṁ_II − 1) does not move with d_eff (laminar: both
+    velocities ∝ d_eff²) and both times scale as V/d_eff²: the free fit's correlation is 1. With the
+    frustum held, the written scenario's Eqs. 33-34 times lie in the measured 20-30 s and 40-80 s, and
+    rig B on its own frustum follows by Eq. 34 with the same ṁ_II: t_idle,B = t_idle,A·V_B/V_A."""
     from pulsectl.scenario.adapters import design_scenario
 
     out, text = section
+    assert "gives a correlation of +1.000 between d_eff and the volume (identifiable: no)" in text
     fitted = load_scenario(out / "calibration" / "rig_a_paper.toml")
     a = design_scenario(fitted)
-    assert f"| `hopper.volume_below_gap` | 0.0444 m³ | {fitted.hopper.hopper_volume_m3:.4f} m³ ±" in text
+    assert_allclose(fitted.hopper.hopper_volume_m3, 0.04436, atol=1e-5)  # the frustum, not fitted
     assert f"| `powder.permeation_size` | 33.0 µm | {fitted.powder.permeation_size_m * 1e6:.1f} µm ±" in text
-    # Within the measured ranges with the volume free (the fit's own claim).
-    assert abs(a.t_op_s - 25.0) < 5.0 and abs(a.t_idle_s - 60.0) < 20.0
+    assert 20.0 <= a.t_op_s <= 30.0 and 40.0 <= a.t_idle_s <= 80.0
     r, h = 0.65, 0.1365
     frustum_b = math.pi * ((r - h) / math.tan(math.radians(30))) / 3 * (r * r + r * h + h * h)
     t_idle_b = a.t_idle_s * frustum_b / fitted.hopper.hopper_volume_m3
-    assert f"brings t_idle to {t_idle_b:.0f} s" in text
+    assert f"rig A's d_eff gives t_idle {t_idle_b:.0f} s" in text
 
 
 def test_the_worked_example_of_scenarios_readme_is_what_the_command_prints(capsys, monkeypatch):
     """The paper example's lines in scenarios/README.md, "Calibrating", are the command's own output."""
     readme = (ROOT / "scenarios" / "README.md").read_text(encoding="utf-8")
     block = readme.split("### The paper's data", 1)[1].split("    $ pulsectl calibrate", 1)[1]
-    shown = [line[4:] for line in block.split("\n    ...\n", 1)[0].splitlines()[3:] if line.strip()]
-    assert shown[0].endswith("model evaluations") and len(shown) == 5
-    names = ("fig6_gap_velocity", "cycle_times", "bridging")
+    lines = block.split("\n    ...\n", 1)[0].splitlines()
+    first = next(i for i, line in enumerate(lines) if line.endswith("model evaluations"))
+    shown = [line[4:] for line in lines[first:] if line.strip()]
+    assert len(shown) == 5
+    names = ("cycle_times", "bridging")
     data = [arg for n in names for arg in ("--data", f"scenarios/data/paper/rig_a_{n}.csv")]
-    fit = "powder.permeation_size,hopper.volume_below_gap,vibration.k_inf"
+    fit = "powder.permeation_size,vibration.k_inf"
     monkeypatch.chdir(ROOT)  # the README's paths are relative to the checkout
     assert main(["calibrate", "scenarios/rig_a_gap160.toml", *data, "--fit", fit, "--no-progress"]) == 0
     out = [line.rstrip() for line in capsys.readouterr().out.splitlines()]
@@ -163,10 +178,15 @@ def test_the_worked_example_of_scenarios_readme_is_what_the_command_prints(capsy
 
 def test_t_idle_times_gap_flow_is_psi_max_v_in_region_ii_and_less_where_the_gap_limits():
     """Eqs. 27, 34: t_idle·A_gap·v = Ψ_max·V exactly where the outlet limits, whatever d_eff and ε."""
-    from pulsectl.report.paper_fit import IDENTITY_POROSITIES, IDENTITY_SIZES_M, identity_check
+    from pulsectl.report.paper_fit import (
+        IDENTITY_GAPS_M,
+        IDENTITY_POROSITIES,
+        IDENTITY_SIZES_M,
+        identity_check,
+    )
 
     rig_a = load_scenario(RIGS["a"][0])
-    points, worst = identity_check(rig_a, np.array([0.090, 0.160, 0.170]))
+    points, worst = identity_check(rig_a, np.array(IDENTITY_GAPS_M))
     assert points == 3 * len(IDENTITY_SIZES_M) * len(IDENTITY_POROSITIES) and worst < 1e-12
     # A gap narrow enough to limit (region I): the outlet passes more, so t_idle is shorter.
     ds = cal.DataSet("g", "steady_flows", {"gap_width_m": np.array([0.050])}, ())

@@ -2,8 +2,9 @@
 
 Oracles: the paper's statements (b_min 452/903 mm, Fig. 6 thresholds 0.08/0.15 m²,
 30/60 s against the measured 20-30/40-80 s) must stand in the report next to
-the model's values computed independently here, and the known tension of
-docs/model.md §7.3 must be stated.
+the model's values computed independently here, the known tension of
+docs/model.md §7.3 must be stated, and what rests on a reading the text does not
+give must be kept apart (§7) and say so.
 """
 
 from __future__ import annotations
@@ -61,9 +62,12 @@ def test_paper_statements_stand_beside_the_models_values(report):
 def test_the_known_tension_is_stated_not_hidden(report):
     _, text = report
     assert "## 5. Known tension" in text
-    assert "Fig. 6 velocities against d_eff = 33 µm" in text and "Rig B's idle times" in text
+    assert "Rig B's idle times** (rests on assigning the measured ranges to rig B" in text
     assert "665 s (273 mm outlet), 438 s (323 mm)" in text
-    assert "B, predicted, **does not agree**" in text
+    assert "B, predicted, **does not agree** if the measured range is rig B's" in text
+    assert "## 7. If Fig. 6's points were 20-25 mm/s, then ..." in text
+    # The paper's own caveat on its flows is quoted.
+    assert "the fit between calculated and real mass flow rates should be improved" in text
 
 
 def test_pulsed_and_continuous_runs_of_the_same_silo(report):
@@ -129,28 +133,36 @@ def test_fitted_numbers_are_not_called_agreement(report):
     assert "A **fitted**" in idle and "A agrees" not in idle
 
 
-def test_t_op_of_160_and_170_mm_is_below_the_measured_range_not_in_it(report):
-    """Measured 20-30 s; the model's 160/170 mm values, computed here, are both below 20 s."""
+def test_t_op_below_the_range_is_laid_to_the_fit_on_a_model_value_not_to_the_text(report):
+    """Measured 20-30 s; the model's 160/170 mm values, computed here, are below 20 s only because
+    d_eff was set to the paper's model idle of 60 s: the row says so and names the text's interval."""
     _, text = report
     t_op = [
         design_scenario(load_scenario(ROOT / "scenarios" / f"rig_a_gap{g}.toml")).t_op_s for g in (160, 170)
     ]
     assert all(t < 20.0 for t in t_op)
     row = _row(text, "operation time t_op")
-    assert f"160/170 mm give {t_op[0]:.1f} s/{t_op[1]:.1f} s, below the measured 20-30 s, not in it" in row
-    assert "in the measured range" not in row
+    assert f"160/170 mm give {t_op[0]:.1f} s/{t_op[1]:.1f} s, below the measured 20-30 s" in row
+    assert "no disagreement follows from the text" in row and "A does not agree" not in row
 
 
-def test_rows_for_t76_regime_mass_flow_limit_and_the_primary_size(report):
+def test_rows_for_t76_regime_mass_flow_limit_floor_and_the_primary_size(report):
+    """t76 by hand: at 30 mm/s on the 90 mm gap, 0.030/(9.81·(1 − 45.38/90)) = 6.2 ms; t76·t_idle per
+    m³ on rig A 0.8/(0.058535·9.81·(1 − 90.77/273)) = 2.09 s²/m³; Re = 1 at 30 mm/s: pores
+    0.722·1.8e-5/(0.03·1.2) = 0.36 mm; the floor A_gap/A_outlet: 0.22117/0.058535 = 3.78."""
     _, text = report
     d = design_scenario(load_scenario(ROOT / "scenarios" / "rig_a_gap160.toml"))
     t76 = _row(text, "incipient time t76")
     assert "tenths of a second to seconds" in t76 and f"outlet {d.outlet.t76_s * 1e3:.2f} ms" in t76
-    assert "does not agree" in t76
+    assert "is kinematic" in t76 and "<= 6.2 ms" in t76 and "2.09 s²/m³ × V" in t76
+    assert "because the permeation is laminar" not in text
     regime = _row(text, "permeation regime of Eq. 14")
-    assert f"outlet Re {d.outlet.reynolds:.3f} (laminar)" in regime and "does not agree" in regime
+    assert f"outlet Re {d.outlet.reynolds:.3f} (laminar)" in regime and "pores >= 0.36 mm" in regime
     limit = _row(text, "mass flow at rig A's θ = 30°")
-    assert "θ_max,cone 24.2° < 30°: funnel flow at rest" in limit
+    assert "θ_max,cone 23.4° < 30°: funnel flow at rest" in limit and "φ_e 58.5°" in limit
+    assert "1162 mm against Eq. 6's 902 mm" in limit and "plane flow) not checked" in limit
+    flows = _row(text, "flows behind 30/60 s")
+    assert "A_gap/A_outlet = 3.78 (160 mm), 3.92 (170 mm) for any powder" in flows
     primary = _row(text, "d_eff = the primary size d50 = 2 µm")
     assert "does not agree" in primary
 
@@ -166,6 +178,6 @@ def test_the_committed_report_is_the_generated_one(report):
         return {"head": head} | {part.split(".", 1)[0]: part for part in rest}
 
     fresh, kept = sections(text), sections(committed)
-    assert fresh.keys() == kept.keys() == {"head", "1", "2", "3", "4", "5", "6"}
-    for name in ("head", "1", "3", "4", "6"):
+    assert fresh.keys() == kept.keys() == {"head", "1", "2", "3", "4", "5", "6", "7"}
+    for name in ("head", "1", "3", "4", "6", "7"):
         assert kept[name] == fresh[name], name
