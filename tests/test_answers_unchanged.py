@@ -15,6 +15,12 @@ an answer says so here, with the key and the reason.
 New keys may appear (the output grows); a recorded key may not vanish or
 change its value. To re-record after a deliberate change of an answer, run
 ``python tests/test_answers_unchanged.py --record`` and say why in the commit.
+
+Issue 21 changed two answers of the three design files that carry them (``..._shear_test``,
+``..._truth``, ``..._ramps3s_uncertain``): ``mass_flow.theta_max_cone_deg`` (24.24° → 23.45°) and
+the funnel-flow line of ``warnings``, because φ_e now comes from Tomas's stationary yield locus at
+the outlet's major stress (58.5°) instead of defaulting to φ_st (40°). The shear-test file's two
+``std_error`` values moved in their eighth digit on re-recording (this machine's round-off).
 """
 
 from __future__ import annotations
