@@ -411,11 +411,13 @@ def effective_friction_angle(
             "major_stress_pa", "must be > sin φ_st·σ0 for a steady-state Mohr circle on the stationary locus"
         )
     sine = sin_st * (centre + sigma0) / centre
-    if np.any(~(sine < 1.0)):
+    # At Eq. 6's critical stress with ff = 1 the effective locus is exactly vertical (sin φ_e = 1):
+    # round-off may put it a few ulp above; beyond that no effective yield locus exists.
+    if np.any(~(sine <= 1.0 + 1e-12)):
         raise ShearTestError(
-            "major_stress_pa", "must leave the stationary locus an effective friction angle below 90°"
+            "major_stress_pa", "must leave the stationary locus an effective friction angle of at most 90°"
         )
-    return np.asarray(np.arcsin(sine), dtype=float)
+    return np.asarray(np.arcsin(np.minimum(sine, 1.0)), dtype=float)
 
 
 def pre_shear_major_stress(

@@ -213,3 +213,13 @@ def test_primary_particle_sizes_give_0_014_to_0_085_mm_s_at_the_outlet():
         by_hand = _eq14_by_hand(0.273, d.outlet.b_min_m, 1, d_m)
         assert_allclose(d.outlet.velocity_m_s, by_hand, rtol=1e-9)
         assert_allclose(by_hand * 1e3, expected_mm_s, rtol=1e-3)
+
+
+def test_phi_e_is_90_degrees_at_a_flow_factor_of_one():
+    """ff = 1, by hand: σ_1/σ0 = 2 sin φ_st/(1 − sin φ_st), σ_M/σ0 = sin φ_st/(1 − sin φ_st), so
+    sin φ_e = sin φ_st·(σ_M + σ0)/σ_M = 1 exactly; the limit is then 90° − 45° − φ_W = 23°, not an error."""
+    p = dataclasses.replace(REFERENCE_LIMESTONE, flow_factor=1.0)
+    phi_e, _, _ = effective_friction(p)
+    assert_allclose(phi_e, math.pi / 2, atol=1e-7)
+    d = design_hopper(RIG_A_160, p, peak_velocity_m_s=V_PEAK)
+    assert_allclose(d.to_dict()["mass_flow"]["theta_max_cone_deg"], 45.0 - 22.0, atol=1e-5)
