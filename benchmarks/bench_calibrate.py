@@ -141,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
         goals.append(Goal(f"{name} fit time", seconds, limit, unit=" s", digits=2, higher_is_better=False))
     seconds, r, per_design = paper_fit(ROOT / "scenarios")
     print(
-        f"paper data set: {sum(d.n for d in r.datasets)} rows in 3 files, {r.result.evaluations} model "
+        f"paper data set: {sum(d.n for d in r.datasets)} rows in {len(r.datasets)} files, "
+        f"{r.result.evaluations} model "
         f"evaluations in {seconds:.2f} s ({seconds / r.result.evaluations * 1e3:.1f} ms each, "
         f"{seconds / per_design:.0f}x one design of {per_design * 1e3:.2f} ms); "
         + ", ".join(

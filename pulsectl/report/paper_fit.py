@@ -50,6 +50,7 @@ __all__ = [
     "FIT_KEYS",
     "PaperFit",
     "admissible_sizes",
+    "data_files",
     "fit_paper_data",
     "frustum_bounds",
     "identity_check",
@@ -85,6 +86,11 @@ FIGURE_FILE = Path("figures") / "calibration_rig_a_paper.png"
 def data_file(folder: Path, rig: str, name: str) -> Path:
     """One of the paper's data files of a rig below the scenarios ``folder``."""
     return folder / PAPER_DATA_DIR / f"rig_{rig.lower()}_{name}.csv"
+
+
+def data_files(folder: Path, rig: str) -> list[Path]:
+    """The files of the text's data of one rig (§6's fit): the pulse-time ranges and the threshold."""
+    return [data_file(folder, rig, name) for name in TEXT_FILES]
 
 
 @dataclass(frozen=True)
@@ -124,7 +130,7 @@ def fit_paper_data(folder: str | Path) -> PaperFit:
     folder = Path(folder)
     rig_a = load_scenario(folder / RIG_FILES["A"])
     rig_b = load_scenario(folder / RIG_FILES["B"])
-    data_a = [cal.read_data(data_file(folder, "A", n), rig_a) for n in TEXT_FILES]
+    data_a = [cal.read_data(p, rig_a) for p in data_files(folder, "A")]
     reading = cal.read_data(data_file(folder, "A", READING_FILE), rig_a)
     data_b = [cal.read_data(data_file(folder, "B", n), rig_b) for n in (AXIS_FILE, *TEXT_FILES)]
     keys = cal.parse_fit([",".join(FIT_KEYS)])
