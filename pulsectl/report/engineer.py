@@ -204,14 +204,57 @@ def _checks(d: Mapping[str, Any], idle: str) -> list[list[str]]:
             else "no pulse schedule: see warnings",
         ]
     )
-    extra = (
-        ("vibration_curve", "vibration curve (b_min extrapolation)"),
-        ("plane_flow", "plane flow at the gap"),
-    )
-    for key, label in extra:
-        item = d.get(key)
-        if isinstance(item, Mapping) and item.get("verdict"):
-            rows.append([label, str(item["verdict"]), str(item.get("note", ""))])
+    if mf.get("plane_flow"):
+        rows.append(
+            [
+                "mass flow at the annular gap (plane flow)",
+                "NOT CHECKED" if mf["plane_flow"] == "not checked" else str(mf["plane_flow"]),
+                "Jenike's plane-flow boundary is a chart and is not computed",
+            ]
+        )
+    if mf.get("phi_e_deg") is not None:
+        rows.append(
+            [
+                "φ_e used for Jenike",
+                "note",
+                f"{mf['phi_e_deg']:.1f}° ({str(mf.get('phi_e_source', '')).replace('_', ' ')})",
+            ]
+        )
+    jenike = d.get("jenike_b_min_cone_m")
+    if jenike is not None:
+        rows.append(
+            [
+                "b_min of the cone, Jenike against Eq. 6",
+                "note",
+                f"Jenike (H(θ)) {jenike * 1e3:.0f} mm, "
+                f"the paper's Eq. 6 {d['b_min_rest']['cone_m'] * 1e3:.0f} mm",
+            ]
+        )
+    floor = d.get("ratio_floor")
+    if "ratio_floor" in d:
+        rows.append(
+            [
+                "geometric floor of ṁ_I/ṁ_II",
+                "note",
+                f"A_gap/A_outlet = {floor:.2f} for any powder, so t_op <= t_idle/(ratio - 1) = "
+                f"{d.get('t_op_ceiling_s', float('nan')):.1f} s"
+                if floor is not None
+                else "none: it needs b_gap >= b_outlet/2 and a flowing gap",
+            ]
+        )
+    ex = d.get("vibration_extrapolation")
+    if isinstance(ex, Mapping):
+        lo, hi = ex.get("gap_b_min_spread_m", [None, None])
+        rows.append(
+            [
+                "vibration curve (b_min)",
+                "WARNING" if ex.get("extrapolated") else "ok",
+                f"extrapolated from v_peak {ex['calibrated_from_peak_velocity_m_s']:.3f} m/s: gap b_min "
+                f"{_mm(lo)} to {_mm(hi)} over curve shapes"
+                if ex.get("extrapolated")
+                else "v_peak at the curve's calibration point (f and amplitude act only through v_peak)",
+            ]
+        )
     return rows
 
 

@@ -522,6 +522,7 @@ def section_fig6(sc: ReportScenarios, figures: Path, points: int) -> tuple[str, 
         curves,
         title=f"Fig. 6 of the model: steady gap velocity against A_gap ({_drive(a)}, reference limestone)",
         thresholds_m2=[paper for _, _, paper in runs],
+        paper_axis_top_m_s=PAPER_FIG6_AXIS_M_S,
     )
     rows = [
         [
