@@ -4,7 +4,7 @@ The full rig A discharge of Table 1 / docs/model.md §7: 2.5 m³ of the referenc
 the 160 mm gap, 25 Hz and 1 mm, the Eq. 33-34 timer schedule (t_op ≈ 19.6 s, t_idle ≈ 59.8 s,
 about 1.2 h and 55 cycles), once with 3 s drive ramps and once with ramps of 0 s. The event-driven
 :class:`plant_model.plant.HopperPlant` runs on SimPy with the timer as a process; the baseline is
-:func:`plant_model.fixed_step.simulate_fixed_step`, forward Euler at dt = 1 ms of the same model with
+``simulate_fixed_step`` of ``tests/fixed_step.py``, forward Euler at dt = 1 ms of the same model with
 the timer as a per-step controller.
 
 Usage::
@@ -41,11 +41,13 @@ import simpy
 
 if importlib.util.find_spec("plant_model") is None:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# The fixed-step reference is a test oracle: it lives with the tests, and is imported from there.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from _goals import Goal, report
+from fixed_step import FixedStepResult, simulate_fixed_step
 
 from plant_model.design import design_hopper
-from plant_model.fixed_step import FixedStepResult, simulate_fixed_step
 from plant_model.hopper import HopperGeometry
 from plant_model.materials import REFERENCE_LIMESTONE
 from plant_model.plant import HopperPlant, PlantConfig

@@ -3,12 +3,12 @@
 A :class:`CanLoop` is what :class:`~pulsectl.simulation.run.Simulation` takes as its
 ``loop`` to run the controller and plant as :class:`~pulsectl.canbus.nodes.PlantNode`
 and :class:`~pulsectl.canbus.nodes.ControllerNode`, exchanging the DBC's frames on two
-ends of one channel (a :func:`~pulsectl.canbus.bus.simulated_bus_pair`, or two ``virtual``
+ends of one channel (a :func:`~pulsectl.canbus.simbus.simulated_bus_pair`, or two ``virtual``
 buses) instead of calling each other. The
 simulation does not know which loop it runs: this module is the CAN package's, and
 the simulation imports nothing of it.
 
->>> from pulsectl.canbus.bus import simulated_bus_pair
+>>> from pulsectl.canbus.simbus import simulated_bus_pair
 >>> from pulsectl.scenario import load_scenario
 >>> from pulsectl.simulation import Simulation
 >>> with simulated_bus_pair() as buses:

@@ -58,9 +58,9 @@ import can
 import simpy
 
 from plant_model.plant import DRIVE_STATES, HopperPlant, Observation
-from pulsectl.canbus.bus import SimulatedBus, SimulatedFrame
 from pulsectl.canbus.codec import Decoded, MessageCodec, Received
 from pulsectl.canbus.faults import FaultInjector
+from pulsectl.canbus.simbus import SimulatedBus, SimulatedFrame
 from pulsectl.control.adaptive import ALARMS
 from pulsectl.control.controller import MODES, PHASES, SENSOR_MODES, PulseController
 from pulsectl.control.link import SENSOR_OFFSET_S

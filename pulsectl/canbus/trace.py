@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pulsectl.canbus.bus import read_log
 from pulsectl.canbus.codec import REJECTIONS, MessageCodec
+from pulsectl.canbus.logs import read_log
 from pulsectl.errors import PulsectlError, one_line
 
 #: DS_State values in which the drive is on (it was commanded to run and has not stopped).
@@ -55,7 +55,7 @@ class SensorTrace:
     rejected: Counter[str] = field(default_factory=Counter)
     rejected_by_message: Counter[str] = field(default_factory=Counter)
     #: What the reader left out and why, for the fit's warnings: a log cut short or never closed
-    #: (:func:`~pulsectl.canbus.bus.read_log`), a level that never changes.
+    #: (:func:`~pulsectl.canbus.logs.read_log`), a level that never changes.
     notes: list[str] = field(default_factory=list)
 
     def rejection_text(self) -> str:

@@ -1,6 +1,6 @@
 """``pulsectl decode LOG [--json]``: a CAN log (BLF, ASC) decoded with the DBC, one line a frame.
 
-Reads the log with python-can's ``can.LogReader`` (:func:`pulsectl.canbus.bus.read_log`) and judges
+Reads the log with python-can's ``can.LogReader`` (:func:`pulsectl.canbus.logs.read_log`) and judges
 every frame in order with the project's codec, as a receiver would: each line gives the time,
 the message, its signals with the DBC's units and the E2E verdict (``ok``, or the reason it
 would be rejected: ``bad_crc``, ``counter_repeated``, ``counter_jump``, ``counter_resync``,
@@ -10,7 +10,7 @@ shows its signals where the DBC can decode it. ``--json`` prints one JSON object
 A log cut short or never closed (a logger killed, a disk full, a copy cut off) is decoded up to
 where it stops, and then says so: one line ``pulsectl: warning: FILE: incomplete BLF log, N frames
 read: ...`` on stderr and, with ``--json``, a last line ``{"warnings": [...]}`` (the only line
-without ``t_s``); a file that is no log at all is a one-line error (:func:`~pulsectl.canbus.bus.read_log`).
+without ``t_s``); a file that is no log at all is a one-line error (:func:`~pulsectl.canbus.logs.read_log`).
 A log decoded with the DBC of which no frame is in the DBC and every frame has a CANopen COB-ID
 (:func:`~pulsectl.canbus.canopen.network.is_connection_set_frame`) is likely a CiA 402 log: a warning
 line (and a ``{"warnings": [...]}`` line with ``--json``) suggests ``--profile cia402``.
@@ -27,10 +27,10 @@ from typing import Any
 
 import can
 
-from pulsectl.canbus.bus import read_log
 from pulsectl.canbus.canopen.network import is_connection_set_frame
 from pulsectl.canbus.canopen.traffic import VERDICTS, decode_cia402_frames, format_cia402_record
 from pulsectl.canbus.codec import REJECTIONS, MessageCodec
+from pulsectl.canbus.logs import read_log
 from pulsectl.commands.options import node_id_option
 from pulsectl.files import dumps_json
 

@@ -5,11 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pulsectl.canbus.bus import add_bus_arguments, open_bus, open_log
+from pulsectl.canbus.bus import open_bus
 from pulsectl.canbus.canopen.drive import run_cia402_plant_node
 from pulsectl.canbus.canopen.loop import DEFAULT_DRIVE_NODE_ID
 from pulsectl.canbus.canopen.master import MASTER_NODE_ID, make_master
 from pulsectl.canbus.faults import parse_fault
+from pulsectl.canbus.logs import open_log
+from pulsectl.canbus.options import add_bus_arguments
 from pulsectl.canbus.realtime import run_controller_node, run_plant_node
 from pulsectl.commands.options import (
     EXIT_INTERRUPTED,

@@ -28,10 +28,11 @@ from typing import Any
 
 from pulsectl.analysis.parallel import SerialRunner, make_runner
 from pulsectl.analysis.truths import format_truths, simulate_truths
-from pulsectl.canbus.bus import open_log, simulated_bus_pair
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.faults import parse_fault
+from pulsectl.canbus.logs import open_log
 from pulsectl.canbus.loop import CanLoop
+from pulsectl.canbus.simbus import simulated_bus_pair
 from pulsectl.commands.options import (
     EXIT_ERROR,
     EXIT_INTERRUPTED,

@@ -442,8 +442,8 @@ def test_the_adaptive_controller_as_two_processes_acts_as_over_the_simulated_can
     failed in CI); what the test holds it to is what does not depend on that.
     """
     pytest.importorskip("can_remote", reason="python-can-remote is not installed")
-    from pulsectl.canbus.bus import simulated_bus_pair
     from pulsectl.canbus.loop import CanLoop
+    from pulsectl.canbus.simbus import simulated_bus_pair
     from pulsectl.files import dumps_toml
     from pulsectl.scenario.load import apply_overrides, load_scenario
     from pulsectl.simulation.run import Simulation

@@ -10,8 +10,8 @@ import math
 
 import pytest
 import simpy
+from fixed_step import opening_frequency
 
-from plant_model.fixed_step import opening_frequency
 from plant_model.plant import HopperPlant, PlantConfig
 from plant_model.settings import ConsolidationSettings
 from plant_model.vibration import Drive

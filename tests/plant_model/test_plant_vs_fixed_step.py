@@ -1,4 +1,4 @@
-"""The event-driven plant against the independent fixed-step reference (plant_model.fixed_step).
+"""The event-driven plant against the independent fixed-step reference (tests/fixed_step.py).
 
 Both integrate Eq. 32 with its bounds, the drive ramps and the bridging at b_min(v_peak(f)) of
 docs/model.md §5-6; the plant computes every crossing exactly, the reference takes forward Euler steps
@@ -13,9 +13,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from fixed_step import CROSSING_KINDS, simulate_fixed_step
 from numpy.testing import assert_allclose
 
-from plant_model.fixed_step import CROSSING_KINDS, simulate_fixed_step
 from plant_model.plant import TRACE_COLUMNS, PlantConfig
 from plant_model.settings import ConsolidationSettings, SensorSettings
 from plant_model.vibration import Drive

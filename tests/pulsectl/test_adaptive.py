@@ -19,10 +19,10 @@ import pytest
 import simpy
 
 from plant_model.plant import HopperPlant
-from pulsectl.canbus.bus import simulated_bus_pair
 from pulsectl.canbus.codec import MessageCodec
 from pulsectl.canbus.loop import CanLoop
 from pulsectl.canbus.nodes import PlantNode
+from pulsectl.canbus.simbus import simulated_bus_pair
 from pulsectl.control.adaptive import ALARMS, AdaptiveController, AdaptiveSettings, NominalModel, _hinge
 from pulsectl.control.link import SENSOR_OFFSET_S, SENSOR_PERIOD_S, InProcessLink, control_loop
 from pulsectl.errors import ControllerError, ScenarioError

@@ -224,7 +224,7 @@ def test_more_level_switches_than_the_dbc_carries_is_an_error_at_start(rig_a_160
 
 def test_every_switch_the_dbc_carries_reaches_the_controller(rig_a_160):
     """Each of the DBC's switch bits is sent and read back; none is dropped."""
-    from pulsectl.canbus.bus import simulated_bus_pair
+    from pulsectl.canbus.simbus import simulated_bus_pair
     from pulsectl.control.controller import PulseController
 
     bits = nodes.LEVEL_SWITCH_BITS

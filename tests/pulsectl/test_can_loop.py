@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from golden_compare import GOLDEN, differences
 
-from pulsectl.canbus.bus import SimulatedBus, simulated_bus_pair
+from pulsectl.canbus.simbus import SimulatedBus, simulated_bus_pair
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -94,7 +94,7 @@ def test_taking_all_frames_at_once_gives_what_receiving_one_by_one_gives():
 def test_the_nodes_light_frame_is_the_can_message_python_can_would_make():
     """Where nothing records the frames, the simulated-time nodes send SimulatedFrame; every field a
     receiver, a filter or python-can's own code reads is the one of ``can.Message``'s constructor."""
-    from pulsectl.canbus.bus import SimulatedFrame
+    from pulsectl.canbus.simbus import SimulatedFrame
 
     for is_extended_id, is_fd, data in [(False, False, bytes(range(4))), (True, True, bytes(12))]:
         light = SimulatedFrame(2.5, 0x181, is_extended_id, is_fd, data)
@@ -111,8 +111,8 @@ def test_the_nodes_light_frame_is_the_can_message_python_can_would_make():
 def test_a_logged_run_records_python_cans_own_messages(rig_a_160):
     """``--can-log`` (any ``on_frame``) gets ``can.Message`` itself with the simulated send times; the
     run without a logger (light frames) sends the same frames at the same times."""
-    from pulsectl.canbus.bus import SimulatedFrame
     from pulsectl.canbus.loop import CanLoop
+    from pulsectl.canbus.simbus import SimulatedFrame
     from pulsectl.simulation.run import Simulation
 
     logged = []

@@ -21,10 +21,10 @@ import pytest
 import simpy
 
 from plant_model.plant import HopperPlant
-from pulsectl.canbus.bus import SimulatedBus, simulated_bus_pair
 from pulsectl.canbus.canopen.drive import TICK_S, Cia402Drive
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.canopen.master import RPDO_CYCLE_S, SdoAccess, make_master, state_of
+from pulsectl.canbus.simbus import SimulatedBus, simulated_bus_pair
 from pulsectl.cli import main
 from pulsectl.control.controller import MODES
 from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config

@@ -16,7 +16,8 @@ from pathlib import Path
 import can
 import pytest
 
-from pulsectl.canbus.bus import BusOpenError, read_log
+from pulsectl.canbus.bus import BusOpenError
+from pulsectl.canbus.logs import read_log
 from pulsectl.cli import EXIT_ERROR, main
 
 ROOT = Path(__file__).resolve().parents[2]

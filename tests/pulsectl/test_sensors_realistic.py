@@ -190,8 +190,8 @@ def _frames_of(log, name):
 
 
 def _can_run(scenario, until_s):
-    from pulsectl.canbus.bus import simulated_bus_pair
     from pulsectl.canbus.loop import CanLoop
+    from pulsectl.canbus.simbus import simulated_bus_pair
     from pulsectl.simulation.run import Simulation
 
     log = []

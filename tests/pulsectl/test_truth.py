@@ -168,8 +168,8 @@ def test_an_empty_truth_is_no_truth():
 
 def test_the_can_loop_runs_the_truth_too():
     """simulate --bus virtual: the plant node's plant is the truth, the controller node's timer nominal."""
-    from pulsectl.canbus.bus import simulated_bus_pair
     from pulsectl.canbus.loop import CanLoop
+    from pulsectl.canbus.simbus import simulated_bus_pair
     from pulsectl.simulation.run import Simulation
 
     nominal = variant()

@@ -6,7 +6,7 @@ master (:class:`~.master.Cia402Master`) on two ends of one simulated-time bus, a
 :class:`pulsectl.canbus.loop.CanLoop` does with the DBC's nodes. Neither the simulation nor the
 plant nor the controller knows which profile carries their messages.
 
->>> from pulsectl.canbus.bus import simulated_bus_pair
+>>> from pulsectl.canbus.simbus import simulated_bus_pair
 >>> from pulsectl.scenario import load_scenario
 >>> from pulsectl.simulation import Simulation
 >>> with simulated_bus_pair() as buses:

@@ -1,6 +1,6 @@
 """A fixed-step reference of the plant: explicit forward Euler on the mass balance of Eq. 32.
 
-This module is the test oracle of :mod:`plant_model.plant` and the baseline of
+This module (under tests/, not shipped) is the test oracle of :mod:`plant_model.plant` and the baseline of
 ``benchmarks/bench_plant.py``. It integrates *the same model* as
 :class:`~plant_model.plant.HopperPlant` but shares none of its event logic: no
 regimes, no root finding, no ramp integrals. Every step of length dt does the
