@@ -29,7 +29,7 @@ import simpy
 from plant_model.plant import HopperPlant
 from pulsectl.canbus.faults import Fault, FaultInjector, scenario_faults
 from pulsectl.canbus.nodes import ControllerNode, DbcLimitError, PlantNode
-from pulsectl.control.controller import PulseController
+from pulsectl.control.contract import Controller
 from pulsectl.control.link import SENSOR_OFFSET_S
 from pulsectl.scenario.settings import Scenario
 
@@ -82,10 +82,10 @@ class CanLoop:
         self.cycle_starts_s: list[float] = []
         self.plant_node: PlantNode | None = None
         self.controller_node: ControllerNode | None = None
-        self._controller: PulseController | None = None
+        self._controller: Controller | None = None
 
     def start(
-        self, env: simpy.Environment, plant: HopperPlant, controller: PulseController, scenario: Scenario
+        self, env: simpy.Environment, plant: HopperPlant, controller: Controller, scenario: Scenario
     ) -> None:
         """Make both nodes in ``env``; their processes start with it."""
         cfg = scenario.can
@@ -107,7 +107,16 @@ class CanLoop:
             )
         except DbcLimitError as exc:  # a scenario the message set cannot carry: name its file
             raise DbcLimitError(f"{scenario.source}: {exc}") from None
-        self.controller_node = ControllerNode(env, controller, self.buses[1], **t, **common)
+        drive = scenario.drive
+        self.controller_node = ControllerNode(
+            env,
+            controller,
+            self.buses[1],
+            ramp_up_s=drive.ramp_up_s,
+            ramp_down_s=drive.ramp_down_s,
+            **t,
+            **common,
+        )
         self._controller = controller
         self.cycle_starts_s = self.controller_node.cycle_starts_s
 

@@ -45,7 +45,6 @@ adaptive controller's detections (:data:`pulsectl.control.adaptive.ALARMS`).
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import queue
@@ -61,9 +60,11 @@ from plant_model.plant import DRIVE_STATES, HopperPlant, Observation
 from pulsectl.canbus.codec import Decoded, MessageCodec, Received
 from pulsectl.canbus.faults import FaultInjector
 from pulsectl.canbus.simbus import SimulatedBus, SimulatedFrame
-from pulsectl.control.adaptive import ALARMS
-from pulsectl.control.controller import MODES, PHASES, SENSOR_MODES, PulseController
+from pulsectl.control.contract import Alarm, Controller, StopReason
+from pulsectl.control.controller import PHASES
+from pulsectl.control.guard import Guard, GuardSettings
 from pulsectl.control.link import SENSOR_OFFSET_S
+from pulsectl.control.loop import control_process
 from pulsectl.errors import PulsectlError
 
 log = logging.getLogger(__name__)
@@ -82,11 +83,8 @@ _FAULT_OF_REJECTION = {
     "wrong_length": FAULT_COMMAND_INVALID,
     "out_of_range": FAULT_COMMAND_INVALID,
 }
-#: CS_StopReason values, by name from the DBC's value table.
-STOP_NONE, STOP_DRIVE_FAULT, STOP_DRIVE_SILENT, STOP_SENSORS_STALE = (
-    _DBC.value_of("ControllerStatus", "CS_StopReason", name)
-    for name in ("none", "drive_fault", "drive_silent", "sensors_stale")
-)
+#: CS_Mode of a mode the DBC's value table does not name (a mode of one's own).
+OTHER_MODE = "other"
 #: HopperSensors cycles without a valid frame before the sensors count as stale (default of sensor_timeout_s).
 SENSOR_TIMEOUT_CYCLES = 3
 #: "No switch scheduled" on the wire (the largest CS_TimeToSwitch the DBC allows).
@@ -584,12 +582,130 @@ class PlantNode(CanNode):
         return super().stats() | {"refused": dict(self.refused), "drive_starts": len(self.start_log)}
 
 
-class ControllerNode(CanNode):
-    """The pulse controller on the bus: reads drive status and sensors, commands the drive.
+class GuardedNode(CanNode):
+    """What every profile's controller end shares, and nothing of a profile's wire: the controller
+    under its :class:`~pulsectl.control.guard.Guard`, run by THE control loop
+    (:func:`~pulsectl.control.loop.control_process`), with the node as its link.
+
+    A profile's end (the DBC's :class:`ControllerNode`, the CANopen master) gives what it receives
+    (:meth:`status_seen_s`, :meth:`sensors_seen_s`, :meth:`observation`), what it sends
+    (:meth:`transmit`) and how long it sleeps (:meth:`wait`); it maps the guard's
+    :class:`~pulsectl.control.contract.StopReason` and :class:`~pulsectl.control.contract.Alarm`
+    names to its own codes.
+    """
+
+    name = "controller"
+    #: What the drive sends that shows it is there (the drive-silent reason names it).
+    silent_what = "drive status"
+    #: What carries the sensors (the stale-sensor reasons name it).
+    sensors_what = "sensor reading"
+
+    def __init__(
+        self,
+        env: simpy.Environment,
+        controller: Controller,
+        bus: can.BusABC,
+        settings: GuardSettings,
+        *,
+        reset_until_s: float,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(env, bus, **kwargs)
+        self.controller = controller
+        self.start_s = float(env.now)
+        self.guard = Guard(
+            controller, settings, start_s=self.start_s, reset_until_s=reset_until_s, clock0=self.clock()
+        )
+        self.status_timeout_s = settings.status_timeout_s
+        self.startup_timeout_s = settings.startup_timeout_s
+        self.sensor_timeout_s = settings.sensor_timeout_s
+        self.status_time_s: float | None = None
+        self.sensors_time_s: float | None = None
+
+    def run(self) -> None:
+        """Start the control loop (a profile's constructor calls it last)."""
+        self.env.process(control_process(self.env, self.guard, self))
+
+    # -- the guard's view (control.guard.Watched) -----------------------------------------
+
+    def status_seen_s(self) -> float | None:
+        return self.status_time_s
+
+    def sensors_seen_s(self) -> float | None:
+        return self.sensors_time_s
+
+    def fault_reason(self) -> str | None:
+        return None
+
+    def started(self):
+        return
+        yield
+
+    def receive(self) -> None:
+        self.check_lateness()
+        self.receive_all()
+
+    # -- the guard's state, as the node reports it ----------------------------------------
+
+    @property
+    def reset_until_s(self) -> float:
+        return self.guard.reset_until_s
+
+    @reset_until_s.setter
+    def reset_until_s(self, value: float) -> None:
+        self.guard.reset_until_s = value
+
+    @property
+    def reason(self) -> str:
+        """Why the controller does what it does: the hold's reason while it holds, else the controller's."""
+        return self.guard.reason
+
+    @property
+    def alarm(self) -> str:
+        """The guard's alarm (sensors stale, a disobeying drive), else the controller's."""
+        return self.guard.alarm
+
+    @property
+    def hold_reason(self) -> str | None:
+        return self.guard.hold_reason
+
+    @property
+    def sensors_stale(self) -> bool:
+        return self.guard.sensors_stale
+
+    @property
+    def stale_log(self) -> list[float]:
+        return self.guard.stale_log
+
+    @property
+    def decisions(self) -> list[tuple[float, bool]]:
+        return self.guard.decisions
+
+    @property
+    def cycle_starts_s(self) -> list[float]:
+        return self.guard.cycle_starts_s
+
+    def stop_for_good(self, reason: StopReason, why: str) -> None:
+        """Stop pulsing for ``reason`` (what the link found itself: an SDO refused, no answer)."""
+        self.guard.stop_reason = reason
+        self.controller.stop(why)
+        self.guard.decisions.append((self.env.now, False))
+        log.warning("controller: %s", why)
+
+    def stats(self) -> dict[str, Any]:
+        return super().stats() | {
+            "sensors_stale": self.sensors_stale,
+            "sensors_stale_at_s": list(self.stale_log),
+            "alarm": str(self.alarm),
+        }
+
+
+class ControllerNode(GuardedNode):
+    """The pulse controller on the DBC's bus: reads drive status and sensors, commands the drive.
 
     Parameters
     ----------
-    controller : PulseController
+    controller : Controller
     status_timeout_s : float
         Longest silence of valid ``DriveStatus`` frames before the drive counts as
         silent and the controller stops pulsing; armed by the first valid one.
@@ -607,18 +723,17 @@ class ControllerNode(CanNode):
         Longest silence of valid ``HopperSensors`` frames before the sensors count
         as stale; default :data:`SENSOR_TIMEOUT_CYCLES` cycles of the DBC's
         ``HopperSensors``. Counted from the start until the first one arrives.
+    ramp_up_s, ramp_down_s : float
+        The drive's ramps (``[drive]``): the guard's command-against-actual bounds.
     """
 
-    name = "controller"
-    #: What the drive sends that shows it is there (the drive-silent reason names it).
     silent_what = "DriveStatus"
-    #: What carries the sensors (the stale-sensor reasons name it).
     sensors_what = "HopperSensors"
 
     def __init__(
         self,
         env: simpy.Environment,
-        controller: PulseController,
+        controller: Controller,
         bus: can.BusABC,
         *,
         status_timeout_s: float = 0.1,
@@ -626,59 +741,72 @@ class ControllerNode(CanNode):
         reset_faults_on_start_s: float = 0.1,
         command_timeout_s: float = 0.06,
         sensor_timeout_s: float | None = None,
+        ramp_up_s: float = 0.0,
+        ramp_down_s: float = 0.0,
         **kwargs: Any,
     ) -> None:
-        super().__init__(env, bus, **kwargs)
-        self.controller = controller
-        self.status_timeout_s = status_timeout_s
-        self.startup_timeout_s = startup_timeout_s
-        self.reset_until_s = env.now + reset_faults_on_start_s
-        self.start_s = float(env.now)
+        if sensor_timeout_s is None:
+            sensor_timeout_s = SENSOR_TIMEOUT_CYCLES * _DBC.cycle_time_s("HopperSensors")
+        cycle = _DBC.cycle_time_s("DriveCommand")
+        #: How long DC_RunRequest = 0 goes out before each run request (the drive's start sequence).
+        self.start_hold_s = command_timeout_s + 2 * cycle
+        settings = GuardSettings(
+            status_timeout_s=status_timeout_s,
+            startup_timeout_s=startup_timeout_s,
+            sensor_timeout_s=sensor_timeout_s,
+            ramp_up_s=ramp_up_s,
+            ramp_down_s=ramp_down_s,
+            status_period_s=_DBC.cycle_time_s("DriveStatus"),
+            # A refused run request is sent again after two status timeouts and a start hold.
+            start_allowance_s=2 * status_timeout_s + self.start_hold_s + cycle,
+        )
+        super().__init__(
+            env, controller, bus, settings, reset_until_s=env.now + reset_faults_on_start_s, **kwargs
+        )
         self.status: dict[str, float] | None = None
-        self.status_time_s: float | None = None
         self.sensors: dict[str, float] | None = None
-        self.sensors_time_s: float | None = None
         #: The last valid HopperWeight's mass and receive time (a weighed hopper), None before one.
         self.hopper_mass_kg: float | None = None
         self.hopper_mass_time_s: float | None = None
-        if sensor_timeout_s is None:
-            sensor_timeout_s = SENSOR_TIMEOUT_CYCLES * self.codec.cycle_time_s("HopperSensors")
-        self.sensor_timeout_s = sensor_timeout_s
-        #: How long DC_RunRequest = 0 goes out before each run request (the drive's start sequence).
-        self.start_hold_s = command_timeout_s + 2 * self.codec.cycle_time_s("DriveCommand")
         #: The earliest time the node sends its first run request.
         self.first_run_s = self.reset_until_s + self.start_hold_s
-        self.stop_reason = STOP_NONE
-        self.sensors_stale = False
-        #: Times the sensors went stale (each start of a stale stretch).
-        self.stale_log: list[float] = []
-        #: Level mode without fresh sensors: the drive is held stopped (the reason), else None.
-        self.hold_reason: str | None = None
         #: Start sequences sent again because the drive did not follow a run request.
         self.restarts = 0
-        self.cycle_starts_s: list[float] = []
-        self.decisions: list[tuple[float, bool]] = []
         # DC_RunRequest = 0 (and no reset) has gone out since: the start sequence counts from the reset's end.
         self._low_since_s = self.reset_until_s
         self._high_since_s: float | None = None
         self._high_since_clock = math.inf
-        self._clock0 = self.clock()
-        self._wake = env.event()
+        self._cycle_s = cycle
+        self._next_tick = float(env.now)
+        self._sent_wire: tuple[int, int, float] | None = None
         # The wire's facts, from the DBC: value tables by name, ranges and resolutions.
         codec = self.codec
         self._state_name = codec.choices("DriveStatus")["DS_State"]
-        self._stop_names = codec.choices("ControllerStatus")["CS_StopReason"]
+        self._stop_code = {r: codec.value_of("ControllerStatus", "CS_StopReason", r) for r in StopReason}
         self._state_off = codec.value_of("DriveStatus", "DS_State", "off")
         self._state_fault = codec.value_of("DriveStatus", "DS_State", "fault")
         self._no_level = codec.named_value("HopperSensors", "HS_Level", NOT_AVAILABLE)
-        self._mode_code = {m: codec.value_of("ControllerStatus", "CS_Mode", m) for m in MODES}
+        self._modes = codec.choices("ControllerStatus")["CS_Mode"]
+        self._other_mode = codec.value_of("ControllerStatus", "CS_Mode", OTHER_MODE)
         self._phase_code = {p: codec.value_of("ControllerStatus", "CS_Phase", p) for p in PHASES}
-        self._alarm_code = {a: codec.value_of("ControllerStatus", "CS_Alarm", a) for a in ALARMS}
+        self._alarms = {name: code for code, name in codec.choices("ControllerStatus")["CS_Alarm"].items()}
         self._tts_digits = wire_digits("ControllerStatus", "CS_TimeToSwitch")
         self._tts_step = codec.signal("ControllerStatus", "CS_TimeToSwitch").scale
         self._cycles_max = int(codec.signal("ControllerStatus", "CS_CycleCount").maximum)
-        env.process(self._command_loop())
+        self.run()
         env.process(self._status_loop())
+
+    @property
+    def stop_reason(self) -> int:
+        """CS_StopReason: the guard's stop reason as the DBC's value table codes it."""
+        return self._stop_code[self.guard.stop_reason]
+
+    def mode_code(self, mode: str) -> int:
+        """CS_Mode of ``mode``: its value in the DBC's table, or ``other`` where the DBC names it not."""
+        for code, name in self._modes.items():
+            if name == mode:
+                return code
+        return self._other_mode
 
     def on_decoded(self, frame: Decoded) -> None:
         if frame.name == "DriveStatus":
@@ -687,18 +815,6 @@ class ControllerNode(CanNode):
             self.sensors, self.sensors_time_s = frame.signals, frame.timestamp
         elif frame.name == "HopperWeight":
             self.hopper_mass_kg, self.hopper_mass_time_s = frame.signals["HW_Mass"], frame.timestamp
-
-    @property
-    def reason(self) -> str:
-        """Why the controller does what it does: the hold's reason while it holds, else the controller's."""
-        return self.hold_reason or self.controller.reason
-
-    @property
-    def alarm(self) -> str:
-        """CS_Alarm: sensors_stale while the node holds on stale sensors, else the controller's alarm."""
-        if self.hold_reason is not None and self.stop_reason == STOP_SENSORS_STALE:
-            return "sensors_stale"
-        return self.controller.alarm
 
     def observation(self) -> Observation | None:
         if self.status is None:
@@ -726,97 +842,6 @@ class ControllerNode(CanNode):
         if t is None or self.clock() - t > self.sensor_timeout_s:
             return None
         return self.hopper_mass_kg
-
-    def _check_sensors(self) -> bool:
-        """Whether the sensors are fresh; logs and records each change to stale."""
-        seen = self._clock0 if self.sensors_time_s is None else self.sensors_time_s
-        silent_s = self.clock() - seen
-        fresh = self.sensors_time_s is not None and silent_s <= self.sensor_timeout_s
-        stale = silent_s > self.sensor_timeout_s
-        if stale and not self.sensors_stale:
-            self.stale_log.append(self.env.now)
-            log.warning(
-                "controller: sensors stale at %.3f s: no valid %s%s within %g s%s",
-                self.env.now,
-                self.sensors_what,
-                " since start" if self.sensors_time_s is None else "",
-                self.sensor_timeout_s,
-                "; the schedule keeps running on time" if self.controller.mode not in SENSOR_MODES else "",
-            )
-        elif fresh and self.sensors_stale:
-            log.info("controller: sensors fresh again at %.3f s", self.env.now)
-        self.sensors_stale = stale
-        return fresh
-
-    def _decide(self) -> None:
-        now = self.env.now
-        c = self.controller
-        # Armed by the first valid DriveStatus; before it, the drive has startup_timeout_s to appear.
-        if self.status_time_s is None:
-            silent, limit, why = now - self.start_s, self.startup_timeout_s, "since start"
-        else:
-            silent, limit, why = (
-                self.clock() - self.status_time_s,
-                self.status_timeout_s,
-                "within the status timeout",
-            )
-        fresh = self._check_sensors()
-        if c.phase != "stopped" or c.cycles == 0:
-            if silent > limit and self.stop_reason in (STOP_NONE, STOP_SENSORS_STALE):
-                self._end_hold()
-                self.stop_reason = STOP_DRIVE_SILENT
-                c.stop(f"drive silent: no valid {self.silent_what} {why}")
-                self.decisions.append((now, False))
-                log.warning("controller: %s at %.3f s", c.reason, now)
-                return
-        obs = self.observation()
-        if obs is not None and obs.drive_fault and now < self.reset_until_s + self.status_timeout_s:
-            # A fault latched before this start is being reset: give the drive time to report it cleared.
-            obs = dataclasses.replace(obs, drive_fault=0, drive_state="off")
-        if c.mode in SENSOR_MODES and not fresh and not (obs is not None and obs.drive_fault):
-            self._hold(now)  # blind: it cannot see what it decides on
-            return
-        resumed = self._end_hold()
-        cycles = c.cycles
-        command = c.update(now, obs)
-        if c.cycles != cycles:
-            self.cycle_starts_s.append(now)
-        if command is not None:
-            self.decisions.append((now, command.run))
-        elif resumed and c.command.run:
-            self.decisions.append((now, True))  # the hold ended: run again (after the start sequence)
-        if c.phase == "stopped" and obs is not None and obs.drive_fault and self.stop_reason == STOP_NONE:
-            self.stop_reason = STOP_DRIVE_FAULT
-            self.on_drive_fault(obs)
-            log.warning("controller: %s at %.3f s", c.reason, now)
-
-    def on_drive_fault(self, obs: Observation) -> None:
-        """The controller stopped on the drive's fault (a profile may tell more of it)."""
-
-    def _hold(self, now: float) -> None:
-        if self.sensors_stale and self.stop_reason == STOP_NONE:
-            self.stop_reason = STOP_SENSORS_STALE
-        why = (
-            f"sensors stale: no valid {self.sensors_what} within {self.sensor_timeout_s:g} s; "
-            "drive held stopped"
-            if self.sensors_stale
-            else f"waiting for the first valid {self.sensors_what}; drive held stopped"
-        )
-        if why == self.hold_reason:
-            return
-        if self.hold_reason is None and self.controller.command.run:
-            self.decisions.append((now, False))
-        self.hold_reason = why
-        log.warning("controller: %s at %.3f s", why, now)
-
-    def _end_hold(self) -> bool:
-        """End a hold (fresh data again); whether there was one."""
-        if self.hold_reason is None:
-            return False
-        self.hold_reason = None
-        if self.stop_reason == STOP_SENSORS_STALE:
-            self.stop_reason = STOP_NONE
-        return True
 
     def wire_command(self) -> tuple[int, int, float]:
         """(DC_RunRequest, DC_FaultReset, DC_TargetFrequency) to send now: the drive's start sequence.
@@ -864,29 +889,26 @@ class ControllerNode(CanNode):
             self._high_since_s, self._low_since_s = None, self.env.now
         self._sent_wire = (run, reset, frequency_hz)
         self.send("DriveCommand", DC_RunRequest=run, DC_FaultReset=reset, DC_TargetFrequency=frequency_hz)
+        self.guard.sent(self.env.now, bool(run))
 
-    def _command_loop(self):
-        cycle = self.codec.cycle_time_s("DriveCommand")
-        next_tick = self.env.now
-        self._sent_wire: tuple[int, int, float] | None = None
-        while True:
-            self.check_lateness()
-            self.receive_all()
-            self._decide()
-            now = self.env.now
-            if now >= next_tick - 1e-12:
-                self._send_command()
-                next_tick += self.faults.cycle_s("DriveCommand", now, cycle)
-                if next_tick <= now:  # fell behind by more than a cycle: lay the grid anew
-                    next_tick = now + cycle
-            elif self.wire_command() != self._sent_wire:
-                self._send_command()  # a decision between cycles goes out at once
-            wait = self.env.timeout(max(next_tick - now, 0.0))
-            deadline = self.controller.next_deadline_s
-            # A deadline not after now was just decided on (or the node holds the controller): no spin.
-            if deadline is not None and now < deadline < next_tick:
-                wait = self.env.any_of([wait, self.env.timeout(max(deadline - now, 0.0))])
-            yield wait
+    def transmit(self, now: float, command: Any) -> None:
+        """DriveCommand every cycle, and at once on a decision between cycles."""
+        if now >= self._next_tick - 1e-12:
+            self._send_command()
+            self._next_tick += self.faults.cycle_s("DriveCommand", now, self._cycle_s)
+            if self._next_tick <= now:  # fell behind by more than a cycle: lay the grid anew
+                self._next_tick = now + self._cycle_s
+        elif self.wire_command() != self._sent_wire:
+            self._send_command()  # a decision between cycles goes out at once
+
+    def wait(self, now: float) -> simpy.Event:
+        next_tick = self._next_tick
+        wait = self.env.timeout(max(next_tick - now, 0.0))
+        deadline = self.controller.next_deadline_s
+        # A deadline not after now was just decided on (or the node holds the controller): no spin.
+        if deadline is not None and now < deadline < next_tick:
+            wait = self.env.any_of([wait, self.env.timeout(max(deadline - now, 0.0))])
+        return wait
 
     def _status_loop(self):
         cycle = self.codec.cycle_time_s("ControllerStatus")
@@ -895,7 +917,7 @@ class ControllerNode(CanNode):
             tts = None if self.hold_reason else c.time_to_switch_s(self.env.now)
             self.send(
                 "ControllerStatus",
-                CS_Mode=self._mode_code[c.mode],
+                CS_Mode=self.mode_code(c.mode),
                 CS_Phase=self._phase_code["stopped" if self.hold_reason else c.phase],
                 CS_TimeToSwitch=NO_SWITCH_S
                 if tts is None
@@ -903,17 +925,14 @@ class ControllerNode(CanNode):
                 CS_CycleCount=min(c.cycles, self._cycles_max),
                 CS_StopReason=self.stop_reason,
                 CS_SensorsStale=int(self.sensors_stale),
-                CS_Alarm=self._alarm_code[self.alarm],
+                CS_Alarm=self._alarms.get(self.alarm, self._alarms[Alarm.NONE]),
             )
             yield self.env.timeout(self.faults.cycle_s("ControllerStatus", self.env.now, cycle))
 
     def stats(self) -> dict[str, Any]:
         return super().stats() | {
             "stop_reason": self.stop_reason,
-            "stop_reason_name": self._stop_names.get(self.stop_reason, str(self.stop_reason)),
+            "stop_reason_name": str(self.guard.stop_reason),
             "start_sequence_s": self.first_run_s - self.start_s,
-            "sensors_stale": self.sensors_stale,
-            "sensors_stale_at_s": list(self.stale_log),
-            "alarm": self.alarm,
             "start_sequences_again": self.restarts,
         }

@@ -148,6 +148,8 @@ def run_controller_node(
             startup_timeout_s=scenario.can.startup_timeout_s,
             command_timeout_s=scenario.can.command_timeout_s,
             sensor_timeout_s=scenario.can.sensor_timeout_s,
+            ramp_up_s=scenario.drive.ramp_up_s,
+            ramp_down_s=scenario.drive.ramp_down_s,
             faults=_injector(scenario, faults or []),
             on_frame=on_frame,
         )

@@ -257,6 +257,8 @@ class AdaptiveController:
     """
 
     mode = "adaptive"
+    #: Blind (no load-cell reading) it stops; the loop holds the drive too.
+    needs_sensors = True
     #: It times switch edges and load-cell samples: in process, it is given the sensors as sampled
     #: (:class:`~pulsectl.control.link.SampledLink`), as the CAN plant node sends them.
     sampled_sensors = True

@@ -28,13 +28,8 @@ from typing import Protocol
 
 from pulsectl.errors import ControllerError
 
-#: Controller modes: PulseController's three and the adaptive controller's
-#: (:class:`pulsectl.control.adaptive.AdaptiveController`).
-MODES = ("schedule", "level", "continuous", "adaptive")
-#: Modes PulseController runs.
-PULSE_MODES = MODES[:3]
-#: Modes that decide on the sensors: blind, they stop (the CAN controller node holds the drive).
-SENSOR_MODES = ("level", "adaptive")
+#: Modes PulseController runs (every mode is an entry of :data:`pulsectl.control.modes.MODES`).
+PULSE_MODES = ("schedule", "level", "continuous")
 #: Phases the controller reports.
 PHASES = ("operation", "idle", "stopped")
 #: A phase end within this many seconds counts as reached (guards float round-off of the caller's clock).
@@ -65,7 +60,7 @@ class PulseController:
     Parameters
     ----------
     mode : str
-        One of :data:`MODES`.
+        One of :data:`PULSE_MODES`.
     frequency_hz : float
         The running frequency to command, in Hz.
     t_op_s, t_idle_s : float or None
@@ -90,6 +85,9 @@ class PulseController:
     (False, 'idle', 1)
     """
 
+    #: It takes the sensors as they are when they change (the exact crossings it was built on).
+    sampled_sensors = False
+
     def __init__(
         self,
         mode: str = "schedule",
@@ -113,6 +111,8 @@ class PulseController:
                 f"level mode needs 0 <= psi_low < psi_high <= 1, got {psi_low!r}, {psi_high!r}"
             )
         self.mode = mode
+        #: Level mode decides on the sensors (blind, the loop holds the drive); the others on time.
+        self.needs_sensors = mode == "level"
         self.frequency_hz = float(frequency_hz)
         self.t_op_s = t_op_s
         self.t_idle_s = t_idle_s
@@ -172,6 +172,10 @@ class PulseController:
         """Stop pulsing for good (a silent or faulted drive, an operator's stop)."""
         self._stop(reason)
         return self.command
+
+    def status(self) -> None:
+        """Nothing beyond the common attributes goes into a run's summary."""
+        return None
 
     # -- phases ---------------------------------------------------------------
 

@@ -1,7 +1,6 @@
 """The loop between the controller and the drive and sensors it commands and reads.
 
-A link has two methods: ``send(command)`` and ``observe()``. The in-process link
-here goes straight to a :class:`plant_model.plant.HopperPlant`; over CAN the nodes
+The in-process link here goes straight to a :class:`plant_model.plant.HopperPlant`; over CAN the nodes
 of :mod:`pulsectl.canbus.nodes` encode the same commands with the DBC and send
 them on an injected bus. :class:`SampledLink` reads the sensors where the CAN plant
 node samples them for ``HopperSensors`` (every :data:`SENSOR_PERIOD_S` from
@@ -9,9 +8,9 @@ node samples them for ``HopperSensors`` (every :data:`SENSOR_PERIOD_S` from
 (``sampled_sensors = True``: the adaptive one), so that in process and over CAN it
 sees the same samples.
 
-:func:`control_loop` is the one control process: it asks the controller whenever
-the plant changes and at the controller's own next deadline, and sends what it
-decides. :class:`InProcessLoop` runs it on an :class:`InProcessLink`; a
+:func:`control_loop` runs the one control process (:func:`pulsectl.control.loop.control_process`)
+on it: it asks the controller whenever the plant changes and at the controller's own next
+deadline, and sends what it decides. :class:`InProcessLoop` runs it on an :class:`InProcessLink`; a
 :class:`~pulsectl.simulation.run.Simulation` takes it, or the CAN loop of
 :mod:`pulsectl.canbus.loop`, as its loop.
 """
@@ -19,13 +18,17 @@ decides. :class:`InProcessLoop` runs it on an :class:`InProcessLink`; a
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Generator
-from typing import Any, Protocol
+from typing import Any
 
 import simpy
 
 from plant_model.plant import HopperPlant, Observation
-from pulsectl.control.controller import DriveCommand, PulseController
+from pulsectl.control.contract import Controller
+from pulsectl.control.controller import DriveCommand
+from pulsectl.control.guard import Guard, GuardSettings
+from pulsectl.control.loop import control_process
 
 #: The sensors' sampling period: ``HopperSensors``' cycle time in the DBC (a test holds them equal).
 SENSOR_PERIOD_S = 0.1
@@ -33,17 +36,21 @@ SENSOR_PERIOD_S = 0.1
 SENSOR_OFFSET_S = 0.001
 
 
-class Link(Protocol):
-    def send(self, command: DriveCommand) -> None: ...
-
-    def observe(self) -> Observation: ...
-
-
 class InProcessLink:
-    """Commands and observations straight to and from a plant in the same SimPy environment."""
+    """Commands and observations straight to and from a plant in the same SimPy environment.
+
+    A :class:`~pulsectl.control.loop.ControlLink`: the drive and the sensors are always seen (there is
+    no wire to fall silent), what the controller decides goes to the plant at once, and the loop wakes
+    at every change of the plant, at the controller's deadline and at the guard's.
+    """
+
+    silent_what = "drive status"
+    sensors_what = "sensor reading"
 
     def __init__(self, plant: HopperPlant) -> None:
         self.plant = plant
+        self.env = plant.env
+        self.guard: Guard | None = None
 
     def send(self, command: DriveCommand) -> None:
         if command.fault_reset:
@@ -56,6 +63,49 @@ class InProcessLink:
     def events(self) -> list[simpy.Event]:
         """What the control process wakes on besides its deadlines: every change of the plant."""
         return [self.plant.changed]
+
+    # -- the loop's link (control.loop.ControlLink) ---------------------------------------
+
+    def clock(self) -> float:
+        return float(self.env.now)
+
+    def status_seen_s(self) -> float | None:
+        return float(self.env.now)
+
+    def sensors_seen_s(self) -> float | None:
+        return float(self.env.now)
+
+    def observation(self) -> Observation | None:
+        return self.observe()
+
+    def fault_reason(self) -> str | None:
+        return None
+
+    def started(self) -> Generator[simpy.Event, Any, None]:
+        return
+        yield
+
+    def receive(self) -> None:
+        pass
+
+    def transmit(self, now: float, command: DriveCommand | None) -> None:
+        if command is not None:
+            self.send(command)
+            if self.guard is not None:
+                self.guard.sent(now, command.run)
+
+    def wait(self, now: float) -> simpy.Event:
+        env = self.env
+        waits = self.events()
+        guard = self.guard
+        deadline = None if guard is None else guard.controller.next_deadline_s
+        if deadline is not None and deadline > now:  # one not after now was just decided on
+            waits.append(env.timeout(max(deadline - now, 0.0)))
+        # The guard's check, where the drive (as it reports itself, no sensor read) contradicts the command.
+        check = None if guard is None else guard.next_check_s(self.plant.drive_status()[1])
+        if check is not None:
+            waits.append(env.timeout(max(check - now, 0.0)))
+        return env.any_of(waits)
 
 
 class SampledLink(InProcessLink):
@@ -84,7 +134,6 @@ class SampledLink(InProcessLink):
         self, plant: HopperPlant, period_s: float = SENSOR_PERIOD_S, offset_s: float = SENSOR_OFFSET_S
     ) -> None:
         super().__init__(plant)
-        self.env = plant.env
         self.sample: Observation | None = None
         self.sampled = self.env.event()
         self.ready = self.env.event()
@@ -112,44 +161,43 @@ class SampledLink(InProcessLink):
         """The next sample and every change of the drive (a crossing shows at the next sample)."""
         return [self.plant.changed, self.sampled]
 
+    def started(self) -> Generator[simpy.Event, Any, None]:
+        yield self.ready
 
-def link_for(plant: HopperPlant, controller: Any) -> InProcessLink:
+
+def link_for(plant: HopperPlant, controller: Controller) -> InProcessLink:
     """The in-process link of ``controller``: the sampled sensors where it has ``sampled_sensors``.
 
     Only the adaptive controller has it; the others keep the exact crossings they were built
     and recorded on.
     """
-    return SampledLink(plant) if getattr(controller, "sampled_sensors", False) else InProcessLink(plant)
+    return SampledLink(plant) if controller.sampled_sensors else InProcessLink(plant)
+
+
+def in_process_guard(controller: Controller, plant: HopperPlant) -> Guard:
+    """The guard of a controller straight on ``plant``: nothing falls silent; the drive's own ramps."""
+    drive = plant.config.drive
+    settings = GuardSettings(ramp_up_s=drive.ramp_up_s, ramp_down_s=drive.ramp_down_s)
+    return Guard(controller, settings, start_s=float(plant.env.now), reset_until_s=-math.inf)
 
 
 def control_loop(
     env: simpy.Environment,
-    controller: PulseController,
-    link: Link,
-    plant: HopperPlant,
+    controller: Controller,
+    link: InProcessLink,
+    plant: HopperPlant | None = None,
     *,
     on_cycle_start: Callable[[float], None] | None = None,
 ) -> Generator[simpy.Event, Any, None]:
-    """The control process: ``controller.update`` at every plant change and deadline, commands to ``link``.
+    """The control process of ``controller`` straight on a plant:
+    :func:`~pulsectl.control.loop.control_process` on ``link`` under :func:`in_process_guard`.
 
-    ``on_cycle_start(now_s)`` is called where the controller starts a new cycle. A link with a
-    ``ready`` event (:class:`SampledLink`) is first observed once it fired.
+    ``on_cycle_start(now_s)`` is called where the controller starts a new cycle.
     """
-    ready = getattr(link, "ready", None)
-    if ready is not None:
-        yield ready
-    while True:
-        cycles = controller.cycles
-        command = controller.update(env.now, link.observe())
-        if on_cycle_start is not None and controller.cycles != cycles:
-            on_cycle_start(env.now)
-        if command is not None:
-            link.send(command)
-        waits = link.events() if hasattr(link, "events") else [plant.changed]
-        deadline = controller.next_deadline_s
-        if deadline is not None and deadline > env.now:  # one not after now was just decided on
-            waits.append(env.timeout(max(deadline - env.now, 0.0)))
-        yield env.any_of(waits)
+    guard = in_process_guard(controller, plant or link.plant)
+    guard.on_cycle_start = on_cycle_start
+    link.guard = guard
+    return control_process(env, guard, link)
 
 
 class InProcessLoop:
@@ -160,13 +208,16 @@ class InProcessLoop:
 
     def __init__(self) -> None:
         self.cycle_starts_s: list[float] = []
+        self.guard: Guard | None = None
 
     def start(
-        self, env: simpy.Environment, plant: HopperPlant, controller: PulseController, scenario: Any
+        self, env: simpy.Environment, plant: HopperPlant, controller: Controller, scenario: Any
     ) -> None:
         """Start the control process in ``env`` (``scenario`` is not needed in-process)."""
         link = link_for(plant, controller)
-        env.process(control_loop(env, controller, link, plant, on_cycle_start=self.cycle_starts_s.append))
+        env.process(control_loop(env, controller, link, plant))
+        self.guard = link.guard
+        self.cycle_starts_s = link.guard.cycle_starts_s  # type: ignore[union-attr]
 
     def summary(self) -> dict[str, Any]:
         """What the loop adds to a run's summary: nothing in-process."""

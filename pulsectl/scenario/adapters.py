@@ -21,9 +21,9 @@ import numpy as np
 
 from plant_model.design import HopperDesign, design_hopper
 from plant_model.plant import PlantConfig, PlantInputs
-from pulsectl.control.adaptive import AdaptiveController, AdaptiveSettings, NominalModel
-from pulsectl.control.controller import PulseController
-from pulsectl.errors import ControllerError, ScenarioError
+from pulsectl.control import modes
+from pulsectl.control.adaptive import AdaptiveController, NominalModel
+from pulsectl.control.contract import Controller
 from pulsectl.scenario.budget import HORIZON_FACTOR, MIN_HORIZON_S
 from pulsectl.scenario.settings import Scenario
 
@@ -87,21 +87,30 @@ def schedule_times(scenario: Scenario, design: HopperDesign) -> tuple[float | No
     return t_op, ((t_idle if t_idle is not None else math.inf) if t_op is not None else None)
 
 
-def make_controller(scenario: Scenario, design: HopperDesign) -> PulseController | AdaptiveController:
-    """The controller a scenario's ``[control]`` asks for (from the nominal scenario, never a truth)."""
-    c = scenario.control
-    if c.mode == "adaptive":
-        return make_adaptive_controller(scenario)
-    t_op, t_idle = schedule_times(scenario, design)
-    return PulseController(
-        c.mode,
-        frequency_hz=scenario.drive.frequency_hz,
-        t_op_s=t_op,
-        t_idle_s=t_idle,
-        psi_high=c.psi_high if c.psi_high is not None else c.psi_max,
-        psi_low=c.psi_low,
-        level_switches=None if scenario.sensors.level_probe else scenario.sensors.level_switches,
-    )
+def make_controller(scenario: Scenario, design: HopperDesign) -> Controller:
+    """The controller a scenario's ``[control]`` asks for (from the nominal scenario, never a truth),
+    made by its mode's factory in :data:`pulsectl.control.modes.MODES`."""
+    return modes.make(scenario.control.mode, ModeInputs(scenario, design))
+
+
+class ModeInputs:
+    """What a mode's factory gets of a scenario (:class:`pulsectl.control.modes.ModeSetup`)."""
+
+    def __init__(self, scenario: Scenario, design: HopperDesign | None = None) -> None:
+        self.scenario = scenario
+        self._design = design
+
+    @property
+    def design(self) -> HopperDesign:
+        if self._design is None:
+            self._design = design_scenario(self.scenario)
+        return self._design
+
+    def schedule_times(self) -> tuple[float | None, float | None]:
+        return schedule_times(self.scenario, self.design)
+
+    def nominal_model(self) -> NominalModel:
+        return nominal_model(self.scenario)
 
 
 def nominal_model(scenario: Scenario) -> NominalModel:
@@ -125,15 +134,7 @@ def nominal_model(scenario: Scenario) -> NominalModel:
 
 def make_adaptive_controller(scenario: Scenario) -> AdaptiveController:
     """``[control] mode = "adaptive"`` on the nominal model; a one-line ScenarioError if it cannot run."""
-    c = scenario.control
-    settings = c.adaptive or AdaptiveSettings(psi_max=c.psi_max, psi_low=c.psi_low)
-    try:
-        return AdaptiveController(nominal_model(scenario), settings)
-    except ControllerError as exc:
-        raise ScenarioError(
-            f'{scenario.source}: [control] mode = "adaptive" with [sensors] level_switches = '
-            f"{list(scenario.sensors.level_switches)}: {exc}"
-        ) from exc
+    return modes.make("adaptive", ModeInputs(scenario))  # type: ignore[return-value]
 
 
 def default_horizon_s(design: HopperDesign) -> float:

@@ -23,14 +23,14 @@ from plant_model.settings import (
 from plant_model.shear import YieldLocusFit
 from plant_model.vibration import Drive, VibrationCurve
 from pulsectl.control.adaptive import AdaptiveSettings
-from pulsectl.control.controller import MODES
+from pulsectl.control.modes import MODES
 from pulsectl.errors import ScenarioError
 
 #: How the controller runs the drive: a timed schedule (t_op, t_idle, Eqs. 33-34
 #: where not given), on the level Ψ between psi_low and psi_high, continuously, or
-#: adaptive (learned from the load cells and a level switch); the controller's own
-#: :data:`pulsectl.control.controller.MODES`.
-CONTROL_MODES = MODES
+#: adaptive (learned from the load cells and a level switch); the names of the registry
+#: :data:`pulsectl.control.modes.MODES`, read live (a mode registered later is a choice too).
+CONTROL_MODES = MODES.keys()
 
 
 # --------------------------------------------------------------------------- domain objects

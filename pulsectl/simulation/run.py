@@ -28,8 +28,8 @@ import simpy
 from plant_model.design import HopperDesign
 from plant_model.errors import EventBudgetError
 from plant_model.plant import TRACE_COLUMNS, HopperPlant
-from pulsectl.control.controller import PulseController
 from pulsectl.control.link import InProcessLoop
+from pulsectl.control.loop import Loop
 from pulsectl.errors import ScenarioError, SimulationError
 from pulsectl.scenario import budget
 from pulsectl.scenario.adapters import (
@@ -70,22 +70,6 @@ class SimulationResult:
     summary: dict[str, Any]
     columns: tuple[str, ...] = field(default=TRACE_COLUMNS)
     rows: int = 0
-
-
-class Loop(Protocol):
-    """How a run connects its controller and plant (:class:`~pulsectl.control.link.InProcessLoop`,
-    :class:`pulsectl.canbus.loop.CanLoop`)."""
-
-    #: The summary's ``bus``.
-    name: str
-    #: Where the controller started each cycle, in s, as the run goes.
-    cycle_starts_s: list[float]
-
-    def start(
-        self, env: simpy.Environment, plant: HopperPlant, controller: PulseController, scenario: Scenario
-    ) -> None: ...
-
-    def summary(self) -> dict[str, Any]: ...
 
 
 class Recorder(Protocol):
@@ -362,9 +346,10 @@ class Simulation:
         }
 
     def _adaptive_summary(self) -> dict[str, Any]:
-        """The summary's ``adaptive`` (adaptive mode only): alarm, reason, estimates and each cycle's plan."""
-        status = getattr(self.controller, "status", None)
-        return {"adaptive": status()} if self.scenario.control.mode == "adaptive" and status else {}
+        """The summary's key of the controller's mode where its ``status()`` tells more (adaptive: alarm,
+        reason, estimates and each cycle's plan)."""
+        status = self.controller.status()
+        return {} if status is None else {self.controller.mode: status}
 
     def _truth_summary(self, mean_throughput_kg_s: float) -> dict[str, Any] | None:
         """The summary's ``truth``: the plant's own design and how far the run is from its ideal.

@@ -31,7 +31,9 @@ from pulsectl.canbus.codec import (
     load_database,
 )
 from pulsectl.canbus.e2e import E2EReceiver, frame_crc, protect
-from pulsectl.control.controller import MODES, PHASES
+from pulsectl.control.contract import Alarm, StopReason
+from pulsectl.control.controller import PHASES
+from pulsectl.control.modes import MODES
 from pulsectl.scenario.adapters import plant_config
 
 
@@ -170,13 +172,9 @@ def test_every_value_table_name_the_code_uses_is_in_the_dbc():
         faults["command_counter"],
         faults["command_invalid"],
     )
-    stops = table("ControllerStatus", "CS_StopReason")
-    assert (nodes.STOP_NONE, nodes.STOP_DRIVE_FAULT, nodes.STOP_DRIVE_SILENT, nodes.STOP_SENSORS_STALE) == (
-        stops["none"],
-        stops["drive_fault"],
-        stops["drive_silent"],
-        stops["sensors_stale"],
-    )
+    # Every stop reason and alarm the loops name has a value the DBC names (the node maps them by name).
+    assert {str(r) for r in StopReason} <= set(table("ControllerStatus", "CS_StopReason"))
+    assert {str(a) for a in Alarm} <= set(table("ControllerStatus", "CS_Alarm"))
     # Every rejection that trips the drive maps to a fault code the DBC names.
     assert set(nodes._FAULT_OF_REJECTION) <= set(REJECTIONS)
     assert set(nodes._FAULT_OF_REJECTION.values()) <= set(faults.values())

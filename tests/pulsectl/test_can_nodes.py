@@ -463,7 +463,7 @@ def test_controller_waits_for_a_drive_that_starts_later(rig_a_160, virtual_pair)
 
 
 def test_controller_stops_when_no_drive_ever_answers(rig_a_160, virtual_pair):
-    from pulsectl.canbus.nodes import STOP_DRIVE_SILENT, ControllerNode
+    from pulsectl.canbus.nodes import ControllerNode
     from pulsectl.scenario.adapters import design_scenario, make_controller
 
     env = simpy.Environment()
@@ -472,7 +472,7 @@ def test_controller_stops_when_no_drive_ever_answers(rig_a_160, virtual_pair):
     env.run(until=1.9)
     assert controller.phase == "operation"
     env.run(until=2.1)
-    assert controller.phase == "stopped" and node.stop_reason == STOP_DRIVE_SILENT
+    assert controller.phase == "stopped" and node.stats()["stop_reason_name"] == "drive_silent"
     assert "since start" in controller.reason
 
 

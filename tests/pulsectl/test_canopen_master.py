@@ -26,7 +26,7 @@ from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.canopen.master import RPDO_CYCLE_S, SdoAccess, make_master, state_of
 from pulsectl.canbus.simbus import SimulatedBus, simulated_bus_pair
 from pulsectl.cli import main
-from pulsectl.control.controller import MODES
+from pulsectl.control.modes import MODES
 from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config
 from pulsectl.scenario.load import apply_overrides, parse_scenario
 from pulsectl.simulation.run import Simulation, simulate
@@ -165,7 +165,7 @@ def test_the_cia402_loop_gives_the_in_process_run_within_the_drive_tick(rig_a_16
     assert abs(len(of(frames, 0x700 + MASTER_ID)) - until / RPDO_CYCLE_S) <= 2
 
 
-@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("mode", list(MODES))
 def test_every_control_mode_runs_the_in_process_cycles_over_cia402(rig_a_160, mode):
     """Any ``[control] mode`` through the master: the in-process run's decisions, cycle for cycle.
 
@@ -274,7 +274,7 @@ def test_a_drive_already_operational_with_a_latched_fault_is_brought_to_operatio
     assert controlwords[first_edge - 1] == 0x00  # a rising edge of bit 7
     assert master.stats()["drive_power_state"] == "operation enabled"
     assert drive._get(0x603F) == 0 and bench.plant.frequency_hz == 25.0
-    assert master.stop_reason == 0 and bench.controller.phase == "operation"
+    assert master.stats()["stop_reason_name"] == "none" and bench.controller.phase == "operation"
 
 
 # -- stopping: heartbeats, EMCY, fault, refused SDO, silence ---------------------------------------
@@ -435,7 +435,7 @@ def test_after_an_emcy_stop_only_a_new_boot_runs_the_drive_again(rig_a_160):
     walk = [struct.unpack_from("<H", m.data)[0] for m in of(frames, 0x205)]
     first_enable = walk.index(0x0F)
     assert walk[first_enable - 1] == 0x07 and 0x06 in walk[:first_enable]
-    assert master.stop_reason == 0 and controller.phase == "operation"
+    assert master.stats()["stop_reason_name"] == "none" and controller.phase == "operation"
     assert master.stats()["drive_power_state"] == "operation enabled"
     assert bench.plant.run_requested and bench.plant.frequency_hz == scenario.drive.frequency_hz
 

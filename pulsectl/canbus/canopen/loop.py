@@ -29,7 +29,7 @@ from pulsectl.canbus.canopen import refuse_dbc_faults
 from pulsectl.canbus.canopen.drive import Cia402Drive
 from pulsectl.canbus.canopen.master import Cia402Master, make_master
 from pulsectl.canbus.loop import can_summary
-from pulsectl.control.controller import PulseController
+from pulsectl.control.contract import Controller
 from pulsectl.scenario.settings import Scenario
 
 #: The drive's node id where none is given (the README's walk-through uses it too).
@@ -66,10 +66,10 @@ class Cia402Loop:
         self.cycle_starts_s: list[float] = []
         self.plant_node: Cia402Drive | None = None
         self.controller_node: Cia402Master | None = None
-        self._controller: PulseController | None = None
+        self._controller: Controller | None = None
 
     def start(
-        self, env: simpy.Environment, plant: HopperPlant, controller: PulseController, scenario: Scenario
+        self, env: simpy.Environment, plant: HopperPlant, controller: Controller, scenario: Scenario
     ) -> None:
         """Make both nodes in ``env``; the drive boots at once, their processes start with ``env``."""
         refuse_dbc_faults(scenario)

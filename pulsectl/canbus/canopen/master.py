@@ -1,8 +1,9 @@
 """The pulse controller as a CANopen master of the CiA 402 drive (``pulsectl controller --profile cia402``).
 
-:class:`Cia402Master` is the DBC profile's :class:`~pulsectl.canbus.nodes.ControllerNode` with
-another wire: the same :class:`~pulsectl.control.controller.PulseController` decisions, the same
-drive-silent, stale-sensor and fault rules and the same statistics, but the drive is a
+:class:`Cia402Master` is a controller end of its own (a :class:`~pulsectl.canbus.nodes.GuardedNode`,
+as the DBC profile's :class:`~pulsectl.canbus.nodes.ControllerNode` is one; neither subclasses the
+other): the same controller decisions under the same guard (drive silent, stale sensors, faults,
+the command against the drive's actual speed) and THE control loop, but its own wire: the drive is a
 ``canopen.RemoteNode`` of the shipped EDS (its object dictionary, PDO maps, NMT master with the
 heartbeat consumer, EMCY consumer) on a :class:`~.network.NodeNetwork`. The frames are received
 by the node's tick, as the DBC nodes receive theirs (:class:`~pulsectl.canbus.nodes.PollingSource`
@@ -45,7 +46,7 @@ import logging
 import math
 import struct
 from queue import Empty
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
 import canopen
@@ -67,15 +68,9 @@ from plant_model.plant import Observation
 from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path, refuse_dbc_faults
 from pulsectl.canbus.canopen.drive import default_ramp
 from pulsectl.canbus.canopen.network import NodeNetwork
-from pulsectl.canbus.nodes import (
-    SENSOR_TIMEOUT_CYCLES,
-    STOP_DRIVE_FAULT,
-    STOP_DRIVE_SILENT,
-    STOP_NONE,
-    STOP_SENSORS_STALE,
-    ControllerNode,
-)
-from pulsectl.control.controller import PulseController
+from pulsectl.canbus.nodes import SENSOR_TIMEOUT_CYCLES, GuardedNode
+from pulsectl.control.contract import Controller, StopReason
+from pulsectl.control.guard import GuardSettings
 from pulsectl.scenario.settings import Scenario
 
 log = logging.getLogger(__name__)
@@ -104,6 +99,23 @@ _OD = canopen.objectdictionary.import_od(eds_path())
 RPDO_CYCLE_S = _OD[0x1800][5].default / 1000.0
 #: TPDO2 (the sensors) period of the EDS: the default sensor timeout is SENSOR_TIMEOUT_CYCLES of it.
 SENSORS_CYCLE_S = _OD[0x1801][5].default / 1000.0
+#: The master's codes of why it stopped (its statistics' ``stop_reason``), as CiA 301 EMCY error codes:
+#: no error, generic, heartbeat or life guard error, and manufacturer-specific ones for the rest.
+STOP_CODES = {
+    StopReason.NONE: 0x0000,
+    StopReason.DRIVE_FAULT: GENERIC_ERROR,
+    StopReason.DRIVE_SILENT: 0x8130,
+    StopReason.OPERATOR: 0xFF00,
+    StopReason.SENSORS_STALE: 0xFF01,
+    StopReason.DRIVE_DISOBEYS: 0xFF02,
+}
+
+
+class Rpdo1(NamedTuple):
+    """What the master's RPDO1 carries: the controlword 0x6040 and the vl target velocity 0x6042."""
+
+    controlword: int
+    target_rpm: int
 
 
 def state_of(statusword: int) -> str:
@@ -161,13 +173,13 @@ class SdoAccess:
         return od.decode_raw(response[4 : 4 + size])
 
 
-class Cia402Master(ControllerNode):
+class Cia402Master(GuardedNode):
     """The pulse controller as CANopen master of CiA 402 drive ``drive_node_id`` on ``bus``.
 
     Parameters
     ----------
     env : simpy.Environment
-    controller : PulseController
+    controller : Controller
     bus : can.BusABC
         Injected; the node never opens or shuts it down.
     drive_node_id : int
@@ -190,7 +202,7 @@ class Cia402Master(ControllerNode):
     def __init__(
         self,
         env: simpy.Environment,
-        controller: PulseController,
+        controller: Controller,
         bus: can.BusABC,
         *,
         drive_node_id: int,
@@ -211,20 +223,28 @@ class Cia402Master(ControllerNode):
                 raise ValueError(f"{what} node id must be 1-127, got {node_id!r}")
         if drive_node_id == master_node_id:
             raise ValueError(f"the drive and the master need two node ids, got {drive_node_id} for both")
+        settings = GuardSettings(
+            status_timeout_s=status_timeout_s,
+            startup_timeout_s=startup_timeout_s,
+            sensor_timeout_s=SENSOR_TIMEOUT_CYCLES * SENSORS_CYCLE_S
+            if sensor_timeout_s is None
+            else sensor_timeout_s,
+            ramp_up_s=ramp_up_s,
+            ramp_down_s=ramp_down_s,
+            status_period_s=RPDO_CYCLE_S,  # TPDO1's event timer
+        )
+        # The boot resets what faults the drive had: the reset masking lasts until the boot is done.
         super().__init__(
             env,
             controller,
             bus,
-            status_timeout_s=status_timeout_s,
-            startup_timeout_s=startup_timeout_s,
-            command_timeout_s=command_timeout_s,
-            sensor_timeout_s=SENSOR_TIMEOUT_CYCLES * SENSORS_CYCLE_S
-            if sensor_timeout_s is None
-            else sensor_timeout_s,
+            settings,
+            reset_until_s=math.inf,
             realtime=realtime,
             on_frame=None,  # the frames go out through the network, which logs them
             late_threshold_s=late_threshold_s,
         )
+        self.status: dict[str, int] | None = None
         self.on_frame = on_frame  # received frames, in real time (CanNode.receive_all's log)
         self.drive_node_id, self.master_node_id = drive_node_id, master_node_id
         self.network = NodeNetwork(bus, env=None if realtime else env, on_frame=on_frame)
@@ -258,8 +278,7 @@ class Cia402Master(ControllerNode):
         #: The NMT state of the drive's last heartbeat (0 its boot-up), None before the first one.
         self.drive_nmt_received: int | None = None
         self.drive.nmt.add_heartbeat_callback(self._on_drive_heartbeat)
-        # The boot, as a list of steps; the reset masking of the base class lasts until it is done.
-        self.reset_until_s = math.inf
+        # The boot, as a list of steps.
         self.first_run_s = math.inf
         self.phase_of_boot = "waiting for the drive"
         self._sdo_queue = self._configuration(frequency_hz, ramp_up_s, ramp_down_s, command_timeout_s)
@@ -269,8 +288,10 @@ class Cia402Master(ControllerNode):
         self._sdo_refused: str | None = None
         self._controlword = 0
         self._target_rpm = 0
-        self._sent_rpdo: tuple[int, int] | None = None
+        self._sent_rpdo: Rpdo1 | None = None
         self._next_rpdo_s = 0.0
+        self.run()
+        env.process(self._status_loop())
 
     # -- the configuration ---------------------------------------------------------------
 
@@ -399,10 +420,15 @@ class Cia402Master(ControllerNode):
             drive_fault=0 if trouble is None else trouble[0],
         )
 
-    def on_drive_fault(self, obs: Observation) -> None:
+    def fault_reason(self) -> str | None:
+        """What the drive shows of its fault (an EMCY, the statusword, NMT, a refused SDO)."""
         trouble = self.trouble()
-        if trouble is not None:
-            self.controller.stop(f"{trouble[1]}: pulsing stopped")
+        return None if trouble is None else trouble[1]
+
+    @property
+    def stop_reason(self) -> int:
+        """Why the master stopped, as its :data:`STOP_CODES` code it."""
+        return STOP_CODES[self.guard.stop_reason]
 
     # -- the boot --------------------------------------------------------------------------
 
@@ -457,10 +483,7 @@ class Cia402Master(ControllerNode):
         if access.tries >= SDO_TRIES:
             # No answer: the drive is as good as silent.
             self._sdo_refused = f"no answer of drive node {self.drive_node_id} to {access.describe()}"
-            self.stop_reason = STOP_DRIVE_SILENT
-            self.controller.stop(f"drive silent: {self._sdo_refused}")
-            self.decisions.append((self.env.now, False))
-            log.warning("controller: %s", self.controller.reason)
+            self.stop_for_good(StopReason.DRIVE_SILENT, f"drive silent: {self._sdo_refused}")
             return
         access.tries += 1
         access.sent_s = self.clock()
@@ -469,10 +492,7 @@ class Cia402Master(ControllerNode):
     def _refused(self, access: SdoAccess, why: str) -> None:
         self._sdo_refused = f"drive node {self.drive_node_id} refused the {access.describe()} ({why})"
         self.reset_until_s = -math.inf  # no fault of the drive is being reset: this one counts
-        self.stop_reason = STOP_DRIVE_FAULT
-        self.controller.stop(f"{self._sdo_refused}: pulsing stopped")
-        self.decisions.append((self.env.now, False))
-        log.warning("controller: %s", self._sdo_refused)
+        self.stop_for_good(StopReason.DRIVE_FAULT, f"{self._sdo_refused}: pulsing stopped")
 
     def _enable_step(self, now: float) -> None:
         """Toward operation enabled, one controlword per statusword, by canopen's State402 table."""
@@ -482,7 +502,7 @@ class Cia402Master(ControllerNode):
         elif state == "FAULT":
             # A rising edge of bit 7: 0x00, then 0x80.
             reset = State402.CW_SWITCH_ON_DISABLED
-            self._controlword = reset if self._sent_rpdo and self._sent_rpdo[0] == 0 else 0
+            self._controlword = reset if self._sent_rpdo and self._sent_rpdo.controlword == 0 else 0
         elif state == "OPERATION ENABLED":
             self._booted = True
             self.first_run_s = self.reset_until_s = now
@@ -499,53 +519,53 @@ class Cia402Master(ControllerNode):
 
     @property
     def stopped_for_good(self) -> bool:
-        return self.stop_reason not in (STOP_NONE, STOP_SENSORS_STALE) or self._sdo_refused is not None
+        return self.guard.stopped_for_good or self._sdo_refused is not None
 
-    def wire_command(self) -> tuple[int, int, float]:
-        """(controlword, vl target velocity in rpm, 0): what RPDO1 carries now."""
+    def rpdo_command(self) -> Rpdo1:
+        """What RPDO1 carries now."""
         if not self._booted:
-            return self._controlword, 0, 0.0
+            return Rpdo1(self._controlword, 0)
         if self.stopped_for_good:
-            return State402.CW_SHUTDOWN, 0, 0.0
+            return Rpdo1(State402.CW_SHUTDOWN, 0)
         cmd = self.controller.command
         run = cmd.run and self.hold_reason is None
         rpm = round(cmd.frequency_hz * RPM_PER_HZ) if run else 0
-        return State402.CW_OPERATION_ENABLED, rpm, 0.0
+        return Rpdo1(State402.CW_OPERATION_ENABLED, rpm)
 
-    def _send_rpdo(self, controlword: int, target_rpm: int) -> None:
-        self._rpdo[0x6040].raw = controlword
-        self._rpdo[0x6042].raw = target_rpm
+    def _send_rpdo(self, command: Rpdo1) -> None:
+        self._rpdo[0x6040].raw = command.controlword
+        self._rpdo[0x6042].raw = command.target_rpm
         self._rpdo.transmit()
-        self._sent_rpdo = (controlword, target_rpm)
-        self._target_rpm = target_rpm
+        self._sent_rpdo = command
+        self._target_rpm = command.target_rpm
+        run = command.controlword == State402.CW_OPERATION_ENABLED and command.target_rpm > 0
+        self.guard.sent(self.env.now, run)
 
-    def _command_loop(self):
+    def transmit(self, now: float, command: Any) -> None:
+        """The boot's next step; once started, RPDO1 every cycle and at once on a change."""
+        if not self._booted:
+            self._boot_step(now)
+        if self._started_s is not None:
+            rpdo = self.rpdo_command()
+            if now >= self._next_rpdo_s - 1e-12:
+                self._send_rpdo(rpdo)
+                self._next_rpdo_s += RPDO_CYCLE_S
+                if self._next_rpdo_s <= now:
+                    self._next_rpdo_s = now + RPDO_CYCLE_S
+            elif rpdo != self._sent_rpdo:
+                self._send_rpdo(rpdo)  # a decision between cycles goes out at once
+        else:
+            self._next_rpdo_s = now
+
+    def wait(self, now: float) -> simpy.Event:
         env = self.env
-        while True:
-            self.check_lateness()
-            self.receive_all()
-            self._decide()
-            now = env.now
-            if not self._booted:
-                self._boot_step(now)
-            if self._started_s is not None:
-                controlword, rpm, _ = self.wire_command()
-                if now >= self._next_rpdo_s - 1e-12:
-                    self._send_rpdo(controlword, rpm)
-                    self._next_rpdo_s += RPDO_CYCLE_S
-                    if self._next_rpdo_s <= now:
-                        self._next_rpdo_s = now + RPDO_CYCLE_S
-                elif (controlword, rpm) != self._sent_rpdo:
-                    self._send_rpdo(controlword, rpm)  # a decision between cycles goes out at once
-            else:
-                self._next_rpdo_s = now
-            step = RPDO_CYCLE_S if self._booted else BOOT_POLL_S
-            wake = (self._next_rpdo_s if self._booted else now + step) - now
-            wait = env.timeout(max(wake, 0.0))
-            deadline = self.controller.next_deadline_s
-            if deadline is not None and deadline < now + wake:
-                wait = env.any_of([wait, env.timeout(max(deadline - now, 0.0))])
-            yield wait
+        step = RPDO_CYCLE_S if self._booted else BOOT_POLL_S
+        wake = (self._next_rpdo_s if self._booted else now + step) - now
+        wait = env.timeout(max(wake, 0.0))
+        deadline = self.controller.next_deadline_s
+        if deadline is not None and deadline < now + wake:
+            wait = env.any_of([wait, env.timeout(max(deadline - now, 0.0))])
+        return wait
 
     def _status_loop(self):
         """The master's producer heartbeat (NMT state operational), every RPDO cycle."""
@@ -564,6 +584,8 @@ class Cia402Master(ControllerNode):
             "drive_nmt_state": self.drive_nmt_state,
             "drive_power_state": None if self.power_state is None else self.power_state.lower(),
             "boot": self.phase_of_boot,
+            "stop_reason": self.stop_reason,
+            "stop_reason_name": str(self.guard.stop_reason),
             "start_sequence_s": self.first_run_s - self.start_s if self._booted else None,
             "emcy": [{"t_s": t, "code": c, "register": r} for t, c, r in self.emcy_log],
         }
@@ -574,9 +596,7 @@ def make_master(scenario: Scenario, drive_node_id: int, **kwargs: Any):
     refuse_dbc_faults(scenario)
     cfg, drive = scenario.can, scenario.drive
 
-    def make(
-        env: simpy.Environment, controller: PulseController, bus: can.BusABC, **more: Any
-    ) -> Cia402Master:
+    def make(env: simpy.Environment, controller: Controller, bus: can.BusABC, **more: Any) -> Cia402Master:
         return Cia402Master(
             env,
             controller,
