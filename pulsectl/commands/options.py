@@ -90,25 +90,6 @@ def time_option(flag: str, text: str | None, *, allow_zero: bool = False) -> flo
     return seconds
 
 
-def node_id_option(text: str, flag: str = "--node-id") -> int:
-    """The value of ``--node-id``: an integer 1-127 (decimal or 0x hex); a one-line OptionError.
-
-    >>> node_id_option("0x10")
-    16
-    >>> node_id_option("200")
-    Traceback (most recent call last):
-    ...
-    pulsectl.errors.OptionError: --node-id must be a CANopen node id 1-127, got "200"
-    """
-    try:
-        value = int(text, 0)
-    except ValueError:
-        value = 0
-    if not 1 <= value <= 127:
-        raise OptionError(f'{flag} must be a CANopen node id 1-127, got "{text}"')
-    return value
-
-
 class DefaultsHelpFormatter(argparse.HelpFormatter):
     """Help that ends each option's text with ``(default: X)`` where it has a default.
 

@@ -28,10 +28,9 @@ from typing import Any
 
 from pulsectl.analysis.parallel import SerialRunner, make_runner
 from pulsectl.analysis.truths import format_truths, simulate_truths
-from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.logs import open_log
-from pulsectl.canbus.loop import CanLoop
+from pulsectl.canbus.profiles import DEFAULT_PROFILE, add_profile_arguments, chosen
 from pulsectl.canbus.simbus import simulated_bus_pair
 from pulsectl.commands.options import (
     EXIT_ERROR,
@@ -83,14 +82,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="inprocess: the controller drives the plant directly; virtual: the plant and "
         "controller nodes exchange the DBC's frames on an in-process simulated-time bus",
     )
-    can_group.add_argument(
-        "--profile",
-        choices=("dbc", "cia402"),
-        default="dbc",
-        help="with --bus virtual: the message set; dbc, the DBC of `pulsectl dbc`; cia402, the drive as a "
-        "CANopen CiA 402 frequency converter (node 5, the EDS of `pulsectl eds`) commanded by the "
-        "controller as its CANopen master",
-    )
+    add_profile_arguments(can_group, "simulate", prefix="with --bus virtual: ")
     can_group.add_argument(
         "--can-log",
         metavar="FILE",
@@ -137,10 +129,9 @@ def run(args: argparse.Namespace) -> int:
         return run_truths(args, until_s)
     scenario = load_checked(args.scenario)
     progress = not args.no_progress and sys.stderr.isatty()
-    if args.bus == "inprocess" and (args.can_log or args.fault or args.profile != "dbc"):
+    if args.bus == "inprocess" and (args.can_log or args.fault or args.profile != DEFAULT_PROFILE):
         raise OptionError("--can-log, --fault and --profile need --bus virtual")
-    if args.profile == "cia402" and args.fault:
-        raise OptionError("--fault acts on DBC messages; it does not apply with --profile cia402")
+    profile, options = chosen(args, "simulate")
     faults = [parse_fault(f) for f in args.fault]
     if args.out and args.can_log and _inside(args.can_log, args.out):
         raise OptionError(
@@ -158,10 +149,7 @@ def run(args: argparse.Namespace) -> int:
                     logger = open_log(args.can_log)
                     if logger is not None:
                         stack.callback(logger.stop)  # flushed and closed, also on Ctrl-C
-                    if args.profile == "cia402":
-                        loop = Cia402Loop(buses, on_frame=logger)
-                    else:
-                        loop = CanLoop(buses, on_frame=logger, faults=faults)
+                    loop = profile.simulated_loop(buses, on_frame=logger, faults=faults, options=options)
                 sim = make_simulation(
                     scenario,
                     until_s=until_s,

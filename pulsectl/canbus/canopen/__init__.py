@@ -12,7 +12,7 @@ from __future__ import annotations
 from importlib.resources import files
 from typing import Any
 
-from pulsectl.errors import PulsectlError
+from pulsectl.errors import OptionError, PulsectlError
 
 EDS_NAME = "drive.eds"
 #: rpm of the motor shaft per Hz of vibration (one unbalance revolution per vibration period).
@@ -40,3 +40,22 @@ def refuse_dbc_faults(scenario: Any) -> None:
             f"{scenario.source}: [can] faults act on the DBC's messages and do not apply with "
             f"--profile cia402, got {list(scenario.can.faults)}"
         )
+
+
+def node_id_option(text: str, flag: str = "--node-id") -> int:
+    """The value of ``--node-id``: an integer 1-127 (decimal or 0x hex); a one-line OptionError.
+
+    >>> node_id_option("0x10")
+    16
+    >>> node_id_option("200")
+    Traceback (most recent call last):
+    ...
+    pulsectl.errors.OptionError: --node-id must be a CANopen node id 1-127, got "200"
+    """
+    try:
+        value = int(text, 0)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= 127:
+        raise OptionError(f'{flag} must be a CANopen node id 1-127, got "{text}"')
+    return value
