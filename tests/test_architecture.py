@@ -138,3 +138,89 @@ def test_the_checks_see_lazy_relative_and_package_imports(tmp_path, monkeypatch)
     found = imports_of(source)
     assert {"pulsectl.canbus.nodes", "pulsectl.simulation.outputs", "pulsectl.canbus"} <= found
     assert room_of("pulsectl.canbus.nodes") not in ALLOWED["simulation"]
+
+
+# -- the seams of the contracts and registries ---------------------------------------------
+
+
+def _calls(path: Path):
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+            yield node
+
+
+def _receiver(node: ast.Attribute) -> str:
+    """The last name of what a method is called on: ``self.controller.update`` -> "controller"."""
+    value = node.value
+    if isinstance(value, ast.Attribute):
+        return value.attr
+    return value.id if isinstance(value, ast.Name) else ""
+
+
+def test_no_module_outside_control_runs_a_control_loop():
+    """Only control/ asks a controller to decide (``update``) or walks its guard (``decide``): every
+    loop, in-process, over the DBC's bus and as a CANopen master, is control.loop.control_process."""
+    found = []
+    for path in SOURCES:
+        if module_name(path).startswith("pulsectl.control"):
+            continue
+        for call in _calls(path):
+            receiver = _receiver(call.func)
+            if call.func.attr == "update" and ("controller" in receiver or receiver == "c"):
+                found.append(f"{module_name(path)}:{call.lineno} {receiver}.update")
+            if call.func.attr == "decide" and "guard" in receiver:
+                found.append(f"{module_name(path)}:{call.lineno} {receiver}.decide")
+    assert not found, found
+
+
+def profile_names_in(path: Path) -> list[str]:
+    """Each profile name a command's code holds (``pulsectl dbc``'s own sub-command name aside)."""
+    from pulsectl.canbus.profiles import PROFILES
+
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    own_name = set()  # the sub-command's name given to add_parser: that node alone is let pass
+    for call in ast.walk(tree):
+        if (
+            isinstance(call, ast.Call)
+            and isinstance(call.func, ast.Attribute)
+            and call.func.attr == "add_parser"
+        ):
+            own_name.update(id(a) for a in call.args[:1])
+    hits = [
+        (node.lineno, node.col_offset, node.value)
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Constant) and node.value in PROFILES and id(node) not in own_name
+    ]
+    return [f"{path.name}:{line} {value!r}" for line, _, value in sorted(hits)]
+
+
+def test_no_command_names_a_profile():
+    """The commands ask canbus.profiles.PROFILES: no profile's name stands in a command's code."""
+    found = [
+        hit
+        for path in sorted((ROOT / "pulsectl" / "commands").glob("*.py"))
+        for hit in profile_names_in(path)
+    ]
+    assert not found, found
+
+
+def test_the_profile_check_can_fail(tmp_path):
+    """It sees ``== "cia402"`` and a ``choices`` tuple, and lets a sub-command called dbc pass."""
+    source = tmp_path / "cmd.py"
+    source.write_text(
+        'sub.add_parser("dbc")\nif args.profile == "cia402":\n    pass\nchoices = ("dbc", "cia402")\n'
+    )
+    assert profile_names_in(source) == ["cmd.py:2 'cia402'", "cmd.py:4 'dbc'", "cmd.py:4 'cia402'"]
+
+
+def test_no_capability_is_probed_on_a_controller_or_a_link():
+    """The Controller protocol and the links declare what they have: no getattr/hasattr on them."""
+    found = []
+    for path in SOURCES:
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+                if node.func.id in ("getattr", "hasattr") and node.args:
+                    target = ast.unparse(node.args[0])
+                    if "controller" in target or target in ("link", "self.link"):
+                        found.append(f"{module_name(path)}:{node.lineno} {ast.unparse(node)}")
+    assert not found, found
