@@ -6,6 +6,8 @@
 - :mod:`~pulsectl.canbus.faults`: what a node may be told to do wrong;
 - :mod:`~pulsectl.canbus.nodes`: the plant (drive and sensors) and the controller as bus nodes;
 - :mod:`~pulsectl.canbus.realtime`: the nodes against the wall clock;
+- :mod:`~pulsectl.canbus.profiles`: the bus profiles (dbc, cia402) behind one registry;
+- :mod:`~pulsectl.canbus.decoding`: the DBC profile's log decoder;
 - :mod:`~pulsectl.canbus.options`: python-can's bus flags for the commands;
 - :mod:`~pulsectl.canbus.bus`: the one module that opens python-can buses;
 - :mod:`~pulsectl.canbus.simbus`: the in-process bus of the simulated-time loops;

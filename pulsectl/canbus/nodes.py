@@ -4,7 +4,7 @@
 ``DriveCommand``, sends ``DriveStatus`` and ``HopperSensors`` (and ``HopperWeight`` where the
 hopper is weighed, ``[sensors] hopper_load_cells``). A plant without a level probe sends
 ``HS_Level = not_available``; the controller node reads that as no level (None). :class:`ControllerNode`
-runs :class:`pulsectl.control.controller.PulseController` on what it receives and sends
+runs a :class:`pulsectl.control.contract.Controller` on what it receives and sends
 ``DriveCommand`` and ``ControllerStatus``. Both are SimPy processes that run the
 same plant and controller code as ``pulsectl simulate``; neither opens a bus.
 
@@ -35,12 +35,9 @@ Replayed frames of a faulty node with ``DC_RunRequest = 1`` therefore cannot
 start the drive; a replay of a whole valid sequence can (that needs
 authentication, out of scope: see the README).
 
-Blind controller: in level and adaptive mode the controller decides on ``HopperSensors``;
-without a valid one within ``sensor_timeout_s`` it commands stop, reports
-``CS_StopReason = sensors_stale``, ``CS_Alarm = sensors_stale`` and phase ``stopped``,
-and starts again only on fresh data. Schedule and continuous modes run on time alone
-and only report the stale sensors (``CS_SensorsStale``). ``CS_Alarm`` carries the
-adaptive controller's detections (:data:`pulsectl.control.adaptive.ALARMS`).
+The controller's end is a :class:`GuardedNode`: THE control loop of :mod:`pulsectl.control.loop`
+under its :class:`~pulsectl.control.guard.Guard` (blind, it holds the drive; a silent or
+disobeying drive stops it), with the node as the link; :class:`ControllerNode` is the DBC's.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ import simpy.rt
 
 from plant_model.plant import HopperPlant
 from pulsectl.canbus.faults import Fault, FaultInjector, scenario_faults
-from pulsectl.canbus.nodes import CanNode, ControllerNode, PlantNode
+from pulsectl.canbus.nodes import CanNode, ControllerNode, GuardedNode, PlantNode
 from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config
 from pulsectl.scenario.settings import Scenario
 
@@ -127,7 +127,7 @@ def run_controller_node(
     faults: list[Fault] | None = None,
     on_frame: Callable[[can.Message], None] | None = None,
     report_every_s: float = 5.0,
-    make_node: Callable[..., ControllerNode] | None = None,
+    make_node: Callable[..., GuardedNode] | None = None,
 ) -> dict[str, Any]:
     """Run the pulse controller in real time on ``bus``; returns its statistics and decisions.
 
