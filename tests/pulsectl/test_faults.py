@@ -78,11 +78,11 @@ def test_a_bad_fault_is_one_error_naming_the_option(spec, match):
 
 def test_the_nodes_between_them_send_every_message_and_each_its_own():
     """The DBC's senders, split over the two node commands: no message is left without a sender."""
-    sent = {name: messages_sent_by(*dbc_nodes) for name, (_, _, dbc_nodes) in NODES.items()}
+    sent = {name: messages_sent_by(*dbc_nodes) for name, (_, dbc_nodes) in NODES.items()}
     assert sorted(sent["plant"] + sent["controller"]) == MESSAGES
     assert not set(sent["plant"]) & set(sent["controller"])
     for name in sent["plant"]:
-        assert DB.get_message_by_name(name).senders[0] in NODES["plant"][2]
+        assert DB.get_message_by_name(name).senders[0] in NODES["plant"][1]
 
 
 @pytest.mark.parametrize(("node", "foreign"), [("plant", "DriveCommand"), ("controller", "DriveStatus")])
