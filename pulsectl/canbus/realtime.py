@@ -18,7 +18,7 @@ import simpy.rt
 
 from plant_model.plant import HopperPlant
 from pulsectl.canbus.faults import Fault, FaultInjector, scenario_faults
-from pulsectl.canbus.nodes import CanNode, ControllerNode, PlantNode
+from pulsectl.canbus.nodes import CanNode, ControllerNode, GuardedNode, PlantNode
 from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config
 from pulsectl.scenario.settings import Scenario
 
@@ -127,7 +127,7 @@ def run_controller_node(
     faults: list[Fault] | None = None,
     on_frame: Callable[[can.Message], None] | None = None,
     report_every_s: float = 5.0,
-    make_node: Callable[..., ControllerNode] | None = None,
+    make_node: Callable[..., GuardedNode] | None = None,
 ) -> dict[str, Any]:
     """Run the pulse controller in real time on ``bus``; returns its statistics and decisions.
 
@@ -148,6 +148,8 @@ def run_controller_node(
             startup_timeout_s=scenario.can.startup_timeout_s,
             command_timeout_s=scenario.can.command_timeout_s,
             sensor_timeout_s=scenario.can.sensor_timeout_s,
+            ramp_up_s=scenario.drive.ramp_up_s,
+            ramp_down_s=scenario.drive.ramp_down_s,
             faults=_injector(scenario, faults or []),
             on_frame=on_frame,
         )
