@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import uuid
 from collections.abc import Iterator
 
@@ -47,7 +48,36 @@ def open_bus(args: argparse.Namespace, **kwargs) -> can.BusABC:
     except (argparse.ArgumentError, can.CanError, OSError, ValueError, ImportError) as exc:
         cause = exc.__cause__ or exc
         where = f"interface {getattr(args, 'interface', None)!r}, channel {getattr(args, 'channel', None)!r}"
-        raise BusOpenError(f"cannot open the CAN bus ({where}): {' '.join(str(cause).split())}") from exc
+        hint = _socketcan_hint(args, cause)
+        text = f"cannot open the CAN bus ({where}): {' '.join(str(cause).split())}"
+        raise BusOpenError(text + (f"; {hint}" if hint else "")) from exc
+
+
+def _socketcan_hint(args: argparse.Namespace, cause: BaseException) -> str:
+    """What to do where SocketCAN cannot be opened: a kernel without CAN, or no such interface.
+
+    >>> ns = argparse.Namespace(interface="socketcan", channel="vcan0")
+    >>> _socketcan_hint(ns, OSError(97, "Address family not supported by protocol")).split(":")[0]
+    'this kernel has no SocketCAN (no CAN address family)'
+    >>> _socketcan_hint(argparse.Namespace(interface="virtual", channel="x"), OSError(97, "x"))
+    ''
+    """
+    if getattr(args, "interface", None) != "socketcan" or not isinstance(cause, OSError):
+        return ""
+    setup = (
+        f"set up a virtual CAN interface with `sudo modprobe vcan && sudo ip link add dev "
+        f"{getattr(args, 'channel', None) or 'vcan0'} type vcan && sudo ip link set up "
+        f"{getattr(args, 'channel', None) or 'vcan0'}`"
+    )
+    if cause.errno == errno.EAFNOSUPPORT:
+        return (
+            "this kernel has no SocketCAN (no CAN address family): use -i virtual in one process, "
+            "-i remote over python-can-remote between processes, or scripts/socketcan_qemu.sh for a "
+            "kernel with CAN under QEMU"
+        )
+    if cause.errno in (errno.ENODEV, errno.ENXIO):
+        return f"no such interface: {setup}"
+    return ""
 
 
 @contextlib.contextmanager

@@ -11,6 +11,7 @@ from pulsectl.canbus.logs import open_log
 from pulsectl.canbus.options import add_bus_arguments
 from pulsectl.canbus.profiles import add_profile_arguments, chosen
 from pulsectl.commands.options import (
+    EXIT_FAULT_STOP,
     EXIT_INTERRUPTED,
     load_checked,
     signals_held,
@@ -97,4 +98,39 @@ def run(args: argparse.Namespace) -> int:
             f"sent {sum(stats['sent'].values())} frames, accepted {sum(stats['accepted'].values())}, "
             f"rejected {rejected}, late ticks {stats['late_ticks']}"
         )
-    return EXIT_INTERRUPTED if stats["status"] == "interrupted" else 0
+    if stats["status"] == "interrupted":
+        return EXIT_INTERRUPTED
+    why = fault_stop(stats)
+    if why is not None:
+        print(f"pulsectl {args.node}: safe stop: {why} (exit {EXIT_FAULT_STOP})", file=sys.stderr)
+        return EXIT_FAULT_STOP
+    return 0
+
+
+#: Alarms after which the controller keeps pulsing: reported, no safe stop.
+_PULSING_ALARMS = frozenset({"none", "discharge_falling"})
+
+
+def fault_stop(stats: dict) -> str | None:
+    """Why a node's run ended in a safe stop, from its statistics; None where it did not.
+
+    >>> fault_stop({"stop_reason_name": "drive_silent", "alarm": "none"})
+    'stop reason drive_silent'
+    >>> fault_stop({"drive_trips": [{"t_s": 1.5, "code": 1}]})
+    'the drive tripped 1 time(s), first at 1.500 s (code 1)'
+    >>> fault_stop({"stop_reason_name": "none", "alarm": "discharge_falling", "drive_trips": []}) is None
+    True
+    """
+    reason = stats.get("stop_reason_name")
+    if reason not in (None, "none", "operator"):
+        return f"stop reason {reason}"
+    alarm = stats.get("alarm")
+    if alarm is not None and alarm not in _PULSING_ALARMS:
+        return f"alarm {alarm}"
+    trips = stats.get("drive_trips") or []
+    if trips:
+        first = trips[0]
+        return f"the drive tripped {len(trips)} time(s), first at {first['t_s']:.3f} s (code {first['code']})"
+    if stats.get("power_state") == "fault":
+        return f"the drive is in fault (error code 0x{int(stats.get('error_code') or 0):04X})"
+    return None

@@ -21,6 +21,10 @@ from pulsectl.units import parse_quantity
 EXIT_ERROR = 2
 #: Exit status after Ctrl-C or SIGTERM, as a shell reports SIGINT.
 EXIT_INTERRUPTED = 130
+#: ``pulsectl plant`` / ``pulsectl controller``: the node ran to its end but the drive was brought to a
+#: safe stop on the way (the plant's drive tripped; the controller stopped for a reason or an alarm that
+#: stops the drive), so that a test rig's script sees it without parsing the statistics.
+EXIT_FAULT_STOP = 3
 
 
 def interrupted(kept: tuple[int, int, str, Path] | None = None) -> int:

@@ -14,6 +14,7 @@ import pytest
 
 from pulsectl.canbus.canopen import eds_path
 from pulsectl.cli import EXIT_ERROR, main
+from pulsectl.commands.options import EXIT_FAULT_STOP
 
 ROOT = Path(__file__).resolve().parents[2]
 RIG_A_160 = str(ROOT / "scenarios" / "rig_a_gap160.toml")
@@ -125,8 +126,12 @@ def test_the_controller_command_commissions_the_drive_command_as_cia402_master(c
     args = ["controller", RIG_A_160, "--profile", "cia402", "--drive-node-id", "9", "--node-id", "3"]
     assert main([*args, "-i", "virtual", "-c", channel, "--duration", "2 s", "--json"]) == 0
     runner.join(timeout=20)
-    assert not runner.is_alive() and result["code"] == 0
-    out = capsys.readouterr().out
+    # The drive outlives its master by 2 s: it loses the connection (0x8130) and takes its safe stop,
+    # which its exit status says (EXIT_FAULT_STOP), as a test rig's script would see it.
+    assert not runner.is_alive() and result["code"] == EXIT_FAULT_STOP
+    captured = capsys.readouterr()
+    assert "pulsectl plant: safe stop: the drive is in fault (error code 0x8130)" in captured.err
+    out = captured.out
     stats = json.loads(out[out.index("{") : out.rindex("}") + 1])
     assert stats["drive_node_id"] == 9 and stats["node_id"] == 3 and stats["boot"] == "done"
     assert stats["drive_power_state"] == "operation enabled" and stats["drive_nmt_state"] == "OPERATIONAL"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import uuid
 from pathlib import Path
 
 import can
@@ -12,6 +13,7 @@ import pytest
 from pulsectl.canbus.codec import dbc_text
 from pulsectl.canbus.nodes import BusError, PollingSource
 from pulsectl.cli import EXIT_ERROR, main
+from pulsectl.commands.options import EXIT_FAULT_STOP
 
 ROOT = Path(__file__).resolve().parents[2]
 RIG_A_160 = str(ROOT / "scenarios" / "rig_a_gap160.toml")
@@ -45,6 +47,28 @@ def test_an_interface_that_cannot_be_opened_is_one_line(capsys, node):
     assert main([node, RIG_A_160, "-i", "socketcan", "-c", "vcan0", "--duration", "1 s"]) == EXIT_ERROR
     err = one_error_line(capsys)
     assert "cannot open the CAN bus" in err and "socketcan" in err and "vcan0" in err
+    # This kernel has no CAN at all (errno 97): the line says what to use instead.
+    assert "this kernel has no SocketCAN" in err and "scripts/socketcan_qemu.sh" in err
+
+
+def test_a_node_that_ends_in_a_safe_stop_exits_with_its_own_status(capsys):
+    """A plant whose DriveStatus stops at 0.5 s (an injected fault) and its controller, on one virtual
+    channel: the controller stops on the silent drive and the plant's drive trips once the commands
+    end; each run ends in a safe stop, and each exit status says so (a test rig's script sees it)."""
+    import threading
+
+    channel = f"safe-stop-{uuid.uuid4().hex[:8]}"
+    bus = ["-i", "virtual", "-c", channel]
+    codes: dict[str, int] = {}
+    argv = ["plant", RIG_A_160, *bus, "--fault", "DriveStatus:drop@0.5-60", "--duration", "2 s"]
+    plant = threading.Thread(target=lambda: codes.setdefault("plant", main(argv)), daemon=True)
+    plant.start()
+    codes["controller"] = main(["controller", RIG_A_160, *bus, "--duration", "1.5 s"])
+    plant.join(timeout=30)
+    err = capsys.readouterr().err
+    assert codes == {"controller": EXIT_FAULT_STOP, "plant": EXIT_FAULT_STOP}, (codes, err)
+    assert "pulsectl controller: safe stop: stop reason drive_silent" in err
+    assert "pulsectl plant: safe stop: the drive tripped" in err
 
 
 def test_a_log_of_unknown_format_is_refused_before_the_bus_opens(capsys, tmp_path):
