@@ -29,7 +29,6 @@ from golden_compare import GOLDEN, differences
 ROOT = Path(__file__).resolve().parents[1]
 
 
-
 def _cases() -> list[tuple[str, list[str]]]:
     cases = [
         (f"design_{p.stem}", ["design", f"scenarios/{p.name}", "--json"])
@@ -60,11 +59,31 @@ def _run(argv: list[str], capsys) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
+def _own_tolerances(recorded: dict) -> dict:
+    """Keys held to another tolerance than round-off (golden_compare's fitted values aside), and why.
+
+    ``tune``'s unrounded optimum is the iterate where minimize_scalar (bounded) stopped, at
+    ``xatol = 1e-4·t_op`` of Eqs. 33-34 (pulsectl/analysis/tuning.py): a last-digit change of one
+    evaluation may end it elsewhere within that, and take another number of evaluations. The
+    recommended schedule, rounded to 0.1 s, and its throughput stay held to round-off. t_idle follows
+    t_op along the Ψ_max boundary in the ratio t_idle/t_op to first order, hence 1e-4·t_idle.
+    """
+    baseline = recorded.get("baseline")
+    if "optimum_unrounded" not in recorded or not isinstance(baseline, dict):
+        return {}
+    xatol_s = 1e-4 * baseline["t_op_s"]
+    return {
+        "optimum_unrounded.t_op_s": (0.0, xatol_s),
+        "optimum_unrounded.t_idle_s": (0.0, 1e-4 * baseline["t_idle_s"]),
+        "evaluations": None,
+    }
+
+
 @pytest.mark.parametrize(("name", "argv"), _cases(), ids=[c[0] for c in _cases()])
 def test_answer_is_the_recorded_one(name, argv, capsys, monkeypatch):
     monkeypatch.chdir(ROOT)
-    recorded = json.loads((GOLDEN / f"{name}.json").read_text())
-    found = differences(recorded, _run(argv, capsys), name)
+    recorded = json.loads((GOLDEN / f"{name}.json").read_text(encoding="utf-8"))
+    found = differences(recorded, _run(argv, capsys), name, tolerances=_own_tolerances(recorded))
     assert not found, "\n".join(found[:20])
 
 
@@ -78,6 +97,29 @@ def test_the_comparison_can_fail():
     assert differences(recorded, {**recorded, "b": {"c": [1, 3]}}) == [".b.c[1]: was 2, is 3"]
     assert differences(recorded, {**recorded, "d": "y"}) == [".d: was 'x', is 'y'"]
     assert differences(recorded, {**recorded, "e": 0.0}) == [".e: was None, is 0.0"]
+    assert differences(recorded, {**recorded, "a": 1.0 + 1e-6}, tolerances={".a": None}) == []
+    assert differences(recorded, {**recorded, "a": 1.0 + 1e-6}, tolerances={"a": (0.0, 2e-6)}) == []
+
+
+def test_a_fitted_value_is_held_to_a_fraction_of_its_standard_error():
+    """{"value", "std_error"}: value within 1e-3·se, se within 1e-3 of itself, rms by its own spread."""
+    fit = {"phi": {"value": 30.0, "std_error": 0.1}, "rms_residual_pa": 14.0, "n_points": 15}
+    moved = json.loads(json.dumps(fit))
+    moved["phi"] |= {"value": 30.0 + 0.5e-4, "std_error": 0.1 * (1 + 1e-8)}  # the seen 1e-8 of an se
+    moved["rms_residual_pa"] = 14.0 * (1 + 1e-5)  # 1e-3 of 1/sqrt(2·14) = 1.9e-4 allowed
+    assert differences(fit, moved) == []
+    moved["phi"]["value"] = 30.0 + 2e-4  # 2e-3 of its standard error
+    moved["phi"]["std_error"] = 0.1 * (1 + 2e-3)
+    moved["rms_residual_pa"] = 14.0 * (1 + 1e-3)
+    assert [d.split(":")[0] for d in differences(fit, moved)] == [
+        ".phi.value",
+        ".phi.std_error",
+        ".rms_residual_pa",
+    ]
+    # A mass balance error is round-off of the run's mass: 1e-9 of initial_mass_kg.
+    run = {"initial_mass_kg": 1877.5, "mass_balance_error_kg": -7e-9}
+    assert differences(run, {**run, "mass_balance_error_kg": 1e-6}) == []
+    assert differences(run, {**run, "mass_balance_error_kg": 3e-6}) != []
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--record"]:

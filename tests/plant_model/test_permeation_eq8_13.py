@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
+from tolerances import assert_close, near_pole
 
 from plant_model.errors import ModelError
 from plant_model.permeation import (
@@ -76,9 +77,14 @@ def test_eq10_reynolds_number():
 @settings(max_examples=100, deadline=None)
 @given(eps=st.floats(EPS_MIN + 1e-6, 1.0))
 def test_eq12_separation_ratio_by_hand(eps):
-    """Eqs. 11-12: x = (1−ε)^(1/3) / (0.95 − (1−ε)^(1/3)), 1e-12 relative (absolute near x = 0)."""
+    """Eqs. 11-12: x = (1−ε)^(1/3) / (0.95 − (1−ε)^(1/3)), to round-off times the condition number.
+
+    Near the pole (1 − ε → 0.95³) x = s/(0.95 − s) amplifies the relative error of s = (1−ε)^(1/3)
+    (a few ULP: cbrt in the code, pow here) by κ = d ln x / d ln s = 0.95/(0.95 − s), up to 2.6e6
+    at the edge drawn here; a fixed 1e-12 fails there on another CPU (3e-10 seen on AVX2).
+    """
     s = (1.0 - eps) ** (1.0 / 3.0)
-    assert_allclose(separation_ratio(eps), s / (0.95 - s), rtol=1e-12, atol=1e-300)
+    assert_close(separation_ratio(eps), s / (0.95 - s), near_pole(0.95 / (0.95 - s)))
 
 
 def test_eq12_separation_ratio_reference_limestone():

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
+from tolerances import NUMBER, negative_zeros
 
 from pulsectl.cli import main
 from pulsectl.commands.simulate import signed
@@ -209,8 +210,7 @@ def _no_constant(name: str):
 def test_design_json_is_strict_for_every_shipped_scenario(capsys, path):
     status, out, err = run_main(capsys, ["design", str(path), "--json"])
     assert status == 0, err
-    json.loads(out, parse_constant=_no_constant)
-    assert not re.search(r"-0\.0+(?![0-9])", out)
+    assert not negative_zeros(json.loads(out, parse_constant=_no_constant))
 
 
 def test_bridged_outlet_prints_no_negative_zero(tmp_path, capsys):
@@ -223,9 +223,10 @@ def test_bridged_outlet_prints_no_negative_zero(tmp_path, capsys):
     summary = json.loads(out, parse_constant=_no_constant)
     assert summary["discharged_kg"] == 0.0 and math.copysign(1.0, summary["discharged_kg"]) == 1.0
     assert summary["mean_throughput_kg_s"] == 0.0
-    negative_zero = re.compile(r"-0(\.0+)?(?![0-9.])")
-    assert not negative_zero.search(text), text
-    assert not negative_zero.search(out), out
+    assert not negative_zeros(summary), summary
+    # The printed numbers, not the paths: pytest's own directory is ".../pytest-0/..." on a fresh machine.
+    numbers = NUMBER.findall(text.replace(str(path), "SCENARIO").replace(str(tmp_path), "TMP"))
+    assert numbers and not [n for n in numbers if float(n) == 0.0 and n.startswith("-")], text
     assert re.search(r"discharged\s+0\.0 of", text), text
 
 

@@ -8,11 +8,14 @@ full-scale tests (20-30 s, 40-80 s) and the reading 20-25 mm/s of Fig. 6 stated 
 from __future__ import annotations
 
 import math
+import re
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from tolerances import assert_close, assert_text_close, fitted
 
 from pulsectl.analysis import calibration as cal
 from pulsectl.cli import main
@@ -104,12 +107,48 @@ def section(tmp_path_factory):
     return out, section_paper_calibration(ROOT / "scenarios", out)
 
 
+#: A header line of a calibrated scenario: "# powder.permeation_size = 8.88403e-05 m ± 3.78e-06 m (was ...)".
+FITTED_LINE = re.compile(r"# (\w+)\.(\w+) = \S+ ?\S* ± (\S+)")
+
+
+def _number(value):
+    """The number of a TOML value: itself, or the number of a quantity string "8.88e-05 m"."""
+    return float(value.split()[0]) if isinstance(value, str) else value
+
+
 def test_the_shipped_calibrated_scenario_is_what_the_report_writes_now(section):
-    """§6's text is compared with docs/validation.md in test_report.py; its scenario file here."""
+    """§6's text is compared with docs/validation.md in test_report.py; its scenario file here.
+
+    Parsed and compared as numbers: the fitted values within a thousandth of the standard error
+    their header gives (:func:`tolerances.fitted`; the least-squares fit moves them by ~1e-11
+    relative between CPUs), every other value exactly (copied from rig A's scenario), the header's
+    words exactly and its numbers to their printed digits.
+    """
     out, _ = section
-    assert (out / "calibration" / "rig_a_paper.toml").read_text(encoding="utf-8") == (
-        ROOT / "docs" / "calibration" / "rig_a_paper.toml"
-    ).read_text(encoding="utf-8")
+    fresh_text = (out / "calibration" / "rig_a_paper.toml").read_text(encoding="utf-8")
+    shipped_text = (ROOT / "docs" / "calibration" / "rig_a_paper.toml").read_text(encoding="utf-8")
+    header = [line for line in shipped_text.splitlines() if line.startswith("#")]
+    assert_text_close(
+        "\n".join(line for line in fresh_text.splitlines() if line.startswith("#")), "\n".join(header)
+    )
+    std_errors = {(m[1], m[2]): _number(m[3]) for m in map(FITTED_LINE.match, header) if m}
+    assert len(std_errors) == 3, header  # d_eff, the volume below the gap, k_inf (§6)
+    fresh, shipped = tomllib.loads(fresh_text), tomllib.loads(shipped_text)
+    assert fresh.keys() == shipped.keys()
+    for name, table in shipped.items():
+        if not isinstance(table, dict):
+            assert fresh[name] == table, name
+            continue
+        assert fresh[name].keys() == table.keys(), name
+        for key, value in table.items():
+            if (name, key) not in std_errors:
+                assert fresh[name][key] == value, f"[{name}] {key}"
+                continue
+            unit = (v.split()[1:] if isinstance(v, str) else [] for v in (fresh[name][key], value))
+            assert next(unit) == next(unit), f"[{name}] {key}: another unit"
+            assert_close(
+                _number(fresh[name][key]), _number(value), fitted(std_errors[name, key]), f"[{name}] {key}"
+            )
 
 
 def test_the_frustum_contradiction_numbers_by_hand(section):

@@ -12,6 +12,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from tolerances import text_differences
 
 from pulsectl.report.validation import build_report, main
 from pulsectl.scenario.adapters import design_scenario
@@ -168,4 +169,7 @@ def test_the_committed_report_is_the_generated_one(report):
     fresh, kept = sections(text), sections(committed)
     assert fresh.keys() == kept.keys() == {"head", "1", "2", "3", "4", "5", "6"}
     for name in ("head", "1", "3", "4", "6"):
-        assert kept[name] == fresh[name], name
+        # The words exactly, the numbers to their printed digits (a last digit may round either way
+        # on another CPU: the fits and root finds behind them move by round-off).
+        found = text_differences(fresh[name], kept[name])
+        assert not found, (name, found)
