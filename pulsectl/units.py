@@ -23,6 +23,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import threading
 from dataclasses import dataclass
 
 import pint
@@ -69,10 +70,22 @@ _UNIT = re.compile(rf"{_ATOM}(?:\s*[*/]\s*{_ATOM}|\s+{_ATOM})*")
 _PINT_ERRORS = (pint.errors.PintError, ValueError, TypeError, AttributeError, KeyError, AssertionError)
 
 
-@functools.cache
+_registry: pint.UnitRegistry | None = None
+_registry_lock = threading.Lock()
+
+
 def registry() -> pint.UnitRegistry:
-    """The one shared pint registry of the package, created on first use."""
-    return pint.UnitRegistry()
+    """The one shared pint registry of the package, created on first use.
+
+    Under a lock: two threads that parse their first quantity at once (``pulsectl plant`` and
+    ``controller`` in one process) would otherwise make two registries, whose units do not
+    compare ("Cannot operate with Unit and Unit of different registries").
+    """
+    global _registry
+    with _registry_lock:
+        if _registry is None:
+            _registry = pint.UnitRegistry()
+        return _registry
 
 
 def __getattr__(name: str) -> object:

@@ -112,25 +112,57 @@ def test_a_bad_node_id_of_the_master_is_one_line(capsys, node_id, why):
     assert why in one_error_line(capsys)
 
 
-def test_the_controller_command_commissions_the_drive_command_as_cia402_master(capsys):
-    """Both commands in this process on one virtual channel, in real time: the master boots node 9."""
+#: [can] timeouts of the real-time commissioning test: room for a loaded scheduler. Both nodes share
+#: this process (and its GIL) with pytest; at load 5-7 on 2 cores a drive tick came 126 ms late,
+#: past the DBC's native 60 ms RPDO deadline, and the drive was not yet operation enabled. What the
+#: native 60/100 ms deadlines do is shown in simulated time, with the same node code
+#: (tests/pulsectl/test_canopen_reactions.py, test_canopen_master.py). Lateness beyond these is
+#: not a commissioning question: the failure message gives the nodes' measured lateness.
+LOADED_CAN = '\n[can]\ncommand_timeout = "1 s"\nstatus_timeout = "2 s"\n'
+
+
+def test_the_controller_command_commissions_the_drive_command_as_cia402_master(capsys, tmp_path):
+    """Both commands in this process on one virtual channel, in real time: the master boots node 9.
+
+    The drive runs 8 s, the master 3 s half a second later: the drive outlives the master's run
+    by seconds however long a loaded machine takes to start it.
+    """
+    scenario = tmp_path / "rig_a_loaded.toml"
+    scenario.write_text(Path(RIG_A_160).read_text(encoding="utf-8") + LOADED_CAN, encoding="utf-8")
     channel = f"pulsectl-test-{uuid.uuid4().hex}"
-    plant_args = ["plant", RIG_A_160, "--profile", "cia402", "--node-id", "9", "-i", "virtual", "-c", channel]
+    plant_args = [
+        "plant",
+        str(scenario),
+        "--profile",
+        "cia402",
+        "--node-id",
+        "9",
+        "-i",
+        "virtual",
+        "-c",
+        channel,
+    ]
     result = {}
     runner = threading.Thread(
-        target=lambda: result.setdefault("code", main([*plant_args, "--duration", "4 s"])), daemon=True
+        target=lambda: result.setdefault("code", main([*plant_args, "--duration", "8 s"])), daemon=True
     )
     runner.start()
     time.sleep(0.5)  # the drive first: the master waits for its heartbeat either way
-    args = ["controller", RIG_A_160, "--profile", "cia402", "--drive-node-id", "9", "--node-id", "3"]
-    assert main([*args, "-i", "virtual", "-c", channel, "--duration", "2 s", "--json"]) == 0
-    runner.join(timeout=20)
+    args = ["controller", str(scenario), "--profile", "cia402", "--drive-node-id", "9", "--node-id", "3"]
+    assert main([*args, "-i", "virtual", "-c", channel, "--duration", "3 s", "--json"]) == 0
+    runner.join(timeout=60)
     assert not runner.is_alive() and result["code"] == 0
     out = capsys.readouterr().out
     stats = json.loads(out[out.index("{") : out.rindex("}") + 1])
-    assert stats["drive_node_id"] == 9 and stats["node_id"] == 3 and stats["boot"] == "done"
-    assert stats["drive_power_state"] == "operation enabled" and stats["drive_nmt_state"] == "OPERATIONAL"
-    assert stats["stop_reason_name"] == "none" and stats["phase"] == "operation"
+    late = f"max lateness: master {stats['max_lateness_s']} s"
+    assert stats["drive_node_id"] == 9 and stats["node_id"] == 3 and stats["boot"] == "done", (stats, late)
+    assert stats["drive_power_state"] == "operation enabled", (
+        stats["drive_power_state"],
+        stats["reason"],
+        late,
+    )
+    assert stats["drive_nmt_state"] == "OPERATIONAL", late
+    assert stats["stop_reason_name"] == "none" and stats["phase"] == "operation", (stats["reason"], late)
     assert stats["sent"]["sdo_rx"] == stats["accepted"]["sdo_tx"] >= 10  # every SDO answered
     assert stats["rejected"] == {}
 

@@ -234,6 +234,35 @@ def test_quantity_error_is_a_value_error_and_the_registry_is_shared():
     assert units.ureg is units.registry()
 
 
+def test_two_threads_that_parse_their_first_quantity_at_once_share_one_registry(monkeypatch):
+    """The plant and the controller commands in one process start together (a real-time test does):
+    a registry made twice gave units of two registries, which pint refuses to compare."""
+    import threading
+
+    import pint
+
+    made, real = [], pint.UnitRegistry
+    both_inside = threading.Barrier(2, timeout=0.5)
+
+    def slow_registry():
+        made.append(1)
+        try:
+            both_inside.wait()  # both threads inside at once, where a race is possible
+        except threading.BrokenBarrierError:
+            pass  # the lock kept the other thread out: no race
+        return real()
+
+    monkeypatch.setattr(units, "_registry", None, raising=False)
+    monkeypatch.setattr(units.pint, "UnitRegistry", slow_registry)
+    got = []
+    threads = [threading.Thread(target=lambda: got.append(units.registry())) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=30)
+    assert len(made) == 1 and len(got) == 2 and got[0] is got[1]
+
+
 @settings(max_examples=300, deadline=None)
 @given(
     text=st.one_of(
