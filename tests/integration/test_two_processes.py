@@ -437,6 +437,65 @@ def test_plant_and_controller_processes_over_python_can_remote(
     print("two processes over python-can-remote:", json.dumps({k: round(v, 2) for k, v in figures.items()}))
 
 
+def scheduling_latency(duration_s: float = 1.0, period_s: float = PLANT_POLL_S) -> dict[str, float]:
+    """How late this machine wakes a process that sleeps to a 5 ms grid (a node's tick), over 1 s."""
+    late = []
+    due = time.monotonic()
+    end = due + duration_s
+    while due < end:
+        due += period_s
+        time.sleep(max(due - time.monotonic(), 0.0))
+        late.append(time.monotonic() - due)
+    return {"p99_ms": 1e3 * float(np.percentile(late, 99)), "max_ms": 1e3 * max(late)}
+
+
+#: What the native 60 ms command timeout leaves for lateness: less one command cycle and a poll tick.
+NATIVE_MARGIN_S = NATIVE.command_timeout_s - T_CMD_S - PLANT_POLL_S
+#: The largest measured wake-up lateness the native run is tried at: a third of that margin (the
+#: two nodes and the server then run beside each other and add their own load).
+NATIVE_LATENCY_MAX_S = NATIVE_MARGIN_S / 3
+
+
+@pytest.mark.slow
+def test_the_two_processes_on_the_dbc_native_timeouts_where_the_scheduler_keeps_them(
+    spawn, remote_server, short_schedule, tmp_path
+):
+    """The same run on the DBC's own 60 ms/100 ms timeouts, on a machine whose scheduler keeps them.
+
+    It measures the scheduling latency first: above a third of what the 60 ms leave (35 ms), it
+    skips saying so (the same timeouts are held in simulated time by
+    test_native_timeouts_in_simulated_time.py); below, it runs and every failure names the latency.
+    """
+    pytest.importorskip("can_remote", reason="python-can-remote is not installed")
+    if TIMING is EMULATED:
+        pytest.skip("not under emulation (timing in the guest means nothing)")
+    latency = scheduling_latency()
+    said = (
+        f"scheduling latency measured before the run: p99 {latency['p99_ms']:.1f} ms, "
+        f"max {latency['max_ms']:.1f} ms"
+    )
+    if latency["max_ms"] / 1e3 > NATIVE_LATENCY_MAX_S:
+        pytest.skip(f"{said}, above {1e3 * NATIVE_LATENCY_MAX_S:.0f} ms: this machine cannot keep 60 ms now")
+    scenario = short_schedule(
+        t_op_s=T_OP_S,
+        t_idle_s=T_IDLE_S,
+        command_timeout_s=NATIVE.command_timeout_s,
+        status_timeout_s=NATIVE.status_timeout_s,
+    )
+
+    def monitor() -> can.BusABC:
+        return can.Bus(interface="remote", channel=remote_server, ignore_config=True)
+
+    try:
+        plant, controller = run_two_nodes(
+            spawn, scenario, ["-i", "remote", "-c", remote_server], monitor, tmp_path
+        )
+        figures = check_two_process_run(plant, controller, NATIVE)
+    except (AssertionError, pytest.fail.Exception) as exc:
+        pytest.fail(f"{exc}\n({said})")
+    print("native timeouts:", said, json.dumps({k: round(v, 2) for k, v in figures.items()}))
+
+
 #: The adaptive controller scaled to real time: rig A 160 mm with the issue's sensors (noise-free
 #: load cells, so that both runs weigh alike), a 4 L volume below the gap (3 kg: it fills to the
 #: switch in about 1.5 s and drains in 3 s), 0.5 s ramps, load cells read every 0.25 s and a 2 s
