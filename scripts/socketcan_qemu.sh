@@ -18,7 +18,8 @@
 #
 # Environment: QEMU_MEMORY (default 2G), QEMU_SMP (default 2), KERNEL_VERSION (default: the newest
 # /boot/vmlinuz-* with a vcan module), KEEP_WORKDIR=1 to keep the initramfs and console log,
-# PULSECTL_TEST_STARTUP_S (default 120: a node's Python start-up under emulation, measured 60-80 s).
+# PULSECTL_TEST_STARTUP_S (default 120: a node's Python start-up under emulation, measured 60-80 s;
+# the guest measures its own import time first and raises it to 3 times that where that is more).
 # The guest sets PULSECTL_TIMING=emulated, HOME=TMPDIR=/dev/shm (a tmpfs) and PYTHONDONTWRITEBYTECODE=1: it
 # sees the host read-only, and the live tree (a file half-saved by an editor breaks the run).
 set -euo pipefail
@@ -34,7 +35,7 @@ while [ $# -gt 0 ]; do
         --python) python=$2; shift 2 ;;
         --timeout) timeout_s=$2; shift 2 ;;
         --) shift; pytest_args=("$@"); break ;;
-        -h|--help) sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,24p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "socketcan_qemu.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
     esac
 done

@@ -280,6 +280,19 @@ def check_log(run: NodeRun, who: str) -> None:
         last[f.id] = (counter, f.t)
 
 
+def frames_expected(frames: list[Frame], seconds: float) -> float:
+    """How many of these periodic frames a window of ``seconds`` should hold, at the node's own rate.
+
+    The rate is measured over the whole log (frames less one over their span), not taken from the
+    DBC's cycle: a node that cannot keep real time (an emulated guest: 11-69 TPDO1 frames where a
+    20 ms cycle gives 15-74) sends fewer, evenly. A window short of 80 % of that, or empty, means
+    the node stopped sending in it.
+    """
+    span = frames[-1].t - frames[0].t if len(frames) > 1 else 0.0
+    rate_hz = (len(frames) - 1) / span if span > 0 else 0.0
+    return max(0.8 * rate_hz * seconds, 1.0)
+
+
 def is_contiguous_run(part: list[bytes], whole: list[bytes]) -> bool:
     n = len(part)
     return any(whole[k : k + n] == part for k in range(len(whole) - n + 1))
@@ -368,7 +381,8 @@ def check_two_process_run(plant: NodeRun, controller: NodeRun, timing: Timing) -
         if hi - lo < 0.1:
             continue  # too short to tell, given the nodes' lateness
         inside = [s for t, s in status if lo <= t <= hi]
-        assert len(inside) >= 0.8 * (hi - lo) / T_STATUS_S, (start, end, len(inside))
+        want_n = frames_expected(plant.of(DRIVE_STATUS), hi - lo)
+        assert len(inside) >= want_n, (start, end, len(inside), want_n)
         freq = {s["DS_ActualFrequency"] for s in inside}
         states = {s["DS_State"] for s in inside}
         assert freq == ({RUN_HZ} if run else {0.0}), (start, end, freq)
@@ -706,7 +720,8 @@ def check_cia402_run(plant: NodeRun, controller: NodeRun, timing: Timing) -> dic
         if hi - lo < 0.1:
             continue
         inside = [(sw, v) for t, sw, v, _ in status if lo <= t <= hi]
-        assert len(inside) >= 0.8 * (hi - lo) / 0.02, (start, end, len(inside))
+        want_n = frames_expected(plant.of(TPDO1), hi - lo)
+        assert len(inside) >= want_n, (start, end, len(inside), want_n)
         assert {v for _, v in inside} == ({RUN_RPM} if run else {0}), (start, end)
         assert {sw & 0x6F for sw, _ in inside} == {0x27}  # operation enabled throughout
         checked += 1
