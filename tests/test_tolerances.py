@@ -10,6 +10,7 @@ from tolerances import (
     NUMBER,
     ROUNDOFF,
     assert_close,
+    assert_printed,
     assert_text_close,
     fitted,
     near_pole,
@@ -66,3 +67,13 @@ def test_numbers_are_not_taken_from_names_or_paths():
 
 def test_negative_zeros_finds_them_in_nested_json():
     assert negative_zeros({"a": [0.0, {"b": -0.0}], "c": -1.0, "d": 0}) == [".a[1].b"]
+
+
+def test_assert_printed_takes_a_neighbouring_last_digit_and_nothing_more():
+    text = "| t_op | 19.6 s | frustum (0.0444 m³) and 1.35 |"
+    assert_printed(text, "frustum ({:.4f} m³)", 0.04445)  # printed 0.0444 or 0.0445: both fine
+    assert_printed(text, "| t_op | {:.1f} s |", 19.649)
+    with pytest.raises(AssertionError, match="found"):
+        assert_printed(text, "| t_op | {:.1f} s |", 19.8)
+    with pytest.raises(AssertionError, match="no such phrase"):
+        assert_printed(text, "| t_idle | {:.1f} s |", 19.6)

@@ -145,3 +145,31 @@ def negative_zeros(value, where: str = "") -> list[str]:
     if isinstance(value, float) and value == 0.0 and math.copysign(1.0, value) < 0:
         return [where]
     return []
+
+
+def assert_printed(text: str, template: str, *values: float, tolerance: Tolerance = ROUNDOFF) -> None:
+    """``template`` (a format string such as ``"t_op {:.1f} s"``) occurs in ``text`` with numbers
+    that are ``values`` to their printed digits: one unit of the last digit, plus ``tolerance``.
+
+    For a number the test computes by hand and the code prints: the two may round a value that
+    differs in its last bits to neighbouring digits, which an ``f"..." in text`` compare would fail.
+    """
+    parts = re.split(r"\{[^}]*\}", template)
+    assert len(parts) == len(values) + 1, (template, values)
+    pattern = "(" + NUMBER.pattern + ")"
+    regex = re.compile(pattern.join(re.escape(p) for p in parts))
+    expected = template.format(*values)
+    found = []
+    for match in regex.finditer(text):
+        printed = match.groups()
+        if all(_as_printed(p, v, tolerance) for p, v in zip(printed, values, strict=True)):
+            return
+        found.append(match.group(0))
+    seen = found or "no such phrase"
+    raise AssertionError(f"{expected!r} not in the text (to its printed digits); found {seen}")
+
+
+def _as_printed(printed: str, value: float, tolerance: Tolerance) -> bool:
+    """``printed`` is ``value`` to one unit of its last digit, plus ``tolerance``."""
+    allowed = printed_resolution(printed) + tolerance.rtol * abs(value) + tolerance.atol
+    return abs(float(printed) - value) <= allowed * (1.0 + 1e-12)  # the resolution is a rounded power of ten

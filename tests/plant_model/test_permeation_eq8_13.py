@@ -123,7 +123,11 @@ def test_eq9_pressure_gradient_zero_at_rest():
     eta=st.floats(1e-5, 3e-5),
 )
 def test_eq9_pressure_gradient_by_hand(v, eps, d, rho_f, eta):
-    """Eq. 9 with Eqs. 10, 12, 13 written out: (3/4)·Eu_B·(ρ_f/d)·((1−ε)/ε²)·v², 1e-12 relative."""
+    """Eq. 9 with Eqs. 10, 12, 13 written out: (3/4)·Eu_B·(ρ_f/d)·((1−ε)/ε²)·v², to round-off.
+
+    Some 20 operations, a few of them pow (64 ULP), times the condition number of Eq. 12's
+    x = s/(0.95 − s) in s, 0.95/(0.95 − s): up to 350 at ε = 0.15 (5e-12 relative).
+    """
     re = v / eps * d * rho_f / eta
     s = (1.0 - eps) ** (1.0 / 3.0)
     x = s / (0.95 - s)
@@ -137,4 +141,4 @@ def test_eq9_pressure_gradient_by_hand(v, eps, d, rho_f, eta):
     got = pressure_gradient(
         v, porosity=eps, permeation_size_m=d, fluid_density_kg_m3=rho_f, viscosity_pa_s=eta
     )
-    assert_allclose(got, expected, rtol=1e-12)
+    assert_close(got, expected, near_pole(0.95 / (0.95 - s), ulps=64))

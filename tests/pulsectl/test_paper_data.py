@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
-from tolerances import assert_close, assert_text_close, fitted
+from tolerances import assert_close, assert_printed, assert_text_close, fitted
 
 from pulsectl.analysis import calibration as cal
 from pulsectl.cli import main
@@ -157,14 +157,15 @@ def test_the_frustum_contradiction_numbers_by_hand(section):
     r, h = 0.3, 0.1365
     frustum = math.pi * ((r - h) / math.tan(math.radians(30))) / 3 * (r * r + r * h + h * h)
     low, high = 0.1442 * 0.020, 0.2297 * 0.025  # A_gap·v, m³/s
-    assert f"ρ_b·A_gap·v = {751 * low:.2f}-{751 * high:.2f} kg/s" in text
+    # By hand, so to the printed digits (tolerances.assert_printed), not as text.
+    assert_printed(text, "ρ_b·A_gap·v = {:.2f}-{:.2f} kg/s", 751 * low, 751 * high)
     shortest, longest = 0.8 * frustum / high, 0.8 * frustum / low
-    assert f"= {shortest:.1f}-{longest:.1f} s on the frustum ({frustum:.4f} m³)" in text
+    assert_printed(text, "= {:.1f}-{:.1f} s on the frustum ({:.4f} m³)", shortest, longest, frustum)
     assert 6 <= shortest < longest <= 12.5  # the 6-12 s
     # Pulsed reading: V = A·v/(Ψ(1/t_op + 1/t_idle)) at 20 mm/s, 20 s and 40 s.
-    assert f"V ≥ {low / (0.8 * (1 / 20 + 1 / 40)):.4f} m³ at the 90 mm gap" in text
+    assert_printed(text, "V ≥ {:.4f} m³ at the 90 mm gap", low / (0.8 * (1 / 20 + 1 / 40)))
     cone = math.pi * (r / math.tan(math.radians(30))) / 3 * r * r
-    assert f"whole cone ({cone:.4f} m³)" in text
+    assert_printed(text, "whole cone ({:.4f} m³)", cone)
 
 
 def test_the_calibrated_scenario_loads_and_rig_b_follows_from_it_by_the_volumes(section):
