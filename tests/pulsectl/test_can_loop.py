@@ -36,7 +36,7 @@ def test_the_can_loop_gives_the_recorded_answer(capsys, monkeypatch):
     argv = ["simulate", "scenarios/rig_a_gap160.toml", "--bus", "virtual", "--until", "300 s"]
     assert main([*argv, "--json", "--no-progress"]) == 0
     now = json.loads(capsys.readouterr().out)
-    recorded = json.loads((GOLDEN / "simulate_rig_a_gap160_virtual_300s.json").read_text())
+    recorded = json.loads((GOLDEN / "simulate_rig_a_gap160_virtual_300s.json").read_text(encoding="utf-8"))
     assert recorded["cycles"] >= 3 and recorded["can"]["plant"]["sent"]  # it covers pulsing over the bus
     assert_same_answer(recorded, now)
 

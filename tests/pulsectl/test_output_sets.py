@@ -90,16 +90,16 @@ def _numbers(row: dict[str, str]) -> dict[str, object]:
 
 def test_rig_a_160_files_are_the_in_memory_writer_of_before(rig_a_streamed):
     """The streamed files hold what the in-memory writer wrote: every row, column and event, to round-off."""
-    with gzip.open(GOLDEN / "simulate_rig_a_gap160_trace.csv.gz", "rt", newline="") as f:
+    with gzip.open(GOLDEN / "simulate_rig_a_gap160_trace.csv.gz", "rt", encoding="utf-8", newline="") as f:
         before = list(csv.DictReader(f))
     with open(rig_a_streamed / "trace.csv", newline="") as f:
         now = list(csv.DictReader(f))
     assert not differences([_numbers(row) for row in before], [_numbers(row) for row in now])
-    with gzip.open(GOLDEN / "simulate_rig_a_gap160_events.jsonl.gz", "rt") as f:
+    with gzip.open(GOLDEN / "simulate_rig_a_gap160_events.jsonl.gz", "rt", encoding="utf-8") as f:
         events_before = [json.loads(line) for line in f]
     events_now = [json.loads(line) for line in (rig_a_streamed / "events.jsonl").read_text().splitlines()]
     assert not differences(events_before, events_now)
-    golden = json.loads((GOLDEN / "simulate_rig_a_gap160.json").read_text())
+    golden = json.loads((GOLDEN / "simulate_rig_a_gap160.json").read_text(encoding="utf-8"))
     assert not differences(golden, json.loads((rig_a_streamed / "summary.json").read_text()))
     assert (rig_a_streamed / "summary.json").read_text().endswith("\n")
 
