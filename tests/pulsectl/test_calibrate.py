@@ -176,6 +176,7 @@ def coverage(rig_a, seeds: int) -> float:
     return hits / seeds
 
 
+@pytest.mark.slow
 def test_two_sigma_intervals_cover_the_hidden_value_about_95_percent_of_seeds(rig_a):
     """200 seeds; a std error formula off by √n (or missing s²) falls outside [0.88, 0.99]."""
     share = coverage(rig_a, 200)

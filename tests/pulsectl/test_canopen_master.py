@@ -114,6 +114,7 @@ def drop_sent(network, cob_id, from_s, env):
 # -- the same run as in-process ---------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_cia402_loop_gives_the_in_process_run_within_the_drive_tick(rig_a_160):
     """Every drive edge of the CANopen run lies within one drive tick after the in-process one.
 

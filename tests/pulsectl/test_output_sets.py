@@ -517,6 +517,7 @@ def busy_runs(tmp_path_factory):
     return results
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_run_slow_per_simulated_second_obeys_a_signal_at_once(busy_runs, signum):
     returncode, stdout, stderr, out = busy_runs[signum]
