@@ -8,6 +8,7 @@ module with nothing to import but the standard library, and not at ``pulsectl.cl
 
 from __future__ import annotations
 
+import signal
 import sys
 
 #: As :data:`pulsectl.commands.options.EXIT_INTERRUPTED`, which cannot be imported before the
@@ -22,7 +23,14 @@ def main() -> int:
     except KeyboardInterrupt:
         print("pulsectl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    return cli_main()
+    status = cli_main()
+    if status == EXIT_INTERRUPTED:
+        # Stopped by a signal: a second one that comes while the interpreter shuts down (GNU timeout
+        # sends SIGTERM to the command and then to its group) is let go, as during the clean-up; with
+        # the default action back it killed the process and its 130 became -15 (seen under load).
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_IGN)
+    return status
 
 
 if __name__ == "__main__":

@@ -266,6 +266,27 @@ def test_ctrl_c_while_the_command_imports_is_one_line_and_status_130(monkeypatch
     assert capsys.readouterr().err == "pulsectl: interrupted\n"
 
 
+def test_after_a_run_stopped_by_a_signal_the_console_script_lets_the_next_ones_go(monkeypatch):
+    """A second SIGTERM (GNU timeout's to the group) that comes while the interpreter shuts down
+    after a stopped run must not kill the process with the default action (exit -15, not 130)."""
+    import signal
+
+    import pulsectl.cli
+    from pulsectl.commands.options import EXIT_INTERRUPTED
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        monkeypatch.setattr(pulsectl.cli, "main", lambda: 0)
+        assert _console_script_target()() == 0
+        assert {s: signal.getsignal(s) for s in before} == before  # a normal end changes nothing
+        monkeypatch.setattr(pulsectl.cli, "main", lambda: EXIT_INTERRUPTED)
+        assert _console_script_target()() == EXIT_INTERRUPTED
+        assert [signal.getsignal(s) for s in before] == [signal.SIG_IGN, signal.SIG_IGN]
+    finally:
+        for signum, handler in before.items():
+            signal.signal(signum, handler)
+
+
 def test_the_console_script_runs_the_command_line(monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["pulsectl", "design", str(RIG_A_160), "--json"])
     assert _console_script_target()() == 0
