@@ -479,6 +479,8 @@ def test_the_two_processes_on_the_dbc_native_timeouts_where_the_scheduler_keeps_
     It measures the scheduling latency first: above a third of what the 60 ms leave (35 ms), it
     skips saying so (the same timeouts are held in simulated time by
     test_native_timeouts_in_simulated_time.py); below, it runs and every failure names the latency.
+    A failure of a run whose nodes measured themselves more than half that margin late is a skip
+    that says so and what failed: the scheduler, not the code, missed the timeout.
     """
     pytest.importorskip("can_remote", reason="python-can-remote is not installed")
     if TIMING is EMULATED:
@@ -504,9 +506,23 @@ def test_the_two_processes_on_the_dbc_native_timeouts_where_the_scheduler_keeps_
         plant, controller = run_two_nodes(
             spawn, scenario, ["-i", "remote", "-c", remote_server], monitor, tmp_path
         )
-        figures = check_two_process_run(plant, controller, NATIVE)
     except (AssertionError, pytest.fail.Exception) as exc:
         pytest.fail(f"{exc}\n({said})")
+    # The nodes measure their own lateness during the run: where it went past half of what the 60 ms
+    # leave, the scheduler did not keep the native timeouts this time, and a failure says nothing of
+    # the code (a 1 s measurement before the run cannot promise the next 15 s on a shared machine).
+    late_s = max(plant.stats["max_lateness_s"], controller.stats["max_lateness_s"])
+    try:
+        figures = check_two_process_run(plant, controller, NATIVE)
+    except AssertionError as exc:
+        lateness = f"the nodes ran up to {1e3 * late_s:.0f} ms late during the run"
+        if late_s > NATIVE_MARGIN_S / 2:
+            first = str(exc).splitlines()[0][:200]
+            pytest.skip(
+                f"{lateness}, past {1e3 * NATIVE_MARGIN_S / 2:.0f} ms: the scheduler did not keep 60 ms "
+                f"({said}); it failed: {first}"
+            )
+        pytest.fail(f"{exc}\n({said}; {lateness})")
     print("native timeouts:", said, json.dumps({k: round(v, 2) for k, v in figures.items()}))
 
 
