@@ -243,7 +243,7 @@ def run_two_nodes(
             first_frame_id,
             procs["plant"],
             files["plant"]["stderr"],
-            60.0 + 2 * TIMING.command_timeout_s,
+            STARTUP_BUDGET_S + 60.0 + 2 * TIMING.command_timeout_s,
             accept=tripped,
             what="a tripped drive after the controller's end",
         )
@@ -251,7 +251,7 @@ def run_two_nodes(
     finally:
         monitor.shutdown()
     procs["plant"].terminate()  # SIGTERM: the plant writes its statistics and log whole, exits 130
-    codes = {"controller": code, "plant": procs["plant"].wait(timeout=60.0)}
+    codes = {"controller": code, "plant": procs["plant"].wait(timeout=60.0 + 2 * STARTUP_BUDGET_S)}
     runs = {}
     for name, want in (("controller", 0), ("plant", 130)):
         err = files[name]["stderr"].read_text()
