@@ -61,7 +61,7 @@ def test_text_compare_allows_a_last_digit_and_nothing_else():
 
 
 def test_numbers_are_not_taken_from_names_or_paths():
-    found = NUMBER.findall("rig_a_gap160 at /tmp/pytest-0/x-0 dir: -0.0 kg, 1e-05 m, Eq. 12, 20-30 s")
+    found = NUMBER.findall("rig_a_gap160 at base/pytest-0/x-0 dir: -0.0 kg, 1e-05 m, Eq. 12, 20-30 s")
     assert found == ["-0.0", "1e-05", "12", "20", "30"]
 
 
