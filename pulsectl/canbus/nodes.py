@@ -576,12 +576,7 @@ class PlantNode(CanNode):
         log.warning("plant: drive to safe state at %.3f s, fault %d: %s", self.env.now, code, why)
 
     def stats(self) -> dict[str, Any]:
-        return super().stats() | {
-            "refused": dict(self.refused),
-            "drive_starts": len(self.start_log),
-            # Each safe stop the drive took (a command timeout, a fault from the controller), in order.
-            "drive_trips": [{"t_s": t, "code": code} for t, code in self.fault_log],
-        }
+        return super().stats() | {"refused": dict(self.refused), "drive_starts": len(self.start_log)}
 
 
 class GuardedNode(CanNode):

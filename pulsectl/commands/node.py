@@ -116,9 +116,9 @@ def fault_stop(stats: dict) -> str | None:
 
     >>> fault_stop({"stop_reason_name": "drive_silent", "alarm": "none"})
     'stop reason drive_silent'
-    >>> fault_stop({"drive_trips": [{"t_s": 1.5, "code": 1}]})
+    >>> fault_stop({"drive_faults": [{"t_s": 1.5, "code": 1}]})
     'the drive tripped 1 time(s), first at 1.500 s (code 1)'
-    >>> fault_stop({"stop_reason_name": "none", "alarm": "discharge_falling", "drive_trips": []}) is None
+    >>> fault_stop({"stop_reason_name": "none", "alarm": "discharge_falling", "drive_faults": []}) is None
     True
     """
     reason = stats.get("stop_reason_name")
@@ -127,7 +127,7 @@ def fault_stop(stats: dict) -> str | None:
     alarm = stats.get("alarm")
     if alarm is not None and alarm not in _PULSING_ALARMS:
         return f"alarm {alarm}"
-    trips = stats.get("drive_trips") or []
+    trips = stats.get("drive_faults") or []
     if trips:
         first = trips[0]
         return f"the drive tripped {len(trips)} time(s), first at {first['t_s']:.3f} s (code {first['code']})"

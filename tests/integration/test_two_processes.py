@@ -61,6 +61,7 @@ import pytest
 
 from pulsectl.canbus.codec import dbc_text
 from pulsectl.canbus.e2e import COUNTER_MODULO, frame_crc
+from pulsectl.commands.options import EXIT_FAULT_STOP
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -940,7 +941,9 @@ def test_a_faulty_third_node_never_starts_the_drive_and_a_blind_controller_stops
             msg = bus.recv(timeout=0.005)
             if first_command is None and msg is not None and msg.arbitration_id == DRIVE_COMMAND:
                 first_command = time.monotonic()
-        assert controller.wait(timeout=30.0) == 0, tail(files["controller"]["stderr"].read_text())
+        # The blind controller's run ends in a safe stop (sensors stale): its exit status says so.
+        code = controller.wait(timeout=30.0)
+        assert code == EXIT_FAULT_STOP, tail(files["controller"]["stderr"].read_text())
         assert silence is not None, "the controller ended before the sensors went silent"
     finally:
         bus.shutdown()
