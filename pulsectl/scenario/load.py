@@ -16,7 +16,7 @@ import os
 import re
 import sys
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, cast
 
 from plant_model.bridge import CONE, WEDGE, powder_minimum_outlet_width
@@ -24,24 +24,9 @@ from plant_model.errors import ModelError, NoArchFreeOutletError
 from plant_model.hopper import HopperGeometry
 from plant_model.materials import Powder
 from plant_model.vibration import Drive
-from pulsectl import units
-from pulsectl.errors import QuantityError, ScenarioError, describe_value, show_value
+from pulsectl.errors import ScenarioError, describe_value, show_value
 from pulsectl.scenario import budget
-from pulsectl.scenario.schema import (
-    BOOLEAN,
-    CHOICE,
-    INTEGER,
-    NUMBER,
-    TEXT,
-    Key,
-    Section,
-    SectionValues,
-    _describe_for_number,
-    _expected,
-    _Item,
-    _number,
-    _shown,
-)
+from pulsectl.scenario.schema import Key, Section, SectionValues
 from pulsectl.scenario.sections import ROOT_KEYS, SECTIONS, TRUTH_ALTERNATIVES, TRUTH_SECTIONS
 from pulsectl.scenario.settings import Scenario
 
@@ -160,62 +145,109 @@ def parse_scenario(data: dict, source: str = "<string>") -> Scenario:
     """
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: a scenario must be a table of sections, got {describe_value(data)}")
-    root, fields = _parse_tables(data, source)
-    truth = _truth_scenario(data, source, cast(Powder, fields["powder"]))
-    return Scenario(name=root["name"], source=source, raw=copy.deepcopy(data), truth=truth, **fields)
+    _check_table_names(data, source)
+    parsed: dict[str, SectionValues] = {"": SectionValues(source, "")}
+    for key, spec in ROOT_KEYS.items():
+        _parse_key(parsed[""], key, spec, data)
+
+    def parse(name: str, label: str) -> SectionValues:
+        parent, _, child = name.rpartition(".")
+        table = data.get(name) if not parent else data.get(parent)
+        if parent:
+            table = table.get(child) if isinstance(table, dict) else None
+            if table is not None and not isinstance(table, dict):
+                raise ScenarioError(
+                    f"{source}: [{label}] must be a table of keys, got {describe_value(table)}"
+                )
+        values = parsed[name] = _parse_section(source, name, SECTIONS[name], table, label)
+        return values
+
+    fields = _build(parse)
+    return _scenario(parsed, fields, raw=copy.deepcopy(data))
 
 
-#: How the sections of the truth's pass are named in messages: ``[truth.powder]``, ...
-_TRUTH_LABELS = {name: f"truth.{name}" for name in TRUTH_SECTIONS}
+def with_values(scenario: Scenario, changes: Mapping[str, object], *, source: str | None = None) -> Scenario:
+    """The scenario with keys set to SI values, checked by the rules a file's values are checked by.
 
+    Parameters
+    ----------
+    scenario : Scenario
+        As :func:`load_scenario` or :func:`parse_scenario` built it (it keeps its parsed values).
+    changes : mapping
+        Dotted keys as in :func:`apply_overrides` (``"hopper.gap_width"``,
+        ``"truth.powder.porosity"``, ``"powder.shear_test.normal_stress"``, ``"name"``) to values
+        in SI units: a float in the SI unit of the key's dimension (m, rad, kg/m^3, ...) or for a
+        bare number, an int, a bool, the string of a choice, a list for a list key. None removes
+        the key (its default, where it has one). Nothing is written as text and parsed again.
+    source : str, optional
+        Names the new scenario in messages (default: the scenario's own).
 
-def _truth_scenario(data: dict, source: str, nominal_powder: Powder) -> Scenario | None:
-    """The plant's scenario of ``[truth]``: the nominal table with the truth's keys put in, parsed
-    with every rule (its sections named ``[truth.NAME]`` in messages); None without truth keys.
+    Raises
+    ------
+    ScenarioError
+        One line naming the source, section, key, rule and value: an unknown key, a value of the
+        wrong type, a key's rule, a rule between keys or sections.
 
-    A truth key that stands for others (:data:`TRUTH_ALTERNATIVES`: ``amplitude`` for
-    ``static_moment`` and ``vibrating_mass``, a friction angle for ``[powder.shear_test]``)
-    replaces the nominal file's alternatives; where it replaces a shear test, the angles and
-    σ0 the truth does not give keep the nominal fit's values.
+    Examples
+    --------
+    >>> s = load_scenario("scenarios/rig_a_gap160.toml")
+    >>> t = with_values(s, {"hopper.gap_width": 0.12})
+    >>> t.hopper.gap_width_m, t.raw["hopper"]["gap_width"], s.hopper.gap_width_m
+    (0.12, '0.12 m', 0.16)
+    >>> with_values(s, {"control.psi_max": 1.5})
+    Traceback (most recent call last):
+    ...
+    pulsectl.errors.ScenarioError: scenarios/rig_a_gap160.toml: [control] psi_max must be in (0, 1], got 1.5
     """
-    truth = data.get("truth") or {}
-    given = {name: truth[name] for name in TRUTH_SECTIONS if truth.get(name)}
-    if not given:
-        return None
-    merged = copy.deepcopy({k: v for k, v in data.items() if k != "truth"})
-    for name, table in given.items():
-        section = merged.setdefault(name, {})
-        pair = TRUTH_ALTERNATIVES.get(name)
-        for group, others in () if pair is None else (pair, pair[::-1]):
-            if not any(key in table for key in group):
-                continue
-            if others == ("shear_test",) and "shear_test" in section:
-                section.update(_nominal_friction(nominal_powder, [k for k in group if k not in table]))
-            for key in others:
-                section.pop(key, None)
-        section.update(copy.deepcopy(table))
-    root, fields = _parse_tables(merged, source, labels=_TRUTH_LABELS)
-    return Scenario(name=root["name"], source=source, raw=merged, **fields)
+    source = scenario.source if source is None else source
+    if not scenario.parsed:
+        raise ScenarioError(f"{source}: with_values needs a scenario built by the loader")
+    parsed = {name: values.copy(source=source) for name, values in scenario.parsed.items()}
+    written: dict[str, object] = {}
+    for dotted, value in changes.items():
+        section, key, spec = _schema_key(str(dotted), value, source)
+        values = parsed[section]
+        if value is None:
+            values.remove(key)
+            _parse_key(values, key, spec, {}, required=False)  # the default, where there is one
+            written[dotted] = None
+        else:
+            si, written[dotted], quantity = spec.from_si(values, key, value)
+            values.set(key, si, written=written[dotted], quantity=quantity)
+    fields = _build(lambda name, label: parsed[name])
+    return _scenario(parsed, fields, raw=apply_overrides(scenario.raw, written, source=source))
 
 
-def _nominal_friction(p: Powder, keys: list[str]) -> dict[str, str]:
-    """The nominal powder's φ_i, φ_st or σ0 (fitted to its shear test), written as in a file."""
-    values = {
-        "internal_friction_angle": f"{math.degrees(p.internal_friction_angle_rad)!r} deg",
-        "stationary_friction_angle": f"{math.degrees(p.stationary_friction_angle_rad)!r} deg",
-        "tensile_strength": f"{p.tensile_strength_pa!r} Pa",
-    }
-    return {key: values[key] for key in keys}
+def _schema_key(dotted: str, value: object, source: str) -> tuple[str, str, Key]:
+    """The section, key and :class:`Key` of a dotted name, or the loader's error for an unknown one."""
+    section, _, key = dotted.rpartition(".")
+    if not section:
+        if key not in ROOT_KEYS:
+            raise _unknown(SectionValues(source, ""), key, value)
+        return "", key, ROOT_KEYS[key]
+    if section not in SECTIONS:
+        raise _unknown(SectionValues(source, ""), section, {})
+    if key not in SECTIONS[section].keys:
+        raise _unknown(SectionValues(source, section), key, value)
+    return section, key, SECTIONS[section].keys[key]
 
 
-def _parse_tables(
-    data: dict, source: str, *, labels: Mapping[str, str] | None = None
-) -> tuple[SectionValues, dict[str, object]]:
-    """Every section of ``data`` checked and built: the root's values and the Scenario's fields.
+def _scenario(parsed: dict[str, SectionValues], fields: dict[str, object], *, raw: dict) -> Scenario:
+    """The Scenario of parsed and built sections, with the plant's truth where ``[truth]`` gives keys."""
+    root = parsed[""]
+    truth_parsed = _truth_values(parsed, cast(Powder, fields["powder"]))
+    truth = None
+    if truth_parsed is not None:
+        truth_fields = _build(lambda name, label: truth_parsed[name])
+        truth_raw = _truth_table(raw, cast(Powder, fields["powder"]))
+        truth = Scenario(
+            name=root["name"], source=root.source, raw=truth_raw, parsed=truth_parsed, **truth_fields
+        )
+    return Scenario(name=root["name"], source=root.source, raw=raw, truth=truth, parsed=parsed, **fields)
 
-    ``labels`` names sections in messages where not by their own name (the truth's pass).
-    """
-    labels = labels or {}
+
+def _check_table_names(data: dict, source: str) -> None:
+    """Every name at the root of ``data`` is a root key or a section (a table)."""
     root = SectionValues(source, "")
     for name, value in data.items():
         if name in ROOT_KEYS:
@@ -227,30 +259,122 @@ def _parse_tables(
                 )
             continue
         raise _unknown(root, name, value)
-    for key, spec in ROOT_KEYS.items():
-        _parse_key(root, key, spec, data)
+
+
+#: How the sections of the truth's pass are named in messages: ``[truth.powder]``, ...
+_TRUTH_LABELS = {name: f"truth.{name}" for name in TRUTH_SECTIONS}
+
+
+def _truth_values(
+    parsed: Mapping[str, SectionValues], nominal_powder: Powder
+) -> dict[str, SectionValues] | None:
+    """The plant's parsed values under ``[truth]``: the nominal ones with the truth's keys put in (its
+    sections named ``[truth.NAME]`` in messages); None without truth keys. The caller checks and
+    builds them with every rule.
+
+    A truth key that stands for others (:data:`TRUTH_ALTERNATIVES`: ``amplitude`` for
+    ``static_moment`` and ``vibrating_mass``, a friction angle for ``[powder.shear_test]``)
+    replaces the nominal file's alternatives; where it replaces a shear test, the angles and
+    σ0 the truth does not give keep the nominal fit's values.
+    """
+    given = {name: parsed[f"truth.{name}"] for name in TRUTH_SECTIONS if parsed[f"truth.{name}"].any_given()}
+    if not given:
+        return None
+    merged: dict[str, SectionValues] = {}
+    for name, values in parsed.items():
+        if name == "truth" or name.startswith("truth."):
+            merged[name] = SectionValues(values.source, name, values.label)  # the truth has no truth
+            continue
+        top = name.partition(".")[0]
+        label = _TRUTH_LABELS[top] + name[len(top) :] if top in _TRUTH_LABELS else None
+        merged[name] = values.copy(label=label)
+    for name, truth in given.items():
+        section = merged[name]
+        keys = SECTIONS[name].keys
+        pair = TRUTH_ALTERNATIVES.get(name)
+        for group, others in () if pair is None else (pair, pair[::-1]):
+            if not any(truth.given(key) for key in group):
+                continue
+            if others == ("shear_test",) and merged[f"{name}.shear_test"].any_given():
+                for key in group:
+                    if not truth.given(key):
+                        si = _nominal_friction(nominal_powder)[key]
+                        section.set(key, si, written=si)  # the fit's value, exactly
+            for key in others:
+                if key == "shear_test":
+                    sub = f"{name}.shear_test"
+                    merged[sub] = SectionValues(section.source, sub, merged[sub].label)
+                else:
+                    section.remove(key)
+                    _parse_key(section, key, keys[key], {}, required=False)
+        for key in keys:
+            if truth.given(key):
+                section.set(key, truth[key], written=truth.raw(key), quantity=truth.quantity(key))
+    return merged
+
+
+def _truth_table(data: dict, nominal_powder: Powder) -> dict:
+    """The table of the plant's truth, for :attr:`Scenario.raw`: the nominal one with ``[truth]`` put in
+    (as :func:`_truth_values` puts in the values)."""
+    truth = data.get("truth") or {}
+    merged = copy.deepcopy({k: v for k, v in data.items() if k != "truth"})
+    for name in TRUTH_SECTIONS:
+        table = truth.get(name)
+        if not table:
+            continue
+        section = merged.setdefault(name, {})
+        pair = TRUTH_ALTERNATIVES.get(name)
+        for group, others in () if pair is None else (pair, pair[::-1]):
+            if not any(key in table for key in group):
+                continue
+            if others == ("shear_test",) and "shear_test" in section:
+                angles = _nominal_friction(nominal_powder)
+                section.update(
+                    {key: _written_friction(key, angles[key]) for key in group if key not in table}
+                )
+            for key in others:
+                section.pop(key, None)
+        section.update(copy.deepcopy(table))
+    return merged
+
+
+def _nominal_friction(p: Powder) -> dict[str, float]:
+    """The nominal powder's φ_i, φ_st and σ0 (fitted to its shear test), in SI, by key."""
+    return {
+        "internal_friction_angle": p.internal_friction_angle_rad,
+        "stationary_friction_angle": p.stationary_friction_angle_rad,
+        "tensile_strength": p.tensile_strength_pa,
+    }
+
+
+def _written_friction(key: str, si: float) -> str:
+    return f"{si!r} Pa" if key == "tensile_strength" else f"{si!r} rad"
+
+
+def _build(values_of: Callable[[str, str], SectionValues]) -> dict[str, object]:
+    """Every section checked and built, in the schema's order: the Scenario's fields.
+
+    ``values_of(name, label)`` gives a section's values (the loader parses them there, from the
+    file; :func:`with_values` has them already), ``label`` its name in messages. A section's rules
+    between keys run before its sub-tables are taken, as in a file read top down.
+    """
     fields: dict[str, object] = {}
     parsed: dict[str, SectionValues] = {}
     for name, section in SECTIONS.items():
         if "." in name:
-            continue  # a sub-table, parsed with its parent
-        table = data.get(name)
-        label = labels.get(name, name)
-        values = parsed[name] = _parse_section(source, name, section, table, label)
+            continue  # a sub-table, built with its parent
+        values = parsed[name] = values_of(name, name)
+        for check in section.checks:
+            check(values)
         for child, sub in _subsections(name).items():
-            child_table = table.get(child) if isinstance(table, dict) else None
-            if child_table is not None and not isinstance(child_table, dict):
-                raise ScenarioError(
-                    f"{source}: [{label}.{child}] must be a table of keys, got {describe_value(child_table)}"
-                )
-            sub_values = parsed[f"{name}.{child}"] = _parse_section(
-                source, f"{name}.{child}", sub, child_table, f"{label}.{child}"
-            )
-            values._subsections[child] = sub_values
+            sub_values = values_of(f"{name}.{child}", f"{values.label}.{child}")
+            for check in sub.checks:
+                check(sub_values)
+            values.attach(child, sub_values)
         try:
             fields.update(section.build(values))
         except ScenarioError as exc:
-            if str(exc).startswith(f"{source}: "):
+            if str(exc).startswith(f"{values.source}: "):
                 raise  # located already, by values.error(...)
             raise ScenarioError(f"{values.where()} {exc}") from exc
         except ModelError as exc:
@@ -258,7 +382,7 @@ def _parse_tables(
     _check_arch_free(parsed["powder"], fields)
     _check_computable(parsed, fields)
     _check_level_mode(parsed["control"], parsed["sensors"])
-    return root, fields
+    return fields
 
 
 def apply_overrides(data: dict, overrides: Mapping[str, object], *, source: str = "<overrides>") -> dict:
@@ -370,90 +494,21 @@ def _parse_section(
             raise _unknown(values, key, value)
     for key, spec in section.keys.items():
         _parse_key(values, key, spec, table)
-    for check in section.checks:
-        check(values)
     return values
 
 
-def _parse_key(values: SectionValues, key: str, spec: Key, table: dict) -> None:
+def _parse_key(values: SectionValues, key: str, spec: Key, table: dict, *, required: bool = True) -> None:
+    """Parse ``table[key]`` into ``values``: its default where absent; missing where required."""
     if key in table:
         written, given = table[key], True
-    elif spec.required:
-        raise values.error(key, f"is missing: it must be {_expected(spec)}")
+    elif spec.required and required:
+        raise values.error(key, f"is missing: it must be {spec.expected()}")
     elif spec.default is None:
         return
     else:
         written, given = spec.default, False
-    quantity: Any
-    if spec.many:
-        if not isinstance(written, list):
-            raise values.error(
-                key, f"must be a list of {_expected(spec, plural=True)}, got {describe_value(written)}"
-            )
-        if spec.rows:
-            si, quantity = _parse_rows(values, key, spec, written)
-        else:
-            items = [_parse_item(values, f"{key} item {i + 1}", spec, w) for i, w in enumerate(written)]
-            si = tuple(si for si, _ in items)
-            quantity = tuple(q for _, q in items)
-    else:
-        si, quantity = _parse_item(values, key, spec, written)
-    values._items[key] = _Item(si, written, given, quantity)
-
-
-def _parse_rows(values: SectionValues, key: str, spec: Key, written: list) -> tuple[Any, Any]:
-    """A list of lists (``spec.rows`` names a row): SI values and quantities, a tuple of tuples each."""
-    si_rows, quantity_rows = [], []
-    for r, row in enumerate(written):
-        label = f"{key} {spec.rows} {r + 1}"
-        if not isinstance(row, list):
-            raise values.error(
-                label, f"must be a list of {_expected(spec, plural=True)}, got {describe_value(row)}"
-            )
-        items = [_parse_item(values, f"{label} item {i + 1}", spec, w) for i, w in enumerate(row)]
-        si_rows.append(tuple(si for si, _ in items))
-        quantity_rows.append(tuple(q for _, q in items))
-    return tuple(si_rows), tuple(quantity_rows)
-
-
-def _parse_item(values: SectionValues, label: str, spec: Key, written: object) -> tuple[Any, Any]:
-    """The SI value of one item, and its parsed quantity (for its unit) where it has one."""
-    quantity = None
-    if spec.kind in units.DIMENSIONS:
-        try:
-            quantity = units.parse(written, spec.kind)
-        except QuantityError as exc:
-            raise values.error(label, exc.reason) from exc
-        si: Any = quantity.si
-    elif spec.kind == NUMBER:
-        si = _number(written)
-        if si is None:
-            raise values.error(label, f"must be {_expected(spec)}, got {_describe_for_number(written)}")
-        if not math.isfinite(si):
-            raise values.error(label, f"must be a finite number, got {show_value(written)}")
-    elif spec.kind == INTEGER:
-        if isinstance(written, bool) or not isinstance(written, int):
-            raise values.error(label, f"must be {_expected(spec)}, got {_describe_for_number(written)}")
-        si = written
-    elif spec.kind == BOOLEAN:
-        if not isinstance(written, bool):
-            raise values.error(label, f"must be {_expected(spec)}, got {describe_value(written)}")
-        si = written
-    elif spec.kind in (TEXT, CHOICE):
-        if not isinstance(written, str):
-            raise values.error(label, f"must be {_expected(spec)}, got {describe_value(written)}")
-        si = written
-        if spec.kind == CHOICE and written not in spec.choices:
-            close = difflib.get_close_matches(written, spec.choices, n=1, cutoff=0.6)
-            hint = f' (did you mean "{close[0]}"?)' if close else ""
-            raise values.error(label, f"must be {_expected(spec)}, got {describe_value(written)}{hint}")
-    else:  # a schema bug, not a user's error
-        raise TypeError(f"unknown kind {spec.kind!r} of key {label}")
-    if spec.rule is not None and not spec.rule.test(si):
-        raise values.error(
-            label, f"{spec.rule.text}, got {_shown(written, is_quantity=quantity is not None)}"
-        )
-    return si, quantity
+    si, quantity = spec.parse(values, key, written)
+    values.set(key, si, written=written, given=given, quantity=quantity)
 
 
 def _check_arch_free(powder_values: SectionValues, fields: dict[str, object]) -> None:

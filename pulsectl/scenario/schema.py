@@ -14,13 +14,15 @@ them. A default is written as in a file ("0 s") and parsed like the user's value
 
 from __future__ import annotations
 
+import difflib
 import math
+import numbers
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from pulsectl import units
-from pulsectl.errors import ScenarioError, describe_value, show_value
+from pulsectl.errors import QuantityError, ScenarioError, describe_value, show_value
 
 # --------------------------------------------------------------------------- the schema
 
@@ -85,6 +87,138 @@ class Key:
     example: str = ""
     rows: str = ""
 
+    def expected(self, *, plural: bool = False) -> str:
+        """What the key's value must be, in words: 'a length such as "160 mm"'."""
+        return _expected(self, plural=plural)
+
+    def check(self, values: SectionValues, label: str, si: Any, shown: str) -> None:
+        """The key's rule on one SI item (the one place it is applied): text and SI values alike."""
+        if self.rule is not None and not self.rule.test(si):
+            raise values.error(label, f"{self.rule.text}, got {shown}")
+
+    def parse(self, values: SectionValues, key: str, written: object) -> tuple[Any, Any]:
+        """A value as written in a file (a TOML value): its SI value and its quantities (for units)."""
+        if not self.many:
+            return self._parse_item(values, key, written)
+        if not isinstance(written, list):
+            raise values.error(
+                key, f"must be a list of {self.expected(plural=True)}, got {describe_value(written)}"
+            )
+        if not self.rows:
+            items = [self._parse_item(values, f"{key} item {i + 1}", w) for i, w in enumerate(written)]
+            return tuple(si for si, _ in items), tuple(q for _, q in items)
+        si_rows, quantity_rows = [], []
+        for r, row in enumerate(written):
+            label = f"{key} {self.rows} {r + 1}"
+            if not isinstance(row, list):
+                raise values.error(
+                    label, f"must be a list of {self.expected(plural=True)}, got {describe_value(row)}"
+                )
+            items = [self._parse_item(values, f"{label} item {i + 1}", w) for i, w in enumerate(row)]
+            si_rows.append(tuple(si for si, _ in items))
+            quantity_rows.append(tuple(q for _, q in items))
+        return tuple(si_rows), tuple(quantity_rows)
+
+    def from_si(self, values: SectionValues, key: str, si: object) -> tuple[Any, object, Any]:
+        """A value given in SI (a float in m, a string of a choice, a list of them), checked by the
+        same kind test and rule as a written one: its SI value, how it is written, its quantities."""
+        if not self.many:
+            return self._si_item(values, key, si)
+        if not isinstance(si, list | tuple):
+            raise values.error(key, f"must be a list of {self._si_expected(plural=True)}, got {si!r}")
+        rows = [si] if not self.rows else si
+        out_si, out_written, out_q = [], [], []
+        for r, row in enumerate(rows):
+            label = f"{key} {self.rows} {r + 1}" if self.rows else key
+            if not isinstance(row, list | tuple):
+                raise values.error(label, f"must be a list of {self._si_expected(plural=True)}, got {row!r}")
+            items = [self._si_item(values, f"{label} item {i + 1}", x) for i, x in enumerate(row)]
+            out_si.append(tuple(x for x, _, _ in items))
+            out_written.append([w for _, w, _ in items])
+            out_q.append(tuple(q for _, _, q in items))
+        if not self.rows:
+            return out_si[0], out_written[0], out_q[0]
+        return tuple(out_si), out_written, tuple(out_q)
+
+    def _parse_item(self, values: SectionValues, label: str, written: object) -> tuple[Any, Any]:
+        """The SI value of one written item, and its parsed quantity (for its unit) where it has one."""
+        quantity = None
+        if self.kind in units.DIMENSIONS:
+            try:
+                quantity = units.parse(written, self.kind)
+            except QuantityError as exc:
+                raise values.error(label, exc.reason) from exc
+            si: Any = quantity.si
+        elif self.kind == NUMBER:
+            si = _number(written)
+            if si is None:
+                raise values.error(label, f"must be {self.expected()}, got {_describe_for_number(written)}")
+            if not math.isfinite(si):
+                raise values.error(label, f"must be a finite number, got {show_value(written)}")
+        elif self.kind == INTEGER:
+            if isinstance(written, bool) or not isinstance(written, int):
+                raise values.error(label, f"must be {self.expected()}, got {_describe_for_number(written)}")
+            si = written
+        elif self.kind == BOOLEAN:
+            if not isinstance(written, bool):
+                raise values.error(label, f"must be {self.expected()}, got {describe_value(written)}")
+            si = written
+        elif self.kind in (TEXT, CHOICE):
+            if not isinstance(written, str):
+                raise values.error(label, f"must be {self.expected()}, got {describe_value(written)}")
+            si = written
+            self._check_choice(values, label, written)
+        else:  # a schema bug, not a user's error
+            raise TypeError(f"unknown kind {self.kind!r} of key {label}")
+        self.check(values, label, si, _shown(written, is_quantity=quantity is not None))
+        return si, quantity
+
+    def _si_item(self, values: SectionValues, label: str, si: object) -> tuple[Any, object, Any]:
+        """One SI item: the kind's test, then the rule; a quantity is written in its SI unit, exactly."""
+        quantity = None
+        if self.kind in units.DIMENSIONS or self.kind == NUMBER:
+            if isinstance(si, bool) or not isinstance(si, numbers.Real):
+                raise values.error(label, f"must be {self._si_expected()}, got {si!r}")
+            value: Any = float(si)
+            if not math.isfinite(value):
+                raise values.error(label, f"must be {self._si_expected(finite=True)}, got {value!r}")
+            if self.kind == NUMBER:
+                written: object = value
+            else:
+                unit = units.DIMENSIONS[self.kind].si_unit
+                written = f"{value!r} {unit}"
+                quantity = units.Quantity(value, unit, self.kind)
+        elif self.kind == INTEGER:
+            if isinstance(si, bool) or not isinstance(si, numbers.Integral):
+                raise values.error(label, f"must be {self.expected()}, got {si!r}")
+            value = written = int(si)
+        elif self.kind == BOOLEAN:
+            if not isinstance(si, bool):
+                raise values.error(label, f"must be {self.expected()}, got {si!r}")
+            value = written = si
+        elif self.kind in (TEXT, CHOICE):
+            if not isinstance(si, str):
+                raise values.error(label, f"must be {self.expected()}, got {si!r}")
+            value = written = si
+            self._check_choice(values, label, si)
+        else:  # a schema bug, not a user's error
+            raise TypeError(f"unknown kind {self.kind!r} of key {label}")
+        self.check(values, label, value, _shown(written, is_quantity=quantity is not None))
+        return value, written, quantity
+
+    def _si_expected(self, *, plural: bool = False, finite: bool = False) -> str:
+        """What an SI value of the key must be, in words: 'a finite number of m'."""
+        if self.kind not in units.DIMENSIONS and self.kind != NUMBER:
+            return self.expected(plural=plural)
+        noun = "finite numbers" if plural else "a finite number" if finite else "a number"
+        return f"{noun} of {units.DIMENSIONS[self.kind].si_unit}" if self.kind != NUMBER else noun
+
+    def _check_choice(self, values: SectionValues, label: str, written: str) -> None:
+        if self.kind == CHOICE and written not in self.choices:
+            close = difflib.get_close_matches(written, self.choices, n=1, cutoff=0.6)
+            hint = f' (did you mean "{close[0]}"?)' if close else ""
+            raise values.error(label, f"must be {self.expected()}, got {describe_value(written)}{hint}")
+
 
 class SectionValues:
     """The parsed keys of one section, and how to word an error about one of them.
@@ -99,6 +233,26 @@ class SectionValues:
         self.label = section if label is None else label
         self._items: dict[str, _Item] = {}
         self._subsections: dict[str, SectionValues] = {}
+
+    def copy(self, source: str | None = None, label: str | None = None) -> SectionValues:
+        """A copy to change (its values and sub-tables are shared until set), renamed where given."""
+        new = SectionValues(
+            self.source if source is None else source, self.section, self.label if label is None else label
+        )
+        new._items = dict(self._items)
+        return new
+
+    def set(self, key: str, si: Any, *, written: object, given: bool = True, quantity: object = None) -> None:
+        """Set ``key`` to a parsed value: SI, as written (for messages and files), its quantities."""
+        self._items[key] = _Item(si, written, given, quantity)
+
+    def remove(self, key: str) -> None:
+        """Forget ``key`` (a caller then sets its default, where it has one)."""
+        self._items.pop(key, None)
+
+    def attach(self, name: str, values: SectionValues) -> None:
+        """Make ``values`` the sub-table ``[section.name]`` (parsed with its parent)."""
+        self._subsections[name] = values
 
     def subsection(self, name: str) -> SectionValues:
         """The parsed values of the sub-table ``[section.name]`` (empty where the file has none)."""
@@ -124,6 +278,11 @@ class SectionValues:
         """The value of ``key`` as written in the file (a TOML value), None where absent."""
         item = self._items.get(key)
         return None if item is None else item.written
+
+    def quantity(self, key: str) -> object:
+        """The parsed quantity of ``key`` (its unit as written), a tuple of them for a list; None else."""
+        item = self._items.get(key)
+        return None if item is None else item.quantity
 
     def shown(self, key: str) -> str:
         """The value of ``key`` as the user wrote it: ``325 mm``, ``1.35``."""

@@ -60,12 +60,11 @@ from pulsectl.scenario.schema import (
     Rule,
     Section,
     SectionValues,
-    _expected,
 )
 from pulsectl.scenario.settings import (
-    _PERCENT,
     CONTROL_MODES,
     DISTRIBUTIONS,
+    PERCENT,
     UNCERTAIN_PARAMETERS,
     CanSettings,
     ControlSettings,
@@ -246,7 +245,7 @@ def _check_shear_test(v: SectionValues) -> None:
             spec = SECTIONS["powder.shear_test"].keys[key]
             raise v.error(
                 key,
-                f"is missing: it must be {_expected(spec, plural=True)} (a shear test needs all four keys)",
+                f"is missing: it must be {spec.expected(plural=True)} (a shear test needs all four keys)",
             )
     args = [v[key] for key in _SHEAR_TEST_KEYS.values()]
     try:
@@ -292,7 +291,7 @@ def _build_powder(v: SectionValues) -> dict[str, object]:
         elif not v.given(key):
             raise v.error(
                 key,
-                f"is missing: it must be {_expected(SECTIONS['powder'].keys[key])} "
+                f"is missing: it must be {SECTIONS['powder'].keys[key].expected()} "
                 "(or give [powder.shear_test] to derive it from yield loci)",
             )
         else:
@@ -344,7 +343,7 @@ def _parse_spread(v: SectionValues, name: str) -> ParameterSpread:
     written = v[name]
     if kind == NUMBER:
         return ParameterSpread(name, float(written), relative=False)
-    match = _PERCENT.fullmatch(written)
+    match = PERCENT.fullmatch(written)
     if match is not None:
         value, relative = float(match.group(1)) / 100.0, True
     else:

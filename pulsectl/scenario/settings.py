@@ -11,7 +11,7 @@ import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from plant_model.hopper import HopperGeometry
 from plant_model.materials import Fluid, Powder
@@ -159,6 +159,9 @@ class Scenario:
     #: The plant's own scenario where ``[truth]`` overrides keys for the plant alone (the simulated
     #: plant runs on it; the design, the controller and tuning on this one); None without a truth.
     truth: Scenario | None = None
+    #: The loader's parsed values by section (``""`` the root), which :meth:`with_values` changes;
+    #: empty for a scenario built by hand.
+    parsed: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.fill_volume_m3) and self.fill_volume_m3 > 0.0):
@@ -170,6 +173,13 @@ class Scenario:
                 f"{self.source}: outlet_when_idle must be one of {', '.join(OUTLET_IDLE_BEHAVIOURS)}, "
                 f"got {self.outlet_when_idle!r}"
             )
+
+    def with_values(self, changes: Mapping[str, object], *, source: str | None = None) -> Scenario:
+        """This scenario with keys set to SI values, under the rules of a file's values:
+        ``s.with_values({"hopper.gap_width": 0.12})`` (see :func:`pulsectl.scenario.load.with_values`)."""
+        from pulsectl.scenario.load import with_values  # the loader builds Scenario: no import at the top
+
+        return with_values(self, changes, source=source)
 
     @property
     def initial_mass_kg(self) -> float:
@@ -210,7 +220,8 @@ UNCERTAIN_PARAMETERS: Mapping[str, UncertainParameter] = {
 #: Sampling distributions: the spread is the standard deviation of a normal, or
 #: the half-width of a uniform, around the nominal value.
 DISTRIBUTIONS = ("normal", "uniform")
-_PERCENT = re.compile(r"\s*(?:±|\+/-|\+-)?\s*((?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*%\s*")
+#: A relative spread as written: "15 %", "±15 %".
+PERCENT = re.compile(r"\s*(?:±|\+/-|\+-)?\s*((?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*%\s*")
 
 
 @dataclass(frozen=True)
