@@ -37,6 +37,7 @@ __all__ = [
     "Runner",
     "SchedulerError",
     "SerialRunner",
+    "longest_first",
     "make_runner",
     "split",
 ]
@@ -78,8 +79,19 @@ class Runner:
     #: Name shown in outputs.
     kind: str = "in-process"
 
-    def map(self, fn: Callable[..., Any], tasks: Sequence[tuple], *, desc: str | None = None) -> list[Any]:
-        """``[fn(*task) for task in tasks]``, in order; see the module for Ctrl-C."""
+    def map(
+        self,
+        fn: Callable[..., Any],
+        tasks: Sequence[tuple],
+        *,
+        desc: str | None = None,
+        costs: Sequence[float] | None = None,
+    ) -> list[Any]:
+        """``[fn(*task) for task in tasks]``, in order; see the module for Ctrl-C.
+
+        ``costs`` (an estimate per task, any unit): a runner with several workers starts the
+        costliest first, so that no long task starts last and runs alone; results stay in task order.
+        """
         raise NotImplementedError
 
     def close(self) -> None:
@@ -101,7 +113,7 @@ class SerialRunner(Runner):
     def describe(self) -> str:
         return "in-process"
 
-    def map(self, fn, tasks, *, desc=None):
+    def map(self, fn, tasks, *, desc=None, costs=None):
         results: list[Any] = [None] * len(tasks)
         done = [False] * len(tasks)
         bar = _progress(len(tasks), desc)
@@ -188,10 +200,12 @@ class PoolRunner(Runner):
             )
         return self._pool
 
-    def map(self, fn, tasks, *, desc=None):
+    def map(self, fn, tasks, *, desc=None, costs=None):
         pool = self._executor()
+        futures: list[Any] = [None] * len(tasks)
         with _stop_signals_blocked():  # the first submit forks the workers
-            futures = [pool.submit(fn, *task) for task in tasks]
+            for i in longest_first(len(tasks), costs):
+                futures[i] = pool.submit(fn, *tasks[i])
 
         def cancel(pending):
             for f in pending:
@@ -259,10 +273,12 @@ class DaskRunner(Runner):
     def describe(self) -> str:
         return f"dask at {self.address}, {self.workers} worker thread{'s' if self.workers != 1 else ''}"
 
-    def map(self, fn, tasks, *, desc=None):
+    def map(self, fn, tasks, *, desc=None, costs=None):
         from dask.distributed import as_completed
 
-        futures = [self._client.submit(fn, *task, pure=False) for task in tasks]
+        futures: list[Any] = [None] * len(tasks)
+        for i in longest_first(len(tasks), costs):
+            futures[i] = self._client.submit(fn, *tasks[i], pure=False)
 
         def completed(fs):
             return as_completed(fs, loop=self._client.loop)
@@ -281,6 +297,19 @@ class DaskRunner(Runner):
 
     def close(self) -> None:
         self._client.close()
+
+
+def longest_first(n: int, costs: Sequence[float] | None) -> list[int]:
+    """The order to start ``n`` tasks in: by decreasing cost (ties and no costs: task order).
+
+    >>> longest_first(4, [1.0, 5.0, 2.0, 5.0])
+    [1, 3, 2, 0]
+    """
+    if costs is None:
+        return list(range(n))
+    if len(costs) != n:
+        raise ValueError(f"costs must have one estimate per task ({n}), got {len(costs)}")
+    return sorted(range(n), key=lambda i: -costs[i])
 
 
 def make_runner(workers: int | None = None, scheduler: str | None = None) -> Runner:

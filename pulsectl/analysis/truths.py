@@ -3,9 +3,10 @@
 ``pulsectl simulate SCENARIO --truths N [--seed S]`` draws N parameter sets from the
 scenario's ``[uncertainty]`` section (:func:`pulsectl.analysis.uncertainty.sample_parameters`,
 the draws ``pulsectl tune`` makes, reproducible by seed), makes each the ``[truth]`` of the
-scenario (its keys written as in a file and parsed by the loader, so each truth obeys
-every rule) and runs the scenario's own controller, designed on the nominal values, on
-each plant: in-process, or on a process pool or Dask (:mod:`pulsectl.analysis.parallel`).
+scenario (its SI values set by :meth:`Scenario.with_values`, so each truth obeys every rule of
+a file) and runs the scenario's own controller, designed on the nominal values, on each
+plant: in-process, or on a process pool or Dask (:mod:`pulsectl.analysis.parallel`), the
+truths whose closed-form discharge is longest started first.
 
 A run keeps no trace: its rows and events go to a :class:`~pulsectl.simulation.run.NullRecorder`
 and its summary comes from running aggregates, so a batch holds one row of numbers per
@@ -22,16 +23,14 @@ from typing import Any
 
 import numpy as np
 
-from pulsectl import units
 from pulsectl.analysis.parallel import Interrupted, Runner
 from pulsectl.analysis.uncertainty import ParameterSamples, sample_parameters
 from pulsectl.errors import ScenarioError
-from pulsectl.scenario.load import apply_overrides, parse_scenario
-from pulsectl.scenario.schema import NUMBER
+from pulsectl.scenario.adapters import true_design
 from pulsectl.scenario.settings import UNCERTAIN_PARAMETERS, Scenario
 from pulsectl.simulation.run import NullRecorder, Simulation
 
-__all__ = ["TruthBatch", "TruthRow", "draw_truths", "run_truth", "simulate_truths", "truth_overrides"]
+__all__ = ["TruthBatch", "TruthRow", "draw_truths", "run_truth", "simulate_truths", "truth_values"]
 
 #: A cycle's peak may exceed psi_max by this much and still count as within it (round-off).
 PSI_TOL = 1e-9
@@ -175,33 +174,30 @@ def draw_truths(scenario: Scenario, n: int, *, seed: int | None = None) -> Param
     return draws
 
 
-def truth_overrides(draws: ParameterSamples, i: int) -> dict[str, object]:
-    """The ``[truth]`` keys of draw ``i``, written as in a file: ``{"truth.powder.porosity": 0.71, ...}``.
+def truth_values(draws: ParameterSamples, i: int) -> dict[str, float]:
+    """The ``[truth]`` keys of draw ``i`` in SI, for :meth:`Scenario.with_values`:
+    ``{"truth.powder.porosity": 0.71, "truth.hopper.volume_below_gap": 0.0412, ...}``.
 
-    >>> from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
+    >>> from pulsectl.scenario.load import load_scenario
     >>> base = load_scenario("scenarios/rig_a_gap160.toml")
-    >>> s = parse_scenario(apply_overrides(base.raw, {"uncertainty.volume_below_gap": "10 %"}))
+    >>> s = base.with_values({"uncertainty.volume_below_gap": "10 %"})
     >>> draws = draw_truths(s, 3, seed=1)
-    >>> truth_overrides(draws, 0) == {"truth.hopper.volume_below_gap": f"{float(draws.values[0, 0])!r} m^3"}
+    >>> truth_values(draws, 0) == {"truth.hopper.volume_below_gap": float(draws.values[0, 0])}
     True
     """
-    out: dict[str, object] = {}
-    for name, value in zip(draws.names, draws.values[i], strict=True):
-        parameter = UNCERTAIN_PARAMETERS[name]
-        v = float(value)
-        written = v if parameter.kind == NUMBER else f"{v!r} {units.DIMENSIONS[parameter.kind].si_unit}"
-        out[f"truth.{parameter.section}.{name}"] = written
-    return out
+    return {
+        f"truth.{UNCERTAIN_PARAMETERS[name].section}.{name}": float(value)
+        for name, value in zip(draws.names, draws.values[i], strict=True)
+    }
 
 
 def run_truth(
-    data: dict, source: str, index: int, parameters: dict[str, float], until_s: float | None
+    scenario: Scenario, index: int, parameters: dict[str, float], until_s: float | None
 ) -> TruthRow:
-    """Parse one truth's scenario table and run its controller on its plant, keeping no trace.
+    """Run the scenario's controller on its plant (its ``[truth]``), keeping no trace.
 
     A module-level function of picklable arguments: what a worker of a pool or a Dask cluster runs.
     """
-    scenario = parse_scenario(data, source)
     # Peaks are exact from the event rows alone (Ψ is monotone between events): no sample ticks.
     sim = Simulation(scenario, until_s=until_s, sample_interval_s=math.inf, recorder=NullRecorder())
     s = sim.run().summary
@@ -231,6 +227,17 @@ def run_truth(
     )
 
 
+def truth_cost(scenario: Scenario, until_s: float | None) -> float:
+    """An estimate of a truth's run time, in simulated s: its closed-form discharge time (Eq. 23),
+    cut at ``until_s``. A run's events grow with its simulated time (the controller's period is the
+    nominal one), so a pool starts the truths of the largest first."""
+    design = true_design(scenario)
+    if design is None or design.eq23_silo_discharge_time_s is None:
+        return math.inf if until_s is None else until_s
+    t = design.eq23_silo_discharge_time_s
+    return t if until_s is None else min(t, until_s)
+
+
 def simulate_truths(
     scenario: Scenario,
     n: int,
@@ -247,15 +254,15 @@ def simulate_truths(
     """
     draws = draw_truths(scenario, n, seed=seed)
     tasks: list[tuple] = []
+    costs: list[float] = []
     for i in range(len(draws)):
-        overrides = truth_overrides(draws, i)
-        source = f"{scenario.source} truth {i + 1}"
-        data = apply_overrides(scenario.raw, overrides, source=source)
-        parse_scenario(data, source)  # refuse a bad draw here, in one line, before the batch
+        # A bad draw is refused here, in one line, before the batch.
+        truth = scenario.with_values(truth_values(draws, i), source=f"{scenario.source} truth {i + 1}")
         parameters = {name: float(v) for name, v in zip(draws.names, draws.values[i], strict=True)}
-        tasks.append((data, source, i + 1, parameters, until_s))
+        tasks.append((truth, i + 1, parameters, until_s))
+        costs.append(truth_cost(truth, until_s))
     try:
-        rows, status = runner.map(run_truth, tasks, desc="truths"), "ok"
+        rows, status = runner.map(run_truth, tasks, desc="truths", costs=costs), "ok"
     except Interrupted as exc:
         rows = [r for r, done in zip(exc.results, exc.done, strict=True) if done]
         status = "interrupted"

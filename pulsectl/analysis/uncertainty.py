@@ -10,8 +10,9 @@ section does not change the draws of the others, and the same seed gives the
 same samples on every machine.
 
 Draws are clipped to valid ranges: porosity into (1 − 0.95³, 1) by 1e-6
-(Eq. 12), k_inf into [0, 1], every other parameter to at least 1 % of its
-nominal value (they must stay > 0).
+(Eq. 12), k_inf into [0, 1], every other parameter to at least ``[uncertainty] floor``
+of its nominal value (default 25 %: a physical bound, see
+:class:`~pulsectl.scenario.settings.UncertaintySettings`).
 """
 
 from __future__ import annotations
@@ -30,8 +31,6 @@ from pulsectl.scenario.settings import UNCERTAIN_PARAMETERS, Scenario
 
 __all__ = ["ParameterSamples", "nominal_value", "sample_parameters"]
 
-#: Lowest value a positive parameter is clipped to, as a share of its nominal value.
-MIN_SHARE_OF_NOMINAL = 0.01
 _POROSITY_MARGIN = 1e-6
 
 
@@ -110,9 +109,9 @@ def sample_parameters(scenario: Scenario, *, samples: int | None = None) -> Para
 
     Examples
     --------
-    >>> from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
+    >>> from pulsectl.scenario.load import load_scenario
     >>> base = load_scenario("scenarios/rig_a_gap160.toml")
-    >>> s = parse_scenario(apply_overrides(base.raw, {"uncertainty.porosity": 0.02, "uncertainty.seed": 1}))
+    >>> s = base.with_values({"uncertainty.porosity": 0.02, "uncertainty.seed": 1})
     >>> draws = sample_parameters(s)
     >>> draws.names, draws.values.shape, bool(abs(draws.values.mean() - 0.722) < 0.005)
     (('porosity',), (100, 1), True)
@@ -131,7 +130,7 @@ def sample_parameters(scenario: Scenario, *, samples: int | None = None) -> Para
         rng = np.random.default_rng([u.seed, order.index(spread.name)])
         z = rng.standard_normal(n) if u.distribution == "normal" else rng.uniform(-1.0, 1.0, n)
         width = spread.spread * abs(x0) if spread.relative else spread.spread
-        columns.append(_clip(spread.name, x0 + width * z, x0))
+        columns.append(_clip(spread.name, x0 + width * z, x0, u.floor))
     return ParameterSamples(
         names=names,
         nominal=nominal,
@@ -142,12 +141,12 @@ def sample_parameters(scenario: Scenario, *, samples: int | None = None) -> Para
     )
 
 
-def _clip(name: str, x: np.ndarray, nominal: float) -> np.ndarray:
+def _clip(name: str, x: np.ndarray, nominal: float, floor: float) -> np.ndarray:
     if name == "porosity":
         return np.clip(x, 1.0 - MAX_PACKING_DENSITY + _POROSITY_MARGIN, 1.0 - _POROSITY_MARGIN)
     if name == "k_inf":
         return np.clip(x, 0.0, 1.0)
-    return np.maximum(x, MIN_SHARE_OF_NOMINAL * nominal)
+    return np.maximum(x, floor * nominal)
 
 
 def sample_inputs(scenario: Scenario, draws: ParameterSamples | None) -> list[PlantInputs]:

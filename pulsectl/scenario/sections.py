@@ -327,6 +327,7 @@ def _uncertainty_keys() -> dict[str, Key]:
         "seed": Key(INTEGER, default=0, rule=NON_NEGATIVE, example="1"),
         "share": Key(NUMBER, default=0.95, rule=FRACTION, example="0.95"),
         "distribution": Key(CHOICE, default="normal", choices=DISTRIBUTIONS),
+        "floor": Key(NUMBER, default=0.25, rule=OPEN_FRACTION, example="0.25"),
     }
     for name, parameter in UNCERTAIN_PARAMETERS.items():
         keys[name] = (
@@ -367,7 +368,7 @@ def _uncertainty_spreads(v: SectionValues) -> tuple[ParameterSpread, ...]:
 
 def _check_uncertainty(v: SectionValues) -> None:
     spreads = _uncertainty_spreads(v)
-    others = [k for k in ("samples", "seed", "share", "distribution") if v.given(k)]
+    others = [k for k in ("samples", "seed", "share", "distribution", "floor") if v.given(k)]
     if others and not spreads:
         raise ScenarioError(
             f"{v.where()} needs at least one parameter spread ({', '.join(UNCERTAIN_PARAMETERS)}), "
@@ -386,6 +387,7 @@ def _build_uncertainty(v: SectionValues) -> dict[str, object]:
             seed=v["seed"],
             share=v["share"],
             distribution=v["distribution"],
+            floor=v["floor"],
         )
     }
 

@@ -262,6 +262,10 @@ class UncertaintySettings:
         Share of the samples that must keep Ψ <= psi_max, in (0, 1].
     distribution : str
         One of :data:`DISTRIBUTIONS`.
+    floor : float
+        The lowest value a draw of a parameter with a dimension takes, as a share of its nominal
+        value, in (0, 1): a plant far below it (d_eff at 1 %: a discharge 10⁴ times as long) is
+        another powder, not an uncertain one.
     """
 
     spreads: tuple[ParameterSpread, ...]
@@ -269,6 +273,7 @@ class UncertaintySettings:
     seed: int = 0
     share: float = 0.95
     distribution: str = "normal"
+    floor: float = 0.25
 
     def __post_init__(self) -> None:
         if not self.spreads:
@@ -277,6 +282,8 @@ class UncertaintySettings:
             raise ScenarioError(f"samples must be an integer >= 1, got {self.samples!r}")
         if not 0.0 < self.share <= 1.0:
             raise ScenarioError(f"share must be in (0, 1], got {self.share!r}")
+        if not 0.0 < self.floor < 1.0:
+            raise ScenarioError(f"floor must be in (0, 1), got {self.floor!r}")
         if self.distribution not in DISTRIBUTIONS:
             raise ScenarioError(
                 f"distribution must be one of {', '.join(DISTRIBUTIONS)}, got {self.distribution!r}"

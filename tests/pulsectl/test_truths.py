@@ -17,7 +17,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from pulsectl.analysis.parallel import PoolRunner, SerialRunner
-from pulsectl.analysis.truths import run_truth, simulate_truths, truth_overrides
+from pulsectl.analysis.truths import run_truth, simulate_truths, truth_values
 from pulsectl.analysis.uncertainty import sample_parameters
 from pulsectl.cli import main
 from pulsectl.commands.options import EXIT_INTERRUPTED
@@ -29,6 +29,8 @@ from pulsectl.simulation.run import NullRecorder, Simulation, simulate
 ROOT = Path(__file__).resolve().parents[2]
 RIG_A_160 = ROOT / "scenarios" / "rig_a_gap160.toml"
 UNCERTAIN = ROOT / "scenarios" / "rig_a_gap160_ramps3s_uncertain.toml"
+#: The SI units of the parameters UNCERTAIN draws.
+UNITS = {"permeation_size": "m", "volume_below_gap": "m^3", "amplitude": "m", "v_c": "m/s", "k_inf": ""}
 
 
 def volume_only(spread="20 %", seed=3):
@@ -72,7 +74,12 @@ def test_each_truth_is_the_run_of_its_truth_keys():
     s = load_scenario(UNCERTAIN)
     batch = simulate_truths(s, 3, runner=SerialRunner(), until_s=900.0)
     for i, row in enumerate(batch.rows):
-        alone = parse_scenario(apply_overrides(s.raw, truth_overrides(batch.draws, i)), source="one truth")
+        # Independent of with_values: the draw written in SI as in a file, parsed by the loader.
+        written = {
+            k: f"{v!r} {UNITS[k.rpartition('.')[2]]}" if UNITS[k.rpartition(".")[2]] else v
+            for k, v in truth_values(batch.draws, i).items()
+        }
+        alone = parse_scenario(apply_overrides(s.raw, written), source="one truth")
         for name, value in row.parameters.items():
             section = {"permeation_size": "powder", "volume_below_gap": "hopper", "amplitude": "drive"}.get(
                 name
@@ -151,7 +158,7 @@ def test_a_truth_far_in_the_tail_runs_to_empty():
         "truth.hopper.volume_below_gap": "0.03798429159061273 m^3",
         "truth.drive.amplitude": "0.0010661236482810553 m",
     }
-    row = run_truth(apply_overrides(s.raw, tail), "tail truth", 25, {}, None)
+    row = run_truth(parse_scenario(apply_overrides(s.raw, tail), "tail truth"), 25, {}, None)
     assert row.status == "empty" and row.duration_s > 1e5
     assert row.throughput_ratio == pytest.approx(1.0, abs=0.02)
 

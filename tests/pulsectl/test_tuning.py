@@ -354,7 +354,17 @@ def test_draws_are_clipped_to_valid_ranges(rig_a):
     por, k_inf, v_c = (d.values[:, d.names.index(k)] for k in ("porosity", "k_inf", "v_c"))
     assert por.min() > 1 - 0.95**3 and por.max() < 1.0
     assert k_inf.min() >= 0.0 and k_inf.max() <= 1.0
-    assert v_c.min() >= 0.01 * 0.05
+    assert v_c.min() == 0.25 * 0.05 and np.mean(v_c == 0.25 * 0.05) > 0.3  # [uncertainty] floor's default
+    higher = sample_parameters(rig_a.with_values({**wild, "uncertainty.floor": 0.5}))
+    v_c_higher = higher.values[:, higher.names.index("v_c")]
+    assert v_c_higher.min() == 0.5 * 0.05  # the user's floor
+    above = v_c > 0.5 * 0.05
+    assert np.array_equal(v_c_higher[above], v_c[above])  # the draws above both floors are the same
+
+
+def test_the_floor_is_a_share_of_the_nominal_in_0_1(rig_a):
+    with pytest.raises(ScenarioError, match=r"\[uncertainty\] floor must be in \(0, 1\), got 1.0$"):
+        rig_a.with_values({"uncertainty.v_c": "10 %", "uncertainty.floor": 1.0})
 
 
 @pytest.mark.parametrize(
