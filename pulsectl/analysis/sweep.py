@@ -5,9 +5,9 @@ key of the scenario schema; several ``--vary`` give their grid (the first
 varies slowest). A variation is ``KEY=START:STOP:COUNT`` (numbers, or
 quantities with units; the values are spaced evenly in the unit of START) or
 ``KEY=V1,V2,...`` (any kind, choices too). Every point is the scenario with
-the keys replaced (:func:`pulsectl.scenario.load.apply_overrides`) and parsed again
-(:func:`pulsectl.scenario.load.parse_scenario`), so a bad value gets the loader's
-one-line error before anything runs. Each point is evaluated by
+its SI values set by :meth:`~pulsectl.scenario.settings.Scenario.with_values` (the loader's
+rules on the values, no text parsed again), so a bad value gets the loader's one-line error
+before anything runs. Each point is evaluated by
 :func:`pulsectl.scenario.adapters.design_scenario` (the numbers of ``pulsectl design``),
 plus its pulse schedule (``[control]`` t_op/t_idle, else Eqs. 33-34) through the
 cycle evaluator with the drive's ramps (:class:`pulsectl.analysis.cycles.RampCycleMap`).
@@ -33,7 +33,7 @@ from pulsectl.analysis.cycles import EvaluationError, RampCycleMap
 from pulsectl.analysis.parallel import Interrupted, Runner, SerialRunner, split
 from pulsectl.errors import PulsectlError, QuantityError, describe_value
 from pulsectl.scenario.adapters import design_scenario, plant_inputs, schedule_times
-from pulsectl.scenario.load import apply_overrides, parse_scenario
+from pulsectl.scenario.load import apply_overrides
 from pulsectl.scenario.schema import INTEGER, NUMBER
 from pulsectl.scenario.sections import SECTIONS
 from pulsectl.scenario.settings import Scenario
@@ -71,6 +71,13 @@ class Variation:
     written: tuple[Any, ...]
     si: tuple[float | None, ...]
     unit: str
+
+    def value(self, i: int) -> Any:
+        """Value ``i`` as :meth:`Scenario.with_values` takes it: SI for a number, else as written."""
+        x = self.si[i]
+        if x is None:
+            return self.written[i]
+        return self.written[i] if isinstance(self.written[i], int) else x
 
     @property
     def si_column(self) -> str:
@@ -328,10 +335,9 @@ def points_of(
     indices = list(itertools.product(*(range(len(v.written)) for v in variations)))
     scenarios = []
     for idx in indices:
-        overrides = {v.key: v.written[i] for v, i in zip(variations, idx, strict=True)}
-        shown = ", ".join(f"{k} = {w}" for k, w in overrides.items())
-        data = apply_overrides(scenario.raw, overrides, source=f"{scenario.source} with {shown}")
-        scenarios.append(parse_scenario(data, source=f"{scenario.source} with {shown}"))
+        shown = ", ".join(f"{v.key} = {v.written[i]}" for v, i in zip(variations, idx, strict=True))
+        values = {v.key: v.value(i) for v, i in zip(variations, idx, strict=True)}
+        scenarios.append(scenario.with_values(values, source=f"{scenario.source} with {shown}"))
     return indices, scenarios
 
 
