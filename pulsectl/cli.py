@@ -13,11 +13,8 @@ import os
 import sys
 from collections.abc import Sequence
 
-import numpy as np
-
-from plant_model.errors import ModelError
 from pulsectl import __version__
-from pulsectl.commands import COMMANDS
+from pulsectl.commands import COMMANDS, module_of, summary
 from pulsectl.commands.options import (
     EXIT_ERROR,
     EXIT_INTERRUPTED,
@@ -29,7 +26,10 @@ from pulsectl.errors import OptionError, PulsectlError
 log = logging.getLogger("pulsectl")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None, *, every: bool = True) -> argparse.ArgumentParser:
+    """The parser of ``pulsectl``: every command's in full, or (``every=False``) only ``command``'s
+    (None: none), the others as their line of ``pulsectl --help``, so that only the module of the
+    command that runs is imported (start-up: ``pulsectl --help`` imports no command module)."""
     parser = argparse.ArgumentParser(
         prog="pulsectl",
         description="Simulate and control the pulsed discharge of cohesive powder from a vibrating hopper.",
@@ -38,8 +38,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks of expected errors")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for module in COMMANDS:
-        module.add_parser(sub)
+    if command is not None and not every:
+        module_of(command).add_parser(sub)
+    for name in COMMANDS:
+        if name in sub.choices:
+            continue  # added already, by a module with several commands (plant, controller)
+        if every:
+            module_of(name).add_parser(sub)
+        else:
+            sub.add_parser(name, help=summary(name), add_help=False)
     for command in (parser, *sub.choices.values()):
         command.formatter_class = DefaultsHelpFormatter  # every option's default in its --help
     return parser
@@ -47,12 +54,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``pulsectl`` command line; returns the exit status."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_in(argv), every=False)
     try:
         args = parser.parse_args(argv)
     except OptionError as exc:  # an option whose action checks its items (--bus-kwargs)
         print(f"pulsectl: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_ERROR
+    import numpy as np  # after the arguments: --help and usage errors need neither numpy nor the model
+
+    from plant_model.errors import ModelError
     level = (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
@@ -80,6 +91,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("pulsectl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def _command_in(argv: Sequence[str]) -> str | None:
+    """The command ``argv`` names: its first argument that is not an option (the top level's options
+    take no value), where that is a command; else None."""
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return first if first in COMMANDS else None
 
 
 #: Packages whose RuntimeError or ValueError means "the numbers went out of range", not a bug of ours.

@@ -19,6 +19,7 @@ from pulsectl.analysis.calibration import (
     trace_data,
 )
 from pulsectl.canbus.trace import read_sensor_trace
+from pulsectl.commands import summary
 from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option, signals_held
 from pulsectl.errors import OutputError
 from pulsectl.files import atomic_write, dumps_json, save_png
@@ -30,7 +31,7 @@ FILE_NAMES = {"scenario": "calibrated.toml", "result": "calibration.json", "plot
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate",
-        help="fit scenario keys to your own measurements, with standard errors and identifiability",
+        help=summary("calibrate"),
         description=(
             "Fit scenario keys (as pulsectl sweep --vary names them) to measured data by weighted least "
             "squares: steady flows, cycle times and bridging observations through the closed form, a "

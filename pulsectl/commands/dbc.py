@@ -6,12 +6,13 @@ import argparse
 import sys
 
 from pulsectl.canbus.codec import dbc_text
+from pulsectl.commands import summary
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "dbc",
-        help="print the DBC of the CAN message set (pulsectl dbc > hopper.dbc)",
+        help=summary("dbc"),
         description="Print the DBC file of the message set: ids, lengths, cycle times, signals with "
         "scales, units, ranges and named values (HS_Level's not_available: a hopper without a level "
         "probe), DriveCommand, DriveStatus, HopperSensors, HopperWeight (a weighed hopper only) and "

@@ -31,6 +31,7 @@ from pulsectl.canbus.bus import read_log
 from pulsectl.canbus.canopen.network import is_connection_set_frame
 from pulsectl.canbus.canopen.traffic import VERDICTS, decode_cia402_frames, format_cia402_record
 from pulsectl.canbus.codec import REJECTIONS, MessageCodec
+from pulsectl.commands import summary
 from pulsectl.commands.options import node_id_option
 from pulsectl.files import dumps_json
 
@@ -38,7 +39,7 @@ from pulsectl.files import dumps_json
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "decode",
-        help="decode a CAN log (.blf, .asc) with the DBC: signals, units and E2E verdict of every frame",
+        help=summary("decode"),
         description=(
             "Decode every frame of a CAN log (BLF, ASC, or another format python-can reads, by "
             "extension) with the DBC of the message set, in order, as a receiver judges it: time, "

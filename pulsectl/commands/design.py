@@ -9,6 +9,7 @@ from typing import Any
 
 from plant_model.bridge import G
 from plant_model.design import HopperDesign
+from pulsectl.commands import summary
 from pulsectl.commands.options import load_checked
 from pulsectl.files import dumps_json
 from pulsectl.scenario.adapters import design_scenario
@@ -18,7 +19,7 @@ from pulsectl.scenario.settings import Scenario
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "design",
-        help="b_min, both bottlenecks and the Ψ_max pulse schedule, in closed form",
+        help=summary("design"),
         description=(
             "Compute b_min of the annular gap and the outlet at rest and under the configured "
             "vibration, steady velocities, t76, the mass flows ṁ_I and ṁ_II, which bottleneck "

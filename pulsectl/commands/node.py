@@ -11,6 +11,7 @@ from pulsectl.canbus.canopen.loop import DEFAULT_DRIVE_NODE_ID
 from pulsectl.canbus.canopen.master import MASTER_NODE_ID, make_master
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.realtime import run_controller_node, run_plant_node
+from pulsectl.commands import summary
 from pulsectl.commands.options import (
     EXIT_INTERRUPTED,
     load_checked,
@@ -25,10 +26,10 @@ from pulsectl.files import dumps_json
 NODES = {
     "plant": (
         run_plant_node,
-        "the simulated vibrator drive and hopper sensors, in real time",
+        summary("plant"),
         ("VibratorDrive", "HopperSensors"),
     ),
-    "controller": (run_controller_node, "the pulse controller, in real time", ("PulseController",)),
+    "controller": (run_controller_node, summary("controller"), ("PulseController",)),
 }
 
 

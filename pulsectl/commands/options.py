@@ -10,12 +10,15 @@ import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from pulsectl.canbus.faults import scenario_faults
 from pulsectl.errors import OptionError, OutputError, QuantityError
-from pulsectl.scenario.load import load_scenario
-from pulsectl.scenario.settings import Scenario
-from pulsectl.units import parse_quantity
+
+if TYPE_CHECKING:
+    from pulsectl.scenario.settings import Scenario
+
+# The options of every command are built for `pulsectl --help`: the loader, the units (pint) and
+# the DBC are imported where a command runs, not here (start-up, issue 24).
 
 #: Exit status of an expected error (bad input, missing file).
 EXIT_ERROR = 2
@@ -39,6 +42,9 @@ def load_checked(path: str) -> Scenario:
     The loader knows no DBC; every command checks the faults here, so that a misspelt
     message is a one-line error whichever command reads the file, not only one on a bus.
     """
+    from pulsectl.canbus.faults import scenario_faults
+    from pulsectl.scenario.load import load_scenario
+
     scenario = load_scenario(path)
     scenario_faults(scenario)
     return scenario
@@ -81,6 +87,8 @@ def time_option(flag: str, text: str | None, *, allow_zero: bool = False) -> flo
     """
     if text is None:
         return None
+    from pulsectl.units import parse_quantity
+
     try:
         seconds = parse_quantity(text, "time")
     except QuantityError as exc:

@@ -32,6 +32,7 @@ from pulsectl.canbus.bus import open_log, simulated_bus_pair
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.loop import CanLoop
+from pulsectl.commands import summary
 from pulsectl.commands.options import (
     EXIT_ERROR,
     EXIT_INTERRUPTED,
@@ -53,7 +54,7 @@ log = logging.getLogger(__name__)
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "simulate",
-        help="simulate the pulsed discharge over time and write its trace, events, summary and plot",
+        help=summary("simulate"),
         description=(
             "Run the discrete-event plant (mass balance, drive, bridging) under the pulse controller "
             "of the scenario's [control], from the full silo until it is empty, print a summary and "

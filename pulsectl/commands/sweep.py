@@ -10,6 +10,7 @@ from pathlib import Path
 from pulsectl.analysis.figures import plot_sweep
 from pulsectl.analysis.parallel import SerialRunner, make_runner
 from pulsectl.analysis.sweep import SweepResult, parse_vary, points_of, sweep
+from pulsectl.commands import summary
 from pulsectl.commands.options import (
     interrupted,
     load_checked,
@@ -29,7 +30,7 @@ MAX_PRINTED_ROWS = 60
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "sweep",
-        help="the closed-form design over ranges of scenario keys (Fig. 6 for hopper.gap_width)",
+        help=summary("sweep"),
         description=(
             "Evaluate the closed-form design (pulsectl design) and the pulse schedule with the drive's ramps "
             "at every point of a range of scenario keys; several --vary give their grid. Writes CSV and a "

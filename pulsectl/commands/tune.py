@@ -11,6 +11,7 @@ from pulsectl.analysis.figures import plot_tune_heatmap
 from pulsectl.analysis.parallel import Interrupted, SerialRunner, make_runner
 from pulsectl.analysis.tuning import DEFAULT_GRID, DEFAULT_SPAN, GridResult, TuneResult, tune_schedule
 from pulsectl.analysis.uncertainty import sample_parameters
+from pulsectl.commands import summary
 from pulsectl.commands.options import (
     interrupted,
     load_checked,
@@ -32,7 +33,7 @@ EXIT_INFEASIBLE = 1
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "tune",
-        help="the t_op/t_idle of highest mean throughput with Ψ <= psi_max in every cycle",
+        help=summary("tune"),
         description=(
             "Search operation and idle times around the Eqs. 33-34 schedule for the highest steady mean "
             "throughput that keeps Ψ <= psi_max in every cycle from start-up, with the drive's ramps; with "

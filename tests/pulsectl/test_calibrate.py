@@ -21,7 +21,7 @@ from numpy.testing import assert_allclose
 
 from pulsectl.analysis import calibration as cal
 from pulsectl.cli import EXIT_ERROR, main
-from pulsectl.commands import COMMANDS
+from pulsectl.commands import modules
 from pulsectl.commands.options import EXIT_INTERRUPTED
 from pulsectl.scenario.adapters import design_scenario
 from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
@@ -285,7 +285,7 @@ def test_ctrl_c_keeps_the_best_point_so_far(rig_a, steady_csv, tmp_path, monkeyp
     assert r.values[0] != pytest.approx(33e-6)  # it moved, and kept the best of the first eight
     real = cal.calibrate
     # The command module the CLI runs (a doctest run may import a second copy under its name).
-    (command,) = [m for m in COMMANDS if m.__name__.endswith(".calibrate")]
+    (command,) = [m for m in modules() if m.__name__.endswith(".calibrate")]
     monkeypatch.setattr(command, "calibrate", lambda *a, **k: real(*a, **{**k, "on_progress": stop_at_eight}))
     out = tmp_path / "stopped"
     argv = [
@@ -484,7 +484,7 @@ def test_a_ctrl_c_while_the_set_is_written_lands_after_its_last_file(
     steady_csv, tmp_path, monkeypatch, capsys
 ):
     """SIGINT between calibrated.toml and calibration.png: held, so the set is this fit's, whole."""
-    (command,) = [m for m in COMMANDS if m.__name__.endswith(".calibrate")]
+    (command,) = [m for m in modules() if m.__name__.endswith(".calibrate")]
     real = command.atomic_write
     sent = []
 
