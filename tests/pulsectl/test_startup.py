@@ -24,7 +24,8 @@ with contextlib.redirect_stdout(io.StringIO()):
     except SystemExit as exc:
         status = exc.code
 top = sorted({m.split(".")[0] for m in sys.modules})
-print(json.dumps({"status": status, "top": top, "pulsectl": sorted(m for m in sys.modules if m.startswith("pulsectl."))}))
+ours = sorted(m for m in sys.modules if m.startswith("pulsectl."))
+print(json.dumps({"status": status, "top": top, "pulsectl": ours}))
 """
 
 
