@@ -61,6 +61,29 @@ def test_report_is_met_only_when_every_goal_is():
     assert goals.report([]) == ("goals: none in these parts", True)
 
 
+def test_paired_rounds_interleave_and_pair_by_round():
+    """Round r of one contender is compared with round r of the other (the same load), and the order
+    in which they run turns every round, so neither always runs first."""
+    order: list[str] = []
+    counts = {"a": 0, "b": 0}
+
+    def contender(name: str, values: list[float]):
+        def run() -> float:
+            order.append(name)
+            counts[name] += 1
+            return values[counts[name] - 1]
+
+        return run
+
+    got = goals.paired_rounds({"a": contender("a", [4.0, 9.0, 2.0]), "b": contender("b", [2.0, 3.0, 1.0])}, 3)
+    assert order == ["a", "b", "b", "a", "a", "b"]
+    ratio = goals.paired_ratio(got["a"], got["b"])
+    assert ratio.values == (2.0, 3.0, 2.0) and ratio.min == 2.0 and ratio.median == 2.0
+    assert ratio.spread == 1.5
+    # Taken apart, the mins would give min(a)/min(b) = 2.0 but from rounds run under other loads.
+    assert "spread 1.50x (n=3)" in ratio.text("x", 1)
+
+
 @pytest.mark.parametrize("path", BENCHMARKS, ids=lambda p: p.name)
 def test_no_benchmark_words_a_verdict_of_its_own(path):
     """Every verdict goes through _goals.Goal: no script spells "met" itself."""
@@ -82,6 +105,7 @@ SMALL_RUNS = {
     "bench_tune.py": ["--grid", "3", "--plant-sample", "2", "--plant-pool", "2", "--repeat", "1"],
     "bench_calibrate.py": ["--rows", "5"],
     "bench_adaptive.py": ["--truths", "2", "--horizon", "200", "--workers", "1"],
+    "bench_startup.py": ["--rounds", "1"],
 }
 
 
