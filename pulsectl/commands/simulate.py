@@ -46,7 +46,7 @@ from pulsectl.errors import OptionError
 from pulsectl.files import atomic_write, dumps_json, remove_others, write_csv
 from pulsectl.scenario.settings import Scenario
 from pulsectl.simulation.outputs import OutputSet, PlotStopped
-from pulsectl.simulation.run import STATUSES, Loop, Simulation, SimulationResult
+from pulsectl.simulation.run import STATUSES, Loop, NullRecorder, Simulation, SimulationResult
 
 log = logging.getLogger(__name__)
 
@@ -167,7 +167,8 @@ def run(args: argparse.Namespace) -> int:
                     until_s=until_s,
                     sample_interval_s=sample_interval_s,
                     loop=loop,
-                    recorder=out,
+                    # Without --out nothing keeps the rows: no samples taken and thrown away.
+                    recorder=out if out is not None else NullRecorder(),
                     stop=stop,
                 )
                 result = run_with_progress(sim, progress=progress)

@@ -118,7 +118,12 @@ class MemoryRecorder:
 
 
 class NullRecorder:
-    """Keeps no row and no event: a run of which only the summary is wanted (a batch of truths)."""
+    """Keeps no row and no event: a run of which only the summary is wanted (a batch of truths,
+    ``simulate`` without ``--out``). Such a run takes no sample ticks: the summary comes from the
+    events alone (Ψ is monotone between events, so the peaks are exact), and samples that nobody
+    keeps would cost most of the run (issue 25: 5x at 0 s ramps)."""
+
+    keeps_rows = False
 
     def add_row(self, row: Sequence[Any]) -> None:
         pass
@@ -204,7 +209,7 @@ class Simulation:
         self.loop.start(self.env, self.plant, self.controller, scenario)
         self.cycle_starts_s = self.loop.cycle_starts_s
         self.peaks = CyclePeaks(self.cycle_starts_s)
-        self.env.process(self._sample())
+        self._ticking = False
 
     def _on_row(self, row: tuple) -> None:
         self.rows += 1
@@ -253,19 +258,32 @@ class Simulation:
             fix = "give a larger volume_below_gap, fixed [control] t_op and t_idle, or a shorter --until"
         raise ScenarioError(f"{sc.source}: {what} {over}, {fits}: {fix}")
 
-    def _sample(self):
+    def _sample(self, *, rows: bool):
+        """Sample ticks on an absolute grid k·Δt (no drift): a trace row each where ``rows``, and the
+        progress report. Without rows a tick leaves the plant alone (the answer is the same)."""
         k = 0
+        interval = self.sample_interval_s if rows else max(self.sample_interval_s, self.horizon_s / 1000.0)
         while True:
             k += 1
-            # Sample times on an absolute grid k·Δt, so they do not drift.
-            yield self.env.timeout(max(k * self.sample_interval_s - self.env.now, 0.0))
-            self.plant.sample()
+            yield self.env.timeout(max(k * interval - self.env.now, 0.0))
+            if rows:
+                self.plant.sample()
             if self.on_progress is not None:
                 self.on_progress(self.env.now, self.horizon_s)
+
+    def _start_ticks(self) -> None:
+        """The sample ticks, once: for a recorder that keeps rows, or for a progress report alone."""
+        if self._ticking:
+            return
+        rows = getattr(self.recorder, "keeps_rows", True)
+        if (rows or self.on_progress is not None) and self.sample_interval_s < float("inf"):
+            self.env.process(self._sample(rows=rows))
+        self._ticking = True
 
     def run(self) -> SimulationResult:
         """Run to empty, ``until`` or the horizon; a stop request or Ctrl-C ends it ``interrupted``."""
         env, stop = self.env, self.stop_requested
+        self._start_ticks()
         end = env.timeout(max(self.horizon_s - env.now, 0.0))
         until = env.any_of([self.plant.done, end])
         try:
