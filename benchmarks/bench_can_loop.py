@@ -3,9 +3,10 @@
 ``pulsectl simulate SCENARIO --json`` (in-process link) and ``pulsectl simulate
 SCENARIO --bus virtual --json`` (plant and controller as CAN nodes, every frame
 encoded, protected, sent, checked and decoded) run in fresh child processes,
-one after the other, ``--repeat`` times each; the best wall time of each is
-taken, and their ratio printed. The CAN run's JSON is compared with the one
-recorded before the compiled codec and the simulated-time bus
+interleaved, ``--repeat`` rounds (:func:`_goals.paired_rounds`); printed: each one's wall
+time and their ratio round by round (paired: both runs of a round met the same load) as
+min, median and spread, with the load average. The goal is judged on the median ratio.
+The CAN run's JSON is compared with the one recorded before the compiled codec and the simulated-time bus
 (``tests/golden/simulate_rig_a_gap160_virtual.json``) to 1e-9: faster, not
 different. (The CAN run differs from the in-process one by the bus latency:
 that is expected and not compared here.)
@@ -14,7 +15,7 @@ that is expected and not compared here.)
 
 Usage::
 
-    python benchmarks/bench_can_loop.py [--scenario scenarios/rig_a_gap160.toml] [--repeat 1]
+    python benchmarks/bench_can_loop.py [--scenario scenarios/rig_a_gap160.toml] [--repeat 3]
                                         [--profile] [--check-goals]
 
 Goal (issue 10): the CAN loop within 10x of the in-process run. Exit status 0;
@@ -34,7 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-from _goals import Goal, report
+from _goals import Goal, load_line, paired_ratio, paired_rounds, report
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = "scenarios/rig_a_gap160.toml"
@@ -90,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_SCENARIO,
         help=f"scenario to run, relative to the repository (default: {DEFAULT_SCENARIO})",
     )
-    parser.add_argument("--repeat", type=int, default=1, help="runs of each, the best taken (default: 1)")
+    parser.add_argument("--repeat", type=int, default=3, help="interleaved rounds of the two (default: 3)")
     parser.add_argument("--profile", action="store_true", help="also print cProfile's top of the CAN run")
     parser.add_argument("--top", type=int, default=25, help="functions --profile shows (default: 25)")
     parser.add_argument("--check-goals", action="store_true", help="exit 1 if a goal is missed")
@@ -99,25 +100,31 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    inprocess, can_runs = [], []
-    can_summary: dict = {}
-    for _ in range(args.repeat):
-        wall, _summary = run(args.scenario, "inprocess")
-        inprocess.append(wall)
-        wall, can_summary = run(args.scenario, "virtual")
-        can_runs.append(wall)
+    summaries: dict[str, dict] = {}
+
+    def contender(bus: str):
+        def once() -> float:
+            wall, summaries[bus] = run(args.scenario, bus)
+            return wall
+
+        return once
+
+    print(f"  {load_line()} (before)")
+    times = paired_rounds({"inprocess": contender("inprocess"), "virtual": contender("virtual")}, args.repeat)
+    can_summary = summaries["virtual"]
     can = can_summary.get("can", {})
     frames = sum(n for node in can.values() if isinstance(node, dict) for n in node.get("sent", {}).values())
-    best_in, best_can = min(inprocess), min(can_runs)
+    ratio = paired_ratio(times["virtual"], times["inprocess"])
     duration_s = can_summary.get("duration_s", math.nan)
     print(f"{args.scenario}: {duration_s:,.0f} s simulated, {frames:,d} frames over the CAN loop")
-    print(f"  in-process  simulate --json:             {best_in:6.2f} s (best of {args.repeat})")
-    print(f"  CAN loop    simulate --bus virtual --json: {best_can:6.2f} s (best of {args.repeat})")
-    print(f"  ratio CAN / in-process: {best_can / best_in:.1f}x")
+    print(f"  in-process  simulate --json:               {times['inprocess'].text()}")
+    print(f"  CAN loop    simulate --bus virtual --json: {times['virtual'].text()}")
+    print(f"  ratio CAN / in-process, paired by round:   {ratio.text('x', 1)}")
+    print(f"  {load_line()} (after)")
     goals = [
         Goal(
-            "CAN loop / in-process, whole commands",
-            best_can / best_in,
+            "CAN loop / in-process, whole commands, median of paired rounds",
+            ratio.median,
             GOAL_RATIO,
             "x",
             higher_is_better=False,

@@ -100,7 +100,7 @@ SMALL_RUNS = {
     "bench_eq14.py": ["--n", "2000", "--sample", "20", "--repeat", "1"],
     "bench_plant.py": ["--repeat", "1"],
     "bench_can.py": ["--parts", "ac", "--n", "2000", "--repeat", "1", "--sim-seconds", "5"],
-    "bench_can_loop.py": [],
+    "bench_can_loop.py": ["--repeat", "1"],
     "bench_memory.py": ["--intervals", "1"],
     "bench_tune.py": ["--grid", "3", "--plant-sample", "2", "--plant-pool", "2", "--repeat", "1"],
     "bench_calibrate.py": ["--rows", "5"],
