@@ -106,6 +106,7 @@ SMALL_RUNS = {
     "bench_calibrate.py": ["--rows", "5"],
     "bench_adaptive.py": ["--truths", "2", "--horizon", "200", "--workers", "1"],
     "bench_startup.py": ["--rounds", "1"],
+    "bench_truths.py": ["--sizes", "2,4", "--pool-size", "4", "--rounds", "1"],
 }
 
 
