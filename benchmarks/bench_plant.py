@@ -19,7 +19,13 @@ first-order convergence. Then how the event-driven wall time grows with the simu
 to 100 % of the discharge) and with the number of cycles (t_op and t_idle scaled), and with
 ``--profile`` where the event-driven run spends its time (cProfile).
 
-Goals (the issue): event-driven >= 100x faster than the 1 ms reference, with a smaller error.
+Beside the oracle, the baselines a user would write (``benchmarks/peers.py``): a plain 1 ms
+loop written directly, and scipy's ``solve_ivp`` with events (RK45 and LSODA, rtol 1e-10) phase
+by phase on the project's own flow tables, each with its error against the event-driven answer
+(the event-driven times of these lines are paired with the peers' round by round).
+
+Goals: event-driven >= 100x faster than the 1 ms fixed-step oracle, with a smaller error; and
+>= 10x faster than each baseline a user would write.
 Exit status 0; with ``--check-goals`` 1 where a goal is missed.
 """
 
@@ -42,7 +48,8 @@ import simpy
 if importlib.util.find_spec("plant_model") is None:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _goals import Goal, report
+from _goals import Goal, load_line, paired_ratio, paired_rounds, report
+from peers import plain_loop, solve_ivp_peer
 
 from plant_model.design import design_hopper
 from plant_model.fixed_step import FixedStepResult, simulate_fixed_step
@@ -174,6 +181,7 @@ def compare(ramp_s: float, design, *, repeat: int, fine: bool) -> dict[str, floa
         "speedup": wall_ref / events_only.wall_s,
         "ref_empty_error_s": abs(ref.silo_empty_time_s - t_empty),
     }
+    out.update(baselines(config, t_op, t_idle, plant, repeat=repeat))
     for label, r in rows:
         print(
             f"  {label:18s} vs event-driven: silo empty {r.silo_empty_time_s - t_empty:+.3e} s, "
@@ -197,6 +205,49 @@ def compare(ramp_s: float, design, *, repeat: int, fine: bool) -> dict[str, floa
             )
         out["plant_empty_error_s"] = abs(t_empty - exact_empty)
         out["ref_empty_error_s"] = abs(ref.silo_empty_time_s - exact_empty)
+    return out
+
+
+def baselines(config: PlantConfig, t_op: float, t_idle: float, plant: HopperPlant, *, repeat: int) -> dict:
+    """The baselines a user would write (benchmarks/peers.py) beside the plant, in paired rounds."""
+
+    def timed(fn):
+        def once() -> float:
+            start = time.perf_counter()
+            fn()
+            return time.perf_counter() - start
+
+        return once
+
+    peers = {
+        "solve_ivp RK45": lambda: solve_ivp_peer(config, t_op, t_idle, method="RK45"),
+        "solve_ivp LSODA": lambda: solve_ivp_peer(config, t_op, t_idle, method="LSODA"),
+    }
+    contenders = {"plant": timed(lambda: run_plant(config, t_op, t_idle, sample_s=0.0))}
+    contenders.update({name: timed(fn) for name, fn in peers.items()})
+    times = paired_rounds(contenders, repeat)
+    start = time.perf_counter()
+    loop = plain_loop(config, t_op, t_idle, dt_s=1e-3)
+    wall_loop = time.perf_counter() - start  # one round: it takes tens of seconds
+    print(f"  baselines a user would write (benchmarks/peers.py), paired rounds; {load_line()}")
+    print(f"    event-driven, events only   : {times['plant'].text()}")
+    out = {}
+    for name, fn in peers.items():
+        r = fn()
+        ratio = paired_ratio(times[name], times["plant"])
+        print(
+            f"    {name:28s}: {times[name].text()}, {r.calls} right-hand sides; / event-driven "
+            f"{ratio.text('x', 1)}; silo empty {r.silo_empty_time_s - plant.silo_empty_time_s:+.2e} s, "
+            f"peak Ψ {r.max_psi - plant.max_psi:+.2e}"
+        )
+        out[name] = ratio.median
+    print(
+        f"    plain 1 ms loop (n=1)       : {wall_loop:.3f} s, {loop.calls:,d} steps; / event-driven "
+        f"{wall_loop / times['plant'].median:.1f}x; silo empty "
+        f"{loop.silo_empty_time_s - plant.silo_empty_time_s:+.2e} s, "
+        f"peak Ψ {loop.max_psi - plant.max_psi:+.2e}"
+    )
+    out["plain loop"] = wall_loop / times["plant"].median
     return out
 
 
@@ -267,8 +318,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.profile:
         profile(design)
     goals = [
-        Goal(f"speed-up, ramps {k:g} s", v["speedup"], GOAL_SPEEDUP, "x", digits=0)
+        Goal(f"speed-up over the fixed-step oracle, ramps {k:g} s", v["speedup"], GOAL_SPEEDUP, "x", digits=0)
         for k, v in results.items()
+    ]
+    goals += [
+        Goal(f"speed-up over {name}, ramps {k:g} s (median of paired rounds)", v[name], 10.0, "x", digits=1)
+        for k, v in results.items()
+        for name in ("plain loop", "solve_ivp RK45", "solve_ivp LSODA")
     ]
     # Smaller error than the 1 ms reference: the reference's error in silo-empty time against the
     # closed form, as a multiple of the event-driven one's (> 1: the event-driven run is closer).

@@ -107,6 +107,14 @@ SMALL_RUNS = {
     "bench_adaptive.py": ["--truths", "2", "--horizon", "200", "--workers", "1"],
     "bench_startup.py": ["--rounds", "1"],
     "bench_truths.py": ["--sizes", "2,4", "--pool-size", "4", "--rounds", "1"],
+    "bench_run.py": [
+        "--rounds",
+        "1",
+        "--scenario",
+        "rig_a_gap160.toml",
+        "--scenario",
+        "rig_a_gap160_truth.toml",
+    ],
 }
 
 
