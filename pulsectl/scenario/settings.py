@@ -25,6 +25,7 @@ from plant_model.vibration import Drive, VibrationCurve
 from pulsectl.control.adaptive import AdaptiveSettings
 from pulsectl.control.controller import MODES
 from pulsectl.errors import ScenarioError
+from pulsectl.scenario.schema import FRACTION, OPEN_FRACTION
 
 #: How the controller runs the drive: a timed schedule (t_op, t_idle, Eqs. 33-34
 #: where not given), on the level Ψ between psi_low and psi_high, continuously, or
@@ -67,8 +68,8 @@ class ControlSettings:
     adaptive: AdaptiveSettings | None = None
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.psi_max <= 1.0:
-            raise ScenarioError(f"psi_max must be in (0, 1], got {self.psi_max!r}")
+        if not FRACTION.test(self.psi_max):  # the schema's rule of [control] psi_max, the one home of it
+            raise ScenarioError(f"psi_max {FRACTION.text}, got {self.psi_max!r}")
         if self.mode not in CONTROL_MODES:
             raise ScenarioError(f"mode must be one of {', '.join(CONTROL_MODES)}, got {self.mode!r}")
         if (self.t_op_s is None) != (self.t_idle_s is None):
@@ -280,10 +281,10 @@ class UncertaintySettings:
             raise ScenarioError("uncertainty needs at least one parameter spread")
         if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
             raise ScenarioError(f"samples must be an integer >= 1, got {self.samples!r}")
-        if not 0.0 < self.share <= 1.0:
-            raise ScenarioError(f"share must be in (0, 1], got {self.share!r}")
-        if not 0.0 < self.floor < 1.0:
-            raise ScenarioError(f"floor must be in (0, 1), got {self.floor!r}")
+        if not FRACTION.test(self.share):
+            raise ScenarioError(f"share {FRACTION.text}, got {self.share!r}")
+        if not OPEN_FRACTION.test(self.floor):
+            raise ScenarioError(f"floor {OPEN_FRACTION.text}, got {self.floor!r}")
         if self.distribution not in DISTRIBUTIONS:
             raise ScenarioError(
                 f"distribution must be one of {', '.join(DISTRIBUTIONS)}, got {self.distribution!r}"
