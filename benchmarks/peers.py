@@ -82,7 +82,7 @@ def solve_ivp_peer(
     horizon = 20.0 * config.fill_mass_kg / q_out_nominal
     for t0, t1, f0, rate in _schedule(config, t_op_s, t_idle_s, horizon):
         t = t0
-        while t < t1:
+        while t1 - t > 1e-12 * t1:  # a piece shorter than the clock's resolution: none (LSODA refuses it)
             f_at = f0 + rate * (t - t0)
             q_in0 = flows.flows_at(f_at)[0] if state[0] > 0 else 0.0
             full = state[1] >= capacity * (1 - 1e-12) and q_in0 >= q_out_nominal
