@@ -132,6 +132,8 @@ def solve_ivp_peer(
                 if ends[0] < 0.0 < ends[1]:
                     events.append(balance)
             sol = solve_ivp(rhs, (t, t1), state, method=method, rtol=rtol, atol=1e-9, events=events)
+            if sol.status == -1:
+                raise RuntimeError(f"solve_ivp ({method}) failed at t = {t!r} s: {sol.message}")
             state = sol.y[:, -1].copy()
             state[1] = min(max(state[1], 0.0), capacity)
             state[0] = max(state[0], 0.0)
