@@ -6,7 +6,8 @@ amplitude ±15 %, k_inf and v_c ±20 %), the batch of :func:`pulsectl.analysis.t
 interleaved rounds (:func:`_goals.paired_rounds`), printed as min, median and spread with the
 load average:
 
-1. per truth, in this process (CPU time), for N = each of ``--sizes``: linear in N?
+1. per truth, in this process (CPU time), for N = each of ``--sizes``: linear in N? (The first N
+   draws differ with N: the time per truth of their own closed-form discharge is printed too.)
 2. the batch of the smallest N against the same N truths run one by one as single in-process
    runs (``Simulation(truth).run()``, each truth built by ``Scenario.with_values``): what the
    batch adds to a run;
@@ -39,7 +40,7 @@ if importlib.util.find_spec("pulsectl") is None:  # run from a checkout without 
 from _goals import Goal, load_line, paired_ratio, paired_rounds, report
 
 from pulsectl.analysis.parallel import PoolRunner, SerialRunner
-from pulsectl.analysis.truths import draw_truths, simulate_truths, truth_values
+from pulsectl.analysis.truths import draw_truths, simulate_truths, truth_cost, truth_values
 from pulsectl.commands.options import DefaultsHelpFormatter
 from pulsectl.scenario.load import load_scenario
 from pulsectl.simulation.run import NullRecorder, Simulation
@@ -84,8 +85,16 @@ def main(argv: list[str] | None = None) -> int:
 
     # 1. per truth against N (CPU time of this process: the batch runs here).
     per_truth = paired_rounds({n: (lambda n=n: cpu_of(batch(n)) / n) for n in sizes}, args.rounds)
+    # The first N draws are other plants for each N: their own simulated time (the closed form's
+    # discharge, what the pool orders by) says how much of a change in time per truth is theirs.
+    draws_all = draw_truths(scenario, sizes[-1])
+    costs = [truth_cost(scenario.with_values(truth_values(draws_all, i)), None) for i in range(sizes[-1])]
     for n in sizes:
-        print(f"1. N = {n:>5}: CPU per truth {per_truth[n].text()}")
+        mean_cost = sum(costs[:n]) / n
+        print(
+            f"1. N = {n:>5}: CPU per truth {per_truth[n].text()}; their mean closed-form discharge "
+            f"{mean_cost:,.0f} s, CPU per 1000 s of it {per_truth[n].median / mean_cost * 1e3:.4f} s"
+        )
     medians = [per_truth[n].median for n in sizes]
     goals = [
         Goal(
