@@ -1,10 +1,12 @@
 """The scenario loader: one TOML file in, one Scenario in SI units out, or one line of error.
 
 :func:`load_scenario` reads the file and hands its table to :func:`parse_scenario`, which
-sweeps and tuning tools also call on modified copies (see :func:`apply_overrides` and
-:attr:`Scenario.raw`). Parsing, unknown-key and missing-key errors, units and rules all come
-from the schema table (:mod:`pulsectl.scenario.sections`); the checks that need several
-sections at once (an arch-free outlet, a computable model, a run a machine can hold) are here.
+parses each section's keys (:meth:`Key.parse`) and then checks and builds every section
+(:func:`_build`). :func:`with_values` changes a loaded scenario's SI values (sweeps, batches
+of truths) and runs the same :func:`_build` on them: no text written and parsed again.
+Parsing, unknown-key and missing-key errors, units and rules all come from the schema table
+(:mod:`pulsectl.scenario.sections`); the checks that need several sections at once (an
+arch-free outlet, a computable model, a run a machine can hold) are here.
 """
 
 from __future__ import annotations
