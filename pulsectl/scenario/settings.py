@@ -134,8 +134,9 @@ class CanSettings:
 class Scenario:
     """One silo, vibrating hopper, powder, drive and controller, in SI units (see :func:`load_scenario`).
 
-    ``raw`` is the table the scenario was parsed from (a deep copy), for tools
-    that override keys and parse again; it takes no part in ``==``.
+    ``raw`` is the table the scenario was parsed from (a deep copy; with the values of
+    :meth:`with_values` written in SI), for files and summaries; it takes no part in ``==``,
+    nor does ``parsed``, the loader's values that :meth:`with_values` changes.
     """
 
     name: str
