@@ -27,6 +27,7 @@ from pulsectl.canbus.codec import REJECTIONS
 from pulsectl.canbus.decoding import decode_frames, format_record
 from pulsectl.canbus.logs import read_log
 from pulsectl.canbus.profiles import add_profile_arguments, chosen
+from pulsectl.commands import summary
 from pulsectl.commands.options import time_option
 from pulsectl.files import dumps_json
 
@@ -34,7 +35,7 @@ from pulsectl.files import dumps_json
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "decode",
-        help="decode a CAN log (.blf, .asc) with the DBC: signals, units and E2E verdict of every frame",
+        help=summary("decode"),
         description=(
             "Decode every frame of a CAN log (BLF, ASC, or another format python-can reads, by "
             "extension) with the DBC of the message set, in order, as a receiver judges it: time, "

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from pulsectl.commands import summary
 from pulsectl.commands.options import load_checked
 from pulsectl.errors import OptionError
 
@@ -13,7 +14,7 @@ from pulsectl.errors import OptionError
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "fmu",
-        help="build the plant as an FMI 2.0 co-simulation FMU (for Simulink, CANoe, OpenModelica, FMPy)",
+        help=summary("fmu"),
         description=(
             "Build an FMI 2.0 co-simulation FMU of the scenario's plant (pythonfmu): inputs drive.run, "
             "drive.frequency_setpoint (Hz) and drive.fault_reset; outputs Ψ, the masses, ṁ_I, ṁ_II, the "

@@ -10,6 +10,7 @@ from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.logs import open_log
 from pulsectl.canbus.options import add_bus_arguments
 from pulsectl.canbus.profiles import add_profile_arguments, chosen
+from pulsectl.commands import summary
 from pulsectl.commands.options import (
     EXIT_FAULT_STOP,
     EXIT_INTERRUPTED,
@@ -22,10 +23,10 @@ from pulsectl.files import dumps_json
 #: Each node command: its help, and the DBC nodes it plays (whose messages its --fault may name).
 NODES = {
     "plant": (
-        "the simulated vibrator drive and hopper sensors, in real time",
+        summary("plant"),
         ("VibratorDrive", "HopperSensors"),
     ),
-    "controller": ("the pulse controller, in real time", ("PulseController",)),
+    "controller": (summary("controller"), ("PulseController",)),
 }
 
 

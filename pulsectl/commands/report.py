@@ -10,6 +10,7 @@ import argparse
 import os
 from pathlib import Path
 
+from pulsectl.commands import summary
 from pulsectl.commands.options import load_checked
 
 FILE_NAME = "report.html"
@@ -18,7 +19,7 @@ FILE_NAME = "report.html"
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "report",
-        help="a one-page, self-contained HTML design report (report.html) of a scenario",
+        help=summary("report"),
         description=(
             "Write DIR/report.html: the inputs with units and sources (scenario file, shear test, "
             "calibration), b_min at rest and vibrated, both bottlenecks, the pulse schedule, the "

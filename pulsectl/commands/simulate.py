@@ -32,6 +32,7 @@ from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.logs import open_log
 from pulsectl.canbus.profiles import DEFAULT_PROFILE, add_profile_arguments, chosen
 from pulsectl.canbus.simbus import simulated_bus_pair
+from pulsectl.commands import summary
 from pulsectl.commands.options import (
     EXIT_ERROR,
     EXIT_INTERRUPTED,
@@ -45,7 +46,7 @@ from pulsectl.errors import OptionError
 from pulsectl.files import atomic_write, dumps_json, remove_others, write_csv
 from pulsectl.scenario.settings import Scenario
 from pulsectl.simulation.outputs import OutputSet, PlotStopped
-from pulsectl.simulation.run import STATUSES, Loop, Simulation, SimulationResult
+from pulsectl.simulation.run import STATUSES, Loop, NullRecorder, Simulation, SimulationResult
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +54,7 @@ log = logging.getLogger(__name__)
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "simulate",
-        help="simulate the pulsed discharge over time and write its trace, events, summary and plot",
+        help=summary("simulate"),
         description=(
             "Run the discrete-event plant (mass balance, drive, bridging) under the pulse controller "
             "of the scenario's [control], from the full silo until it is empty, print a summary and "
@@ -155,7 +156,8 @@ def run(args: argparse.Namespace) -> int:
                     until_s=until_s,
                     sample_interval_s=sample_interval_s,
                     loop=loop,
-                    recorder=out,
+                    # Without --out nothing keeps the rows: no samples taken and thrown away.
+                    recorder=out if out is not None else NullRecorder(),
                     stop=stop,
                 )
                 result = run_with_progress(sim, progress=progress)

@@ -60,12 +60,11 @@ from pulsectl.scenario.schema import (
     Rule,
     Section,
     SectionValues,
-    _expected,
 )
 from pulsectl.scenario.settings import (
-    _PERCENT,
     CONTROL_MODES,
     DISTRIBUTIONS,
+    PERCENT,
     UNCERTAIN_PARAMETERS,
     CanSettings,
     ControlSettings,
@@ -246,7 +245,7 @@ def _check_shear_test(v: SectionValues) -> None:
             spec = SECTIONS["powder.shear_test"].keys[key]
             raise v.error(
                 key,
-                f"is missing: it must be {_expected(spec, plural=True)} (a shear test needs all four keys)",
+                f"is missing: it must be {spec.expected(plural=True)} (a shear test needs all four keys)",
             )
     args = [v[key] for key in _SHEAR_TEST_KEYS.values()]
     try:
@@ -307,7 +306,7 @@ def _build_powder(v: SectionValues) -> dict[str, object]:
         elif not v.given(key):
             raise v.error(
                 key,
-                f"is missing: it must be {_expected(SECTIONS['powder'].keys[key])} "
+                f"is missing: it must be {SECTIONS['powder'].keys[key].expected()} "
                 "(or give [powder.shear_test] to derive it from yield loci)",
             )
         else:
@@ -345,6 +344,7 @@ def _uncertainty_keys() -> dict[str, Key]:
         "seed": Key(INTEGER, default=0, rule=NON_NEGATIVE, example="1"),
         "share": Key(NUMBER, default=0.95, rule=FRACTION, example="0.95"),
         "distribution": Key(CHOICE, default="normal", choices=DISTRIBUTIONS),
+        "floor": Key(NUMBER, default=0.25, rule=OPEN_FRACTION, example="0.25"),
     }
     for name, parameter in UNCERTAIN_PARAMETERS.items():
         keys[name] = (
@@ -361,7 +361,7 @@ def _parse_spread(v: SectionValues, name: str) -> ParameterSpread:
     written = v[name]
     if kind == NUMBER:
         return ParameterSpread(name, float(written), relative=False)
-    match = _PERCENT.fullmatch(written)
+    match = PERCENT.fullmatch(written)
     if match is not None:
         value, relative = float(match.group(1)) / 100.0, True
     else:
@@ -385,7 +385,7 @@ def _uncertainty_spreads(v: SectionValues) -> tuple[ParameterSpread, ...]:
 
 def _check_uncertainty(v: SectionValues) -> None:
     spreads = _uncertainty_spreads(v)
-    others = [k for k in ("samples", "seed", "share", "distribution") if v.given(k)]
+    others = [k for k in ("samples", "seed", "share", "distribution", "floor") if v.given(k)]
     if others and not spreads:
         raise ScenarioError(
             f"{v.where()} needs at least one parameter spread ({', '.join(UNCERTAIN_PARAMETERS)}), "
@@ -404,6 +404,7 @@ def _build_uncertainty(v: SectionValues) -> dict[str, object]:
             seed=v["seed"],
             share=v["share"],
             distribution=v["distribution"],
+            floor=v["floor"],
         )
     }
 
