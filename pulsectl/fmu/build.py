@@ -29,19 +29,23 @@ SLAVE_SCRIPT = '''"""The pulsectl hopper plant as an FMI 2.0 co-simulation slave
 Needs a Python with pulsectl installed; the scenario is resources/scenario.toml.
 """
 
-from pulsectl.fmu.slave import HopperSlave
+if locals() is not globals():
+    # pythonfmu 0.7's loader (findClass) runs this file a second time in this module's namespace, with
+    # a fresh locals dict, then releases a reference to the namespace that it does not own (Py_DECREF
+    # on PyModule_GetDict's borrowed result): once per instantiation, always after such a run. Take
+    # that reference back here, first thing, as an owned reference nobody releases; without it the
+    # namespace is freed while the module and its functions still point at it, and the process
+    # aborts at exit at the latest (glibc: "corrupted double-linked list"). A reference held in a
+    # Python container would not do: it is released again when the container goes at shutdown.
+    import ctypes
 
-#: pythonfmu 0.7's loader (findClass) releases a reference to this module's namespace that it does not
-#: own, once per instantiation; each instance takes one back, or the namespace is freed under the module.
-_NAMESPACE_REFERENCES = []
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(globals()))
+
+from pulsectl.fmu.slave import HopperSlave
 
 
 class PulsectlHopper(HopperSlave):
     """The plant of the scenario in this FMU's resources."""
-
-    def __init__(self, **kwargs):
-        _NAMESPACE_REFERENCES.append(globals())
-        super().__init__(**kwargs)
 '''
 #: The scenario's name inside the FMU.
 SCENARIO_FILE = "scenario.toml"

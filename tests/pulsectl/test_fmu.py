@@ -413,6 +413,39 @@ def test_a_start_time_other_than_zero(fmus):
     np.testing.assert_allclose(at_110, oracle.values["psi"], rtol=1e-12)
 
 
+def _references_not_held(obj):
+    """``obj``'s reference count minus the references to it that the garbage collector finds."""
+    import gc
+    import sys
+
+    found = 0
+    for referrer in gc.get_referrers(obj):
+        for referent in gc.get_referents(referrer):
+            found += referent is obj
+    return sys.getrefcount(obj) - found
+
+
+def test_instantiating_the_fmu_leaves_the_slave_namespace_counted_right(fmus):
+    """pythonfmu 0.7 releases a reference to the slave module's namespace it does not own, once per
+    instantiation; the slave script takes it back. Oracle: after any number of instances the
+    namespace's reference count is the number of references the garbage collector finds, as for a
+    module namespace nothing unusual happened to (a control, measured the same way). A count short by
+    one per instance (the first workaround kept it in a list, which shutdown releases again) frees the
+    namespace while the module still uses it: a double free at exit."""
+    import sys
+    import types
+
+    from pulsectl.fmu.build import SLAVE_MODULE
+
+    for _ in range(3):
+        fmu, _refs = _open(fmus["rig_a_gap160"])
+        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=STEP_S)
+        fmu.terminate()
+        fmu.freeInstance()
+    control = types.ModuleType("control")
+    assert _references_not_held(sys.modules[SLAVE_MODULE].__dict__) == _references_not_held(control.__dict__)
+
+
 def test_running_an_fmu_needs_no_pythonfmu_installed(fmus, tmp_path):
     """In a fresh Python where ``import pythonfmu`` from the installed packages fails, FMPy still runs
     the FMU: it loads the copy of pythonfmu's Python part in its own resources (as the README says)."""
