@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         "frequency_hz": np.full(args.rows, 25.0),
         "amplitude_m": np.full(args.rows, 1e-3),
     }
-    exact = cal.row_flows(truth, cal.DataSet("s", "steady_flows", base, ()))
+    exact = cal.row_model(truth, base)
     noisy = {
         m: exact[m] * (1 + args.flow_noise * rng.standard_normal(args.rows))
         for m in ("gap_velocity_m_s", "outlet_mass_flow_kg_s")

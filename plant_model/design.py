@@ -16,19 +16,17 @@ from typing import Any
 
 import numpy as np
 
+from plant_model.bottleneck import bottleneck_flow
 from plant_model.bridge import CONE, WEDGE, powder_minimum_outlet_width
-from plant_model.discharge import discharge_time, incipient_time, steady_discharge_velocity
+from plant_model.discharge import discharge_time
 from plant_model.errors import ModelError
-from plant_model.hopper import HopperGeometry, idle_time, mass_flow, operation_time
+from plant_model.hopper import HopperGeometry, idle_time, operation_time
 from plant_model.mass_flow import conical_mass_flow_limit
 from plant_model.materials import AIR, Fluid, Powder
 from plant_model.permeation import (
     LAMINAR_RE,
     TURBULENT_RE,
     flow_regime,
-    reynolds_number,
-    separation_ratio,
-    viscous_share,
 )
 from plant_model.settings import OUTLET_IDLE_BEHAVIOURS
 from plant_model.vibration import VibrationCurve
@@ -358,39 +356,19 @@ def _applicability(
 
 
 def _bottleneck(width, b_min, shape, area, hopper: HopperGeometry, powder: Powder, air: Fluid) -> Bottleneck:
-    v = float(
-        steady_discharge_velocity(
-            width,
-            b_min,
-            shape=shape,
-            half_angle_rad=hopper.half_angle_rad,
-            bulk_density_kg_m3=powder.bulk_density_kg_m3,
-            porosity=powder.porosity,
-            permeation_size_m=powder.permeation_size_m,
-            fluid_density_kg_m3=air.density_kg_m3,
-            viscosity_pa_s=air.viscosity_pa_s,
-        )
+    flow = bottleneck_flow(
+        width, b_min, shape=shape, area_m2=area, half_angle_rad=hopper.half_angle_rad, powder=powder, air=air
     )
-    t76 = float(incipient_time(v, width, b_min)) if v > 0.0 else None
-    re = float(
-        reynolds_number(
-            v,
-            porosity=powder.porosity,
-            permeation_size_m=powder.permeation_size_m,
-            fluid_density_kg_m3=air.density_kg_m3,
-            viscosity_pa_s=air.viscosity_pa_s,
-        )
-    )
-    viscous = float(viscous_share(re, separation_ratio(powder.porosity))) if v > 0.0 else None
+    v = float(flow.velocity_m_s)
     return Bottleneck(
         width_m=float(width),
         b_min_m=float(b_min),
         velocity_m_s=v,
-        mass_flow_kg_s=float(mass_flow(powder.bulk_density_kg_m3, area, v)),
+        mass_flow_kg_s=float(flow.mass_flow_kg_s),
         area_m2=float(area),
-        t76_s=t76,
-        reynolds=re,
-        viscous_share=viscous,
+        t76_s=float(flow.t76_s) if v > 0.0 else None,
+        reynolds=float(flow.reynolds),
+        viscous_share=float(flow.viscous_share) if v > 0.0 else None,
     )
 
 

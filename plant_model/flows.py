@@ -15,8 +15,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
+from plant_model.bottleneck import bottleneck_flow
 from plant_model.bridge import CONE, WEDGE, powder_minimum_outlet_width
-from plant_model.discharge import steady_discharge_velocity
 from plant_model.hopper import HopperGeometry
 from plant_model.materials import AIR, Fluid, Powder
 from plant_model.vibration import VibrationCurve
@@ -89,33 +89,33 @@ class FlowModel:
 
     # -- flows at a frequency -------------------------------------------------
 
-    def _velocity(self, width: float, shape: int, frequency_hz: ArrayLike) -> NDArray[np.float64]:
+    def _mass_flow(
+        self, width: float, shape: int, area: float, frequency_hz: ArrayLike
+    ) -> NDArray[np.float64]:
+        """ṁ of one bottleneck at the drive frequency (:func:`plant_model.bottleneck.bottleneck_flow`)."""
         f = np.asarray(frequency_hz, dtype=float)
         b_min = self.vibration.b_min(
             2.0 * np.pi * np.maximum(f, 0.0) * self.amplitude_m,
             shape=shape,
             b_min_rest_wedge_m=self.b_min_rest_wedge_m,
         )
-        return steady_discharge_velocity(
+        flow = bottleneck_flow(
             width,
             b_min,
             shape=shape,
+            area_m2=area,
             half_angle_rad=self.hopper.half_angle_rad,
-            bulk_density_kg_m3=self.powder.bulk_density_kg_m3,
-            porosity=self.powder.porosity,
-            permeation_size_m=self.powder.permeation_size_m,
-            fluid_density_kg_m3=self.air.density_kg_m3,
-            viscosity_pa_s=self.air.viscosity_pa_s,
+            powder=self.powder,
+            air=self.air,
         )
+        return flow.mass_flow_kg_s
 
     def gap_flow(self, frequency_hz: ArrayLike) -> NDArray[np.float64]:
         """ṁ_I, Eq. 27, at the drive frequency, in kg/s (0 where the gap bridges)."""
-        v = self._velocity(self.hopper.gap_width_m, WEDGE, frequency_hz)
-        return self.powder.bulk_density_kg_m3 * self._gap_area * v
+        return self._mass_flow(self.hopper.gap_width_m, WEDGE, self._gap_area, frequency_hz)
 
     def _outlet_flow_vibrated(self, frequency_hz: ArrayLike) -> NDArray[np.float64]:
-        v = self._velocity(self.hopper.outlet_width_m, CONE, frequency_hz)
-        return self.powder.bulk_density_kg_m3 * self._outlet_area * v
+        return self._mass_flow(self.hopper.outlet_width_m, CONE, self._outlet_area, frequency_hz)
 
     def outlet_flow(self, frequency_hz: ArrayLike) -> NDArray[np.float64]:
         """ṁ_II, Eq. 28, in kg/s: at the present frequency, or at the nominal one (see class)."""

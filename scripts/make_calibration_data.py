@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
 
     gaps = np.linspace(0.06, 0.25, 10)
     base = {"gap_width_m": gaps, "frequency_hz": np.full(10, 25.0), "amplitude_m": np.full(10, 1e-3)}
-    flows = cal.row_flows(truth, cal.DataSet("s", "steady_flows", base, ()))
+    flows = cal.row_model(truth, base)
     steady = {
         **base,
         "gap_velocity_m_s": flows["gap_velocity_m_s"] * (1 + 0.03 * rng.standard_normal(10)),
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     cycle_gaps = np.array([0.14, 0.16, 0.2, 0.25])
-    cyc = cal.row_flows(truth, cal.DataSet("c", "cycle_times", {"gap_width_m": cycle_gaps}, ()))
+    cyc = cal.row_model(truth, {"gap_width_m": cycle_gaps})
     cycles = {
         "gap_width_m": cycle_gaps,
         "t_op_s": cyc["t_op_s"] + rng.normal(0.0, 1.0, 4),

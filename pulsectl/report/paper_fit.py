@@ -91,8 +91,9 @@ class PaperFit:
 
 def _threshold(scenario: Scenario) -> float:
     """A_gap (Eq. 30) at the gap's vibrated b_min of the scenario's drive: Fig. 6's bridging threshold."""
-    probe = cal.DataSet("probe", "bridging", {"gap_width_m": np.array([scenario.hopper.gap_width_m])}, ())
-    b_min = float(cal.row_flows(scenario, probe)["gap_b_min_m"][0])
+    b_min = float(
+        cal.row_model(scenario, {"gap_width_m": np.array([scenario.hopper.gap_width_m])})["gap_b_min_m"][0]
+    )
     return float(annular_gap_area(scenario.hopper.diameter_m, b_min))
 
 
@@ -139,11 +140,10 @@ def identity_check(scenario: Scenario, widths_m: np.ndarray) -> tuple[int, float
     """
     keys = cal.parse_fit(["powder.permeation_size,powder.porosity"])
     widths = np.asarray(widths_m, dtype=float)
-    ds = cal.DataSet("grid", "steady_flows", {"gap_width_m": widths}, ())
     count, worst = 0, 0.0
     for d, eps in itertools.product(IDENTITY_SIZES_M, IDENTITY_POROSITIES):
         s = cal.with_values(scenario, keys, [d, eps], source="identity grid")
-        f = cal.row_flows(s, ds)
+        f = cal.row_model(s, {"gap_width_m": widths})
         region_ii = f["gap_mass_flow_kg_s"] > f["outlet_mass_flow_kg_s"]
         area = annular_gap_area(s.hopper.diameter_m, widths)
         ratio = f["t_idle_s"] * area * f["gap_velocity_m_s"] / (s.control.psi_max * s.hopper.hopper_volume_m3)

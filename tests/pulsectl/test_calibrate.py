@@ -70,7 +70,7 @@ def test_row_model_equals_pulsectl_design_of_each_rows_scenario(rig_a):
             "outlet_mass_flow_kg_s": [1.0, 1.0, 1.0],
         }
     )
-    flows = cal.row_flows(rig_a, ds)
+    flows = cal.row_model(rig_a, ds.columns)
     for i in range(3):
         c = {k: float(v[i]) for k, v in ds.columns.items()}
         over = {
@@ -93,14 +93,12 @@ def test_round_trip_steady_flows_and_cycle_times_recover_two_hidden_keys(rig_a):
     h = hidden(rig_a, **truth)
     rng = np.random.default_rng(11)
     base = {"gap_width_m": GAPS_M, "frequency_hz": np.full(10, 25.0), "amplitude_m": np.full(10, 1e-3)}
-    flows = cal.row_flows(h, steady_set({**base, "outlet_mass_flow_kg_s": np.ones(10)}))
+    flows = cal.row_model(h, base)
     steady = steady_set(
         {**base, "gap_velocity_m_s": flows["gap_velocity_m_s"] * (1 + 0.03 * rng.standard_normal(10))}
     )
     cycle_gaps = np.array([0.14, 0.16, 0.2, 0.25])
-    cf = cal.row_flows(
-        h, steady_set({"gap_width_m": cycle_gaps, "t_op_s": np.ones(4), "t_idle_s": np.ones(4)})
-    )
+    cf = cal.row_model(h, {"gap_width_m": cycle_gaps})
     noise = 1 + 0.03 * rng.standard_normal((2, 4))
     cycles = steady_set(
         {"gap_width_m": cycle_gaps, "t_op_s": cf["t_op_s"] * noise[0], "t_idle_s": cf["t_idle_s"] * noise[1]}
@@ -159,7 +157,7 @@ def coverage(rig_a, seeds: int) -> float:
     """Share of seeds whose ±2σ interval of volume_below_gap covers the hidden value (cycle times)."""
     h = hidden(rig_a, hopper__volume_below_gap=0.03)
     gaps = np.array([0.14, 0.16, 0.18, 0.2, 0.22, 0.25])
-    exact = cal.row_flows(h, steady_set({"gap_width_m": gaps, "t_op_s": np.ones(6), "t_idle_s": np.ones(6)}))
+    exact = cal.row_model(h, {"gap_width_m": gaps})
     keys = cal.parse_fit(["hopper.volume_below_gap"])
     hits = 0
     for seed in range(seeds):
@@ -184,7 +182,7 @@ def test_two_sigma_intervals_cover_the_hidden_value_about_95_percent_of_seeds(ri
 
 def test_the_coverage_band_fails_a_std_error_without_the_residual_variance(rig_a, monkeypatch):
     """Break the formula once: without s² (the files' σ never estimated) the intervals miss."""
-    monkeypatch.setattr(cal, "_reweight", lambda *args: None)
+    monkeypatch.setattr(cal.fit, "_reweight", lambda *args: None)
     share = coverage(rig_a, 40)
     assert not 0.88 <= share <= 0.99, share
 
@@ -195,28 +193,21 @@ def test_bridging_observations_move_the_vibration_curve_to_classify_them(rig_a):
     f = np.repeat([15.0, 20.0, 25.0, 30.0], 6)
     gaps = np.tile(np.linspace(0.03, 0.09, 6), 4)
     base = {"gap_width_m": gaps, "frequency_hz": f, "amplitude_m": np.full(24, 1e-3)}
-    margin = cal.row_flows(h, steady_set({**base, "throughput_kg_s": np.ones(24)}))
+    margin = cal.row_model(h, base)
     bridged = (gaps <= margin["gap_b_min_m"]).astype(float)
     assert 0 < bridged.sum() < 24
     ds = cal.DataSet("b.csv", "bridging", {**base, "bridged": bridged}, ("bridged",))
     r = cal.calibrate(rig_a, [ds], cal.parse_fit(["vibration.k_inf"]))
-    fitted = cal.row_flows(r.scenario, steady_set({**base, "throughput_kg_s": np.ones(24)}))
+    fitted = cal.row_model(r.scenario, base)
     assert np.array_equal(gaps <= fitted["gap_b_min_m"], bridged == 1)
     assert r.residuals[0]["rms"] == 0.0
 
 
 @pytest.fixture
 def steady_csv(tmp_path, rig_a):
-    flows = cal.row_flows(
+    flows = cal.row_model(
         hidden(rig_a, powder__permeation_size=42e-6),
-        steady_set(
-            {
-                "gap_width_m": GAPS_M,
-                "frequency_hz": np.full(10, 25.0),
-                "amplitude_m": np.full(10, 1e-3),
-                "throughput_kg_s": np.ones(10),
-            }
-        ),
+        {"gap_width_m": GAPS_M, "frequency_hz": np.full(10, 25.0), "amplitude_m": np.full(10, 1e-3)},
     )
     rng = np.random.default_rng(2)
     cols = {
@@ -318,7 +309,6 @@ def test_ctrl_c_inside_a_plant_run_of_a_trace_fit_stops_the_fit(rig_a, ctrl_c_at
     assert taken[0] > 40  # the Ctrl-C was raised (and the best point's model run afterwards)
     assert r.status == "interrupted" and r.std_errors is None
     assert r.values[0] == pytest.approx(33e-6)  # no evaluation finished: the initial value kept
-
 
 
 @pytest.mark.parametrize(
@@ -442,7 +432,7 @@ def test_a_robust_loss_shrugs_off_an_outlier_that_pulls_plain_least_squares(rig_
     """One steady flow read 3x too high: soft_l1 stays near the hidden d_eff, linear does not."""
     h = hidden(rig_a, powder__permeation_size=42e-6)
     base = {"gap_width_m": GAPS_M, "frequency_hz": np.full(10, 25.0), "amplitude_m": np.full(10, 1e-3)}
-    exact = cal.row_flows(h, steady_set({**base, "outlet_mass_flow_kg_s": np.ones(10)}))
+    exact = cal.row_model(h, base)
     measured = exact["outlet_mass_flow_kg_s"] * (1 + 0.01 * np.random.default_rng(8).standard_normal(10))
     measured[4] *= 3.0
     sigma = np.full(10, 0.01 * float(np.mean(measured)))

@@ -129,8 +129,7 @@ def test_round_trip_from_a_hidden_value_beyond_the_bounds_ends_at_the_nearer_one
     truth = cal.with_values(rig_a, cal.parse_fit(["powder.permeation_size"]), [hidden_um * 1e-6], source="h")
     gaps = np.linspace(0.06, 0.25, 10)
     base = {"gap_width_m": gaps, "frequency_hz": np.full(10, 25.0), "amplitude_m": np.full(10, 1e-3)}
-    probe = cal.DataSet("p.csv", "steady_flows", {**base, "gap_velocity_m_s": gaps}, ("gap_velocity_m_s",))
-    exact = cal.row_flows(truth, probe)["gap_velocity_m_s"]
+    exact = cal.row_model(truth, base)["gap_velocity_m_s"]
     noisy = exact * (1 + 0.02 * np.random.default_rng(3).standard_normal(10))
     data = cal.DataSet("v.csv", "steady_flows", {**base, "gap_velocity_m_s": noisy}, ("gap_velocity_m_s",))
     r = cal.calibrate(rig_a, [data], cal.parse_fit(["powder.permeation_size=20um:40um"]))
@@ -173,12 +172,12 @@ def test_within_the_relative_tolerance_of_a_bound_is_at_it():
     """trf stops strictly inside the bounds: a value BOUND_RTOL short of one is at it, 10 times that not."""
     lb, ub = np.array([-1.0, -1.0]), np.array([0.5, 0.5])
     eps = cal.BOUND_RTOL
-    sides = cal._bound_sides(np.array([ub[0] - 0.5 * eps, ub[1] - 10 * eps]), lb, ub)
+    sides = cal.fit._bound_sides(np.array([ub[0] - 0.5 * eps, ub[1] - 10 * eps]), lb, ub)
     assert list(sides) == [1, 0]
-    sides = cal._bound_sides(np.array([lb[0] + 0.5 * eps, lb[1] + 10 * eps]), lb, ub)
+    sides = cal.fit._bound_sides(np.array([lb[0] + 0.5 * eps, lb[1] + 10 * eps]), lb, ub)
     assert list(sides) == [-1, 0]
     unbounded = np.array([-np.inf, -np.inf]), np.array([np.inf, np.inf])
-    assert list(cal._bound_sides(np.array([-1e300, 1e300]), *unbounded)) == [0, 0]
+    assert list(cal.fit._bound_sides(np.array([-1e300, 1e300]), *unbounded)) == [0, 0]
 
 
 def test_readme_and_help_show_what_the_user_sees(rig_a, shipped, capsys):

@@ -169,8 +169,7 @@ def test_t_idle_times_gap_flow_is_psi_max_v_in_region_ii_and_less_where_the_gap_
     points, worst = identity_check(rig_a, np.array([0.090, 0.160, 0.170]))
     assert points == 3 * len(IDENTITY_SIZES_M) * len(IDENTITY_POROSITIES) and worst < 1e-12
     # A gap narrow enough to limit (region I): the outlet passes more, so t_idle is shorter.
-    ds = cal.DataSet("g", "steady_flows", {"gap_width_m": np.array([0.050])}, ())
-    f = cal.row_flows(rig_a, ds)
+    f = cal.row_model(rig_a, {"gap_width_m": np.array([0.050])})
     assert f["gap_mass_flow_kg_s"][0] < f["outlet_mass_flow_kg_s"][0]
     area = math.pi * (0.6 * 0.050 - 0.050**2)
     ratio = f["t_idle_s"][0] * area * f["gap_velocity_m_s"][0] / (0.8 * rig_a.hopper.hopper_volume_m3)

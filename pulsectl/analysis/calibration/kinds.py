@@ -1,0 +1,217 @@
+"""The kinds of calibration data: one class per kind, and the registry :data:`KINDS`.
+
+A kind declares its columns (required, measured, optional), checks its rows, gives the model's
+value of each measured column, its weighted residuals, its misfit in the measured unit and what
+a plot shows. A new kind is one class and one entry in :data:`KINDS`; nothing else names it.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from pulsectl.analysis.calibration.errors import CalibrationError
+from pulsectl.analysis.calibration.model import row_model, trace_model
+from pulsectl.errors import ScenarioError
+from pulsectl.scenario.load import apply_overrides, parse_scenario
+from pulsectl.scenario.settings import Scenario
+
+#: τ of the bridging penalty, in m, where the file gives no ``gap_width_m_sigma``.
+BRIDGING_SCALE_M = 0.005
+#: Relative σ of the first stage where a file gives none (only the weights between files).
+FIRST_STAGE_RELATIVE_SIGMA = 0.01
+STEADY_MEASURED = ("gap_velocity_m_s", "outlet_mass_flow_kg_s", "throughput_kg_s")
+
+
+class DataKind:
+    """The contract of a kind of data (see the module); subclasses set the class attributes."""
+
+    #: The kind's name in JSON and in :data:`KINDS`, and how a sentence names it.
+    name: ClassVar[str]
+    title: ClassVar[str]
+    required: ClassVar[tuple[str, ...]]
+    measured: ClassVar[tuple[str, ...]]
+    optional: ClassVar[tuple[str, ...]] = ()
+    #: The column a plot puts on its x axis, and its label.
+    x_column: ClassVar[str] = "gap_width_m"
+    x_label: ClassVar[str] = "gap width (m)"
+    #: A trace is drawn as a line, rows as points.
+    line_plot: ClassVar[bool] = False
+
+    # -- columns ---------------------------------------------------------------
+
+    def columns(self) -> set[str]:
+        """Every column this kind reads (others in a file are ignored)."""
+        names = set(self.required) | set(self.optional) | set(self.measured)
+        return names | {f"{m}_sigma" for m in (*self.measured, "gap_width_m")}
+
+    def lacks(self, header: set[str]) -> list[str]:
+        """The columns ``header`` lacks to be of this kind (empty: it is)."""
+        return [c for c in self.required if c not in header]
+
+    # -- rows --------------------------------------------------------------------
+
+    def check(self, ds, scenario: Scenario) -> None:
+        """Rules on the rows beyond those every kind shares; raise :class:`CalibrationError`."""
+
+    # -- model and residuals -------------------------------------------------------
+
+    def model(self, scenario: Scenario, ds) -> dict[str, np.ndarray]:
+        """The model's value of every measured column of ``ds``."""
+        raise NotImplementedError
+
+    def sigma(self, ds, column: str) -> tuple[np.ndarray, bool]:
+        """Each row's σ of ``column`` and whether the file gave it (else a first-stage guess)."""
+        s = ds.sigma(column)
+        if s is not None:
+            return s, True
+        scale = float(np.sqrt(np.mean(ds.columns[column] ** 2))) or 1.0
+        return np.full(ds.n, FIRST_STAGE_RELATIVE_SIGMA * scale), False
+
+    def misfit(self, ds, column: str, model: dict[str, np.ndarray]) -> np.ndarray:
+        """Fitted − measured, in the measured unit."""
+        return model[column] - ds.columns[column]
+
+    def residuals(self, ds, column: str, model: dict[str, np.ndarray], sigma: np.ndarray) -> np.ndarray:
+        """The weighted residuals least squares sees."""
+        return self.misfit(ds, column, model) / sigma
+
+    def fitted(self, ds, column: str, model: dict[str, np.ndarray]) -> np.ndarray:
+        """What a plot shows as the fitted value of ``column``."""
+        return model[column]
+
+
+class LoadCellTrace(DataKind):
+    """The silo's load cells over time (and a level probe, and the drive's state), by the plant."""
+
+    name = "load_cell_trace"
+    title = "a load-cell trace"
+    required = ("t_s", "load_cell_mass_kg")
+    measured = ("load_cell_mass_kg", "level_psi")
+    optional = ("drive_on", "level_psi")
+    x_column = "t_s"
+    x_label = "t (s)"
+    line_plot = True
+
+    def check(self, ds, scenario: Scenario) -> None:
+        t = ds.columns["t_s"]
+        if t[0] < 0 or np.any(np.diff(t) <= 0):
+            raise CalibrationError(f"{ds.path}: column t_s must start at >= 0 s and increase strictly")
+
+    def model(self, scenario: Scenario, ds) -> dict[str, np.ndarray]:
+        return trace_model(scenario, ds)
+
+
+class _Rows(DataKind):
+    """Rows at a gap width (and optionally an outlet width and a drive): the closed form per row."""
+
+    def check(self, ds, scenario: Scenario) -> None:
+        """Each row's scenario loads: the gap, the outlet and the drive within the loader's rules."""
+        c = ds.columns
+        drive = ("frequency_hz", "amplitude_m")
+        for i in range(ds.n):
+            overrides: dict[str, object] = {"hopper.gap_width": f"{float(c['gap_width_m'][i])!r} m"}
+            if "outlet_width_m" in c:
+                overrides["hopper.outlet_width"] = f"{float(c['outlet_width_m'][i])!r} m"
+            if all(d in c for d in drive):
+                overrides["drive.frequency"] = f"{float(c['frequency_hz'][i])!r} Hz"
+                overrides["drive.amplitude"] = f"{float(c['amplitude_m'][i])!r} m"
+                overrides["drive.static_moment"] = None
+            where = f"{ds.path}: line {i + 2}"
+            try:
+                parse_scenario(apply_overrides(scenario.raw, overrides, source=where), source=where)
+            except ScenarioError as exc:
+                raise CalibrationError(str(exc)) from None
+
+    def model(self, scenario: Scenario, ds) -> dict[str, np.ndarray]:
+        return row_model(scenario, ds.columns)
+
+
+class Bridging(_Rows):
+    """Whether the gap was seen bridged at a drive: a smooth penalty on the margin b − b_min.
+
+    ``softplus(s·(b − b_min)/τ)`` with s = +1 where the gap was seen bridged (penalising
+    b > b_min) and −1 where it flowed, τ = :data:`BRIDGING_SCALE_M` (or the file's
+    ``gap_width_m_sigma``): a right observation costs little, a wrong one grows linearly with
+    the margin in units of τ.
+    """
+
+    name = "bridging"
+    title = "bridging observations"
+    required = ("gap_width_m", "frequency_hz", "amplitude_m", "bridged")
+    measured = ("bridged",)
+    optional = ("outlet_width_m",)
+
+    def model(self, scenario: Scenario, ds) -> dict[str, np.ndarray]:
+        return {"bridged": ds.columns["gap_width_m"] - row_model(scenario, ds.columns)["gap_b_min_m"]}
+
+    def sigma(self, ds, column: str) -> tuple[np.ndarray, bool]:
+        s = ds.sigma("gap_width_m")
+        return (s if s is not None else np.full(ds.n, BRIDGING_SCALE_M)), True
+
+    def _sign(self, ds) -> np.ndarray:
+        return np.where(ds.columns["bridged"] == 1, 1.0, -1.0)
+
+    def misfit(self, ds, column: str, model: dict[str, np.ndarray]) -> np.ndarray:
+        """Metres on the wrong side of b_min."""
+        return np.maximum(self._sign(ds) * model["bridged"], 0.0)
+
+    def residuals(self, ds, column: str, model: dict[str, np.ndarray], sigma: np.ndarray) -> np.ndarray:
+        return np.logaddexp(0.0, self._sign(ds) * model["bridged"] / sigma)
+
+    def fitted(self, ds, column: str, model: dict[str, np.ndarray]) -> np.ndarray:
+        return (model["bridged"] <= 0).astype(float)
+
+
+class SteadyFlows(_Rows):
+    """Continuous running: the realised gap velocity, the outlet's ṁ_II, the throughput (Eq. 14)."""
+
+    name = "steady_flows"
+    title = "steady flows"
+    required = ("gap_width_m", "frequency_hz", "amplitude_m")
+    measured = STEADY_MEASURED
+    optional = ("outlet_width_m",)
+
+    def lacks(self, header: set[str]) -> list[str]:
+        missing = super().lacks(header)
+        if not header & set(STEADY_MEASURED):
+            missing.append(" or ".join(STEADY_MEASURED))
+        return missing
+
+
+class CycleTimes(_Rows):
+    """t_op and t_idle of a Ψ_max schedule with instant drive edges (Eqs. 33-34)."""
+
+    name = "cycle_times"
+    title = "cycle times"
+    required = ("gap_width_m", "t_op_s", "t_idle_s")
+    measured = ("t_op_s", "t_idle_s")
+    optional = ("frequency_hz", "amplitude_m", "outlet_width_m")
+
+
+#: The data kinds, in the order a file's header is matched against them.
+KINDS: dict[str, DataKind] = {k.name: k for k in (LoadCellTrace(), Bridging(), SteadyFlows(), CycleTimes())}
+
+
+def kind_of(source: str, header: set[str]) -> DataKind:
+    """The first kind whose columns ``header`` has; else one line on what each kind lacks."""
+    for kind in KINDS.values():
+        if not kind.lacks(header):
+            return kind
+    lacks = [f"as {kind.title} it lacks {', '.join(kind.lacks(header))}" for kind in KINDS.values()]
+    got = ", ".join(sorted(header)) or "none"
+    raise CalibrationError(f"{source}: its columns ({got}) fit no kind of data: {'; '.join(lacks)}")
+
+
+__all__ = [
+    "BRIDGING_SCALE_M",
+    "KINDS",
+    "STEADY_MEASURED",
+    "Bridging",
+    "CycleTimes",
+    "DataKind",
+    "LoadCellTrace",
+    "SteadyFlows",
+    "kind_of",
+]
