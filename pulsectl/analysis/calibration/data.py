@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import csv
-import math
+import itertools
 import os
-from collections.abc import Sequence
+import re
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from pulsectl.analysis.calibration.errors import CalibrationError
-from pulsectl.analysis.calibration.kinds import KINDS, DataKind, kind_of
+from pulsectl.analysis.calibration.kinds import KINDS, DataKind, column_rule, kind_of
 from pulsectl.errors import describe_value
 from pulsectl.scenario.settings import Scenario
 
@@ -27,6 +28,8 @@ class DataSet:
     #: A load-cell trace's drive edges (t_s, on) where they are known finer than its rows (a CAN log's
     #: DriveStatus); None: from the ``drive_on`` column.
     drive_edges: list[tuple[float, bool]] | None = None
+    #: The file's line of each row (for messages); None: rows counted from 1.
+    lines: np.ndarray | None = None
 
     @property
     def spec(self) -> DataKind:
@@ -40,51 +43,129 @@ class DataSet:
     def sigma(self, name: str) -> np.ndarray | None:
         return self.columns.get(f"{name}_sigma")
 
+    def where(self, i: int) -> str:
+        """``line 7`` of the file (or ``row 3`` of columns read elsewhere) of row ``i``."""
+        return f"line {int(self.lines[i])}" if self.lines is not None else f"row {i + 1}"
+
+
+#: Rows parsed at a time: the reader holds one chunk of text, never the whole file.
+CHUNK_ROWS = 65536
+#: A number as a data file may write it: no digit separators (``0_8``), no hex, no words.
+_NUMBER = re.compile(r"^\s*[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?\s*$")
+
 
 def read_data(path: str | os.PathLike[str], scenario: Scenario) -> DataSet:
-    """Read one CSV data file; its kind from its columns; every row checked against the loader's rules."""
+    """Read one CSV data file; its kind from its columns; every row checked against its column's rule.
+
+    The file is read in chunks of :data:`CHUNK_ROWS` rows; a UTF-8 byte-order mark is skipped;
+    ``#`` lines are comments. Any fault is one line naming the file, the line, the column and the rule.
+    """
     source = os.fspath(path)
     try:
-        with open(path, encoding="utf-8", newline="") as f:
-            rows = list(csv.reader(line for line in f if not line.lstrip().startswith("#")))
+        with open(path, encoding="utf-8-sig", newline="") as f:
+            return _read(source, f, scenario)
     except (OSError, UnicodeDecodeError) as exc:
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         raise CalibrationError(f"{source}: cannot read the data file ({reason})") from exc
     except csv.Error as exc:
         raise CalibrationError(f"{source}: not a CSV file ({exc})") from exc
-    if not rows:
+
+
+def _numbered(f: Iterable[str]) -> Iterator[tuple[int, str]]:
+    """(line number, text) of every line that is neither blank nor a ``#`` comment."""
+    for number, text in enumerate(f, start=1):
+        stripped = text.strip()
+        if stripped and not stripped.startswith("#"):
+            yield number, text
+
+
+def _read(source: str, f, scenario: Scenario) -> DataSet:
+    lines = _numbered(f)
+    first = next(lines, None)
+    if first is None:
         raise CalibrationError(f"{source}: the data file is empty, a header line is needed")
-    header = [h.strip() for h in rows[0]]
-    kind = kind_of(source, set(header))
-    wanted = kind.columns()
-    data: dict[str, list[float]] = {h: [] for h in header if h in wanted}
-    for line_no, row in enumerate(rows[1:], start=2):
-        if not any(c.strip() for c in row):
-            continue
-        if len(row) != len(header):
-            raise CalibrationError(f"{source}: line {line_no} has {len(row)} cells, the header {len(header)}")
-        for h, cell in zip(header, row, strict=True):
-            if h in data:
-                try:
-                    x = float(cell)
-                except ValueError:
-                    raise CalibrationError(
-                        f"{source}: line {line_no} column {h} must be a number, "
-                        f"got {describe_value(cell.strip())}"
-                    ) from None
-                if not math.isfinite(x):
-                    raise CalibrationError(
-                        f"{source}: line {line_no} column {h} must be finite, got {cell.strip()}"
-                    )
-                data[h].append(x)
-    columns = {h: np.array(v, dtype=float) for h, v in data.items()}
-    n = len(columns[kind.required[0]])
-    if n == 0:
+    header = [h.strip() for h in next(csv.reader([first[1]]))]
+    seen: dict[str, int] = {}
+    for i, h in enumerate(header):
+        if h and h in seen:
+            raise CalibrationError(
+                f"{source}: line {first[0]}: column {h} is named twice (columns {seen[h] + 1} and {i + 1})"
+            )
+        seen[h] = i
+    kind = kind_of(source, {h for h in header if h})
+    wanted = [(h, i) for i, h in enumerate(header) if h in kind.columns()]
+    store = _Columns([h for h, _ in wanted])
+    while True:
+        chunk = list(itertools.islice(lines, CHUNK_ROWS))
+        if not chunk:
+            break
+        numbers = np.fromiter((n for n, _ in chunk), dtype=np.int64, count=len(chunk))
+        rows = list(csv.reader((text for _, text in chunk), strict=True))
+        if len(rows) != len(chunk):
+            raise CalibrationError(
+                f"{source}: a quoted cell spans lines after line {chunk[0][0]}; write one row per line"
+            )
+        for (n, _), row in zip(chunk, rows, strict=True):
+            if len(row) != len(header):
+                raise CalibrationError(f"{source}: line {n} has {len(row)} cells, the header {len(header)}")
+        cells = np.array(rows, dtype=str)
+        values = {h: _numbers(source, h, cells[:, i], numbers) for h, i in wanted}
+        store.add(values, numbers)
+    columns, numbers = store.arrays()
+    if numbers.size == 0:
         raise CalibrationError(f"{source}: the data file has a header but no rows")
     measured = tuple(m for m in kind.measured if m in columns)
-    ds = DataSet(source, kind.name, columns, measured)
+    ds = DataSet(source, kind.name, columns, measured, lines=numbers)
     check_rows(ds, scenario)
     return ds
+
+
+def _numbers(source: str, column: str, cells: np.ndarray, numbers: np.ndarray) -> np.ndarray:
+    """A chunk of one column as floats; a cell that is no plain finite number named by line."""
+    text = "".join(cells.tolist())
+    try:
+        if not text.isascii() or "_" in text or "x" in text.lower():
+            raise ValueError  # 0_8, 0x10, non-ASCII digits: float() would take some of them
+        values = cells.astype(float)
+    except ValueError:
+        for n, cell in zip(numbers, cells.tolist(), strict=True):
+            if not _NUMBER.match(cell):
+                rule = (
+                    "must be finite"
+                    if cell.strip().lower().lstrip("+-") in _NON_FINITE
+                    else "must be a number"
+                )
+                raise CalibrationError(
+                    f"{source}: line {n} column {column} {rule}, got {describe_value(cell.strip())}"
+                ) from None
+        values = cells.astype(float)
+    bad = ~np.isfinite(values)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise CalibrationError(
+            f"{source}: line {numbers[i]} column {column} must be finite, got {cells[i].strip()}"
+        )
+    return values
+
+
+_NON_FINITE = {"nan", "inf", "infinity"}
+
+
+class _Columns:
+    """The rows read so far, column by column, in chunks (joined once at the end)."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        self.parts: dict[str, list[np.ndarray]] = {h: [] for h in names}
+        self.numbers: list[np.ndarray] = []
+
+    def add(self, values: dict[str, np.ndarray], numbers: np.ndarray) -> None:
+        for h, v in values.items():
+            self.parts[h].append(v)
+        self.numbers.append(numbers)
+
+    def arrays(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        cols = {h: np.concatenate(p) if p else np.zeros(0) for h, p in self.parts.items()}
+        return cols, np.concatenate(self.numbers) if self.numbers else np.zeros(0, dtype=np.int64)
 
 
 def trace_data(
@@ -102,7 +183,8 @@ def trace_data(
     cols = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
     for name, col in cols.items():
         if not np.all(np.isfinite(col)):
-            raise CalibrationError(f"{source}: {name} must be finite")
+            i = int(np.argmax(~np.isfinite(col)))
+            raise CalibrationError(f"{source}: row {i + 1} column {name} must be finite, got {col[i]}")
     measured = tuple(m for m in kind.measured if m in cols)
     edges = None if drive_edges is None else [(float(t), bool(on)) for t, on in drive_edges]
     ds = DataSet(source, kind.name, cols, measured, edges)
@@ -111,17 +193,12 @@ def trace_data(
 
 
 def check_rows(ds: DataSet, scenario: Scenario) -> None:
-    """Rules every kind shares (σ > 0, 0/1 flags), then the kind's own (:meth:`DataKind.check`)."""
-    c = ds.columns
-    for name, col in c.items():
-        if name.endswith("_sigma") and not np.all(col > 0):
-            raise CalibrationError(f"{ds.path}: column {name} must be > 0, got {col[~(col > 0)][0]:g}")
-    for flag in ("bridged", "drive_on"):
-        if flag in c and not np.all((c[flag] == 0) | (c[flag] == 1)):
-            raise CalibrationError(
-                f"{ds.path}: column {flag} must be 0 or 1, "
-                f"got {c[flag][(c[flag] != 0) & (c[flag] != 1)][0]:g}"
-            )
+    """Each column's rule (:data:`.kinds.COLUMNS`), then the kind's own (:meth:`DataKind.check`)."""
+    for name, col in ds.columns.items():
+        broken = column_rule(name).violation(col)
+        if broken is not None:
+            i, rule = broken
+            raise CalibrationError(f"{ds.path}: {ds.where(i)} column {name} {rule}, got {col[i]:.6g}")
     ds.spec.check(ds, scenario)
 
 

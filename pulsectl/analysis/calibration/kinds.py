@@ -7,6 +7,7 @@ a plot shows. A new kind is one class and one entry in :data:`KINDS`; nothing el
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -22,6 +23,76 @@ BRIDGING_SCALE_M = 0.005
 #: Relative σ of the first stage where a file gives none (only the weights between files).
 FIRST_STAGE_RELATIVE_SIGMA = 0.01
 STEADY_MEASURED = ("gap_velocity_m_s", "outlet_mass_flow_kg_s", "throughput_kg_s")
+
+
+@dataclass(frozen=True)
+class Column:
+    """What a column may hold: its unit, its physical lower bound and a plausible magnitude.
+
+    ``high`` is far above any rig (a gap of 10 m, a flow of 10 t/s): a value beyond it is a value
+    in another unit (a gap in mm in a column of metres) or a logger's garbage (1e308).
+    """
+
+    what: str
+    unit: str
+    low: float
+    high: float
+    #: True: the value must be > low (a width, a cycle time); False: >= low (a mass, a flow).
+    strict: bool = False
+    #: Only 0 and 1 (a flag).
+    flag: bool = False
+
+    def violation(self, values: np.ndarray) -> tuple[int, str] | None:
+        """The first row that breaks the rule and the rule it breaks, or None."""
+        if self.flag:
+            bad = (values != 0) & (values != 1)
+            return (int(np.argmax(bad)), "must be 0 or 1") if bad.any() else None
+        below = values <= self.low if self.strict else values < self.low
+        above = values > self.high
+        first = np.flatnonzero(below | above)
+        if first.size == 0:
+            return None
+        i = int(first[0])
+        if below[i] and self.unit:
+            op = ">" if self.strict else ">="
+            return i, f"must be {op} {self.low:g} ({self.what}{self.in_unit})"
+        if not self.unit:
+            return i, f"must be in [{self.low:g}, {self.high:g}] ({self.what})"
+        return (
+            i,
+            f"must be at most {self.high:g} {self.unit} (a plausible {self.what}: is it in {self.unit}?)",
+        )
+
+    @property
+    def in_unit(self) -> str:
+        return f" in {self.unit}" if self.unit else ""
+
+
+#: Every column a kind reads, with its rule (``<column>_sigma``: > 0 and the column's magnitude).
+COLUMNS: dict[str, Column] = {
+    "t_s": Column("time", "s", 0.0, 1e8),
+    "load_cell_mass_kg": Column("mass", "kg", 0.0, 1e6),
+    "level_psi": Column("level Ψ", "", 0.0, 1.0),
+    "drive_on": Column("drive state", "", 0.0, 1.0, flag=True),
+    "bridged": Column("bridging flag", "", 0.0, 1.0, flag=True),
+    "gap_width_m": Column("width", "m", 0.0, 10.0, strict=True),
+    "outlet_width_m": Column("width", "m", 0.0, 10.0, strict=True),
+    "frequency_hz": Column("frequency", "Hz", 0.0, 1e4, strict=True),
+    "amplitude_m": Column("amplitude", "m", 0.0, 1.0, strict=True),
+    "gap_velocity_m_s": Column("velocity", "m/s", 0.0, 100.0),
+    "outlet_mass_flow_kg_s": Column("mass flow", "kg/s", 0.0, 1e4),
+    "throughput_kg_s": Column("mass flow", "kg/s", 0.0, 1e4),
+    "t_op_s": Column("cycle time", "s", 0.0, 1e6, strict=True),
+    "t_idle_s": Column("cycle time", "s", 0.0, 1e6, strict=True),
+}
+
+
+def column_rule(name: str) -> Column:
+    """The rule of a column; a ``_sigma`` column is > 0 within its measured column's magnitude."""
+    if name.endswith("_sigma"):
+        base = COLUMNS[name.removesuffix("_sigma")]
+        return Column(f"standard deviation of a {base.what}", base.unit, 0.0, base.high, strict=True)
+    return COLUMNS[name]
 
 
 class DataKind:
@@ -96,8 +167,13 @@ class LoadCellTrace(DataKind):
 
     def check(self, ds, scenario: Scenario) -> None:
         t = ds.columns["t_s"]
-        if t[0] < 0 or np.any(np.diff(t) <= 0):
-            raise CalibrationError(f"{ds.path}: column t_s must start at >= 0 s and increase strictly")
+        back = np.flatnonzero(np.diff(t) <= 0)
+        if t[0] < 0 or back.size:
+            i = int(back[0]) + 1 if t[0] >= 0 else 0
+            got = f"{t[i]:g} after {t[i - 1]:g}" if i else f"{t[0]:g}"
+            raise CalibrationError(
+                f"{ds.path}: {ds.where(i)} column t_s must start at >= 0 s and increase strictly, got {got}"
+            )
 
     def model(self, scenario: Scenario, ds) -> dict[str, np.ndarray]:
         return trace_model(scenario, ds)
@@ -118,7 +194,7 @@ class _Rows(DataKind):
                 overrides["drive.frequency"] = f"{float(c['frequency_hz'][i])!r} Hz"
                 overrides["drive.amplitude"] = f"{float(c['amplitude_m'][i])!r} m"
                 overrides["drive.static_moment"] = None
-            where = f"{ds.path}: line {i + 2}"
+            where = f"{ds.path}: {ds.where(i)}"
             try:
                 parse_scenario(apply_overrides(scenario.raw, overrides, source=where), source=where)
             except ScenarioError as exc:
@@ -206,12 +282,15 @@ def kind_of(source: str, header: set[str]) -> DataKind:
 
 __all__ = [
     "BRIDGING_SCALE_M",
+    "COLUMNS",
     "KINDS",
     "STEADY_MEASURED",
     "Bridging",
+    "Column",
     "CycleTimes",
     "DataKind",
     "LoadCellTrace",
     "SteadyFlows",
+    "column_rule",
     "kind_of",
 ]
