@@ -178,11 +178,26 @@ def format_calibration(r: CalibrationResult, written: str | None) -> str:
             "  " + " ".join(f"{x:+.3f}" if math.isfinite(x) else f"{'-':>6}" for x in row)
             for row in r.correlation
         ]
+    profiled = [
+        f"  {k.key}: [{iv['low']:.6g}, {iv['high']:.6g}] {k.unit}".rstrip()
+        for k, iv in zip(r.keys, r.intervals or [], strict=False)
+        if iv["method"] == "profile likelihood"
+    ]
+    if profiled:
+        lines += [
+            "",
+            "95 % intervals by profile likelihood (the cost is not quadratic within ±2 SE):",
+            *profiled,
+        ]
     lines += ["", "residuals (fitted − measured, in the measured unit):"]
     for res in r.residuals:
-        lines.append(f"  {res['file']}: {res['kind']}, {res['n']} rows, {res['column']} rms {res['rms']:.4g}")
+        line = f"  {res['file']}: {res['kind']}, {res['n']} rows, {res['column']} rms {res['rms']:.4g}"
+        if res.get("noise") is not None and res.get("reduced_chi2") is not None:
+            line += f" (noise {res['noise']:.4g} {res['noise_from']}, reduced χ² {res['reduced_chi2']:.3g})"
+        lines.append(line)
     lines += ["", f"identifiable: {'yes' if r.identifiable else 'no'}"]
     lines += [f"WARNING: {w}" for w in r.warnings]
+    lines += [f"note: {n}" for n in r.notes]
     if written:
         lines += ["", f"wrote {written} and calibration.json, calibration.png beside it"]
     return "\n".join(lines) + "\n"

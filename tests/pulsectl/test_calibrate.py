@@ -181,8 +181,10 @@ def test_two_sigma_intervals_cover_the_hidden_value_about_95_percent_of_seeds(ri
 
 
 def test_the_coverage_band_fails_a_std_error_without_the_residual_variance(rig_a, monkeypatch):
-    """Break the formula once: without s² (the files' σ never estimated) the intervals miss."""
+    """Break the formula once: without s² (the files' σ never estimated, nor inflated by the reduced χ²
+    as curve_fit does without absolute_sigma) the intervals miss."""
     monkeypatch.setattr(cal.fit, "_reweight", lambda *args: None)
+    monkeypatch.setattr(cal.fit, "reduced_chi2", lambda *args: 1.0)
     share = coverage(rig_a, 40)
     assert not 0.88 <= share <= 0.99, share
 
@@ -242,14 +244,18 @@ def test_json_contract_and_out_files_loadable_by_design(tmp_path, steady_csv, ca
         "identifiable",
         "warnings",
         "calibrated_scenario",
+        "notes",
+        "error_bars",
     ]
     p = payload["parameters"]["powder.permeation_size"]
-    assert list(p) == ["value", "std_error", "initial", "unit"] and p["unit"] == "m"
+    assert list(p) == ["value", "std_error", "initial", "unit", "interval"] and p["unit"] == "m"
+    assert p["interval"]["low"] < p["value"] < p["interval"]["high"]
     assert_allclose(p["initial"], 33e-6, rtol=1e-12)
     assert abs(p["value"] - 42e-6) < 3 * p["std_error"]
     assert payload["correlation"] == [[1.0]]
     (res,) = payload["residuals"]
-    assert list(res) == ["file", "kind", "n", "rms", "column"] and res["kind"] == "steady_flows"
+    assert list(res)[:5] == ["file", "kind", "n", "rms", "column"] and res["kind"] == "steady_flows"
+    assert res["noise_from"] == "residuals"  # no σ column: estimated from the residuals
     assert res["n"] == 10 and res["column"] == "outlet_mass_flow_kg_s"
     assert payload["identifiable"] is True and payload["warnings"] == []
     assert payload["calibrated_scenario"] == str(out / "calibrated.toml")
@@ -373,9 +379,13 @@ def test_a_cell_that_is_not_a_number_names_file_line_and_column(tmp_path, capsys
 
 
 def test_replayed_drive_edges_reproduce_the_controllers_run(rig_a):
-    """A drive_on column with the controller's own edges gives the run the controller gives."""
+    """A drive_on column sampled around the controller's own edges gives the run the controller gives.
+
+    A sampled edge lies between the last sample before it and the first after it; the replay puts it
+    mid-way, so samples half a second either side of the controller's edges give them exactly.
+    """
     fixed = parse_scenario(apply_overrides(rig_a.raw, {"control.t_op": "10 s", "control.t_idle": "20 s"}))
-    t = np.arange(0.0, 200.0, 1.0)
+    t = np.r_[0.0, np.arange(0.5, 200.0, 1.0)]
     on = ((t % 30.0) < 10.0).astype(float)
     cols = {"t_s": t, "load_cell_mass_kg": t}
     own = cal.trace_model(fixed, cal.DataSet("t", "load_cell_trace", cols, ("load_cell_mass_kg",)))

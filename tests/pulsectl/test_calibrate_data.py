@@ -42,7 +42,7 @@ def run(tmp_path: Path, text: str, capsys, fit: str = "powder.permeation_size") 
         ),
         (CYCLES + "0.16,20,60\n0.2,0,50\n", r"line 3 column t_op_s must be > 0 \(cycle time in s\), got 0"),
         (CYCLES + "0.16,20,-60\n", r"line 2 column t_idle_s must be > 0"),
-        (TRACE + "0,1800,0.5\n1,-3,0.5\n", r"line 3 column load_cell_mass_kg must be >= 0 \(mass in kg\)"),
+        (TRACE + "0,1800,0.5\n1,-30,0.5\n", r"line 3 column load_cell_mass_kg must be >= -5 \(mass in kg\)"),
         (TRACE + "0,1800,0.5\n1,1799,5\n", r"line 3 column level_psi must be in \[0, 1\] \(level Ψ\), got 5"),
         (TRACE + "0,1800,0.5\n1,1e308,0.5\n", r"line 3 column load_cell_mass_kg must be at most 1e\+06 kg"),
         (TRACE + "0,1800,0.5\n1,0_8,0.5\n", r'line 3 column load_cell_mass_kg must be a number, got "0_8"'),
@@ -96,6 +96,6 @@ def test_rows_beyond_one_chunk_name_their_own_line(tmp_path, capsys, monkeypatch
     """The reader holds one chunk at a time; a fault in a later chunk still names its line."""
     monkeypatch.setattr(cal.data, "CHUNK_ROWS", 4)
     rows = [f"{i},{1800 - i}" for i in range(10)]
-    rows[7] = "7,-1"
+    rows[7] = "7,-100"
     err = run(tmp_path, "t_s,load_cell_mass_kg\n" + "\n".join(rows) + "\n", capsys)
-    assert "line 9 column load_cell_mass_kg must be >= 0" in err
+    assert "line 9 column load_cell_mass_kg must be >= -5" in err

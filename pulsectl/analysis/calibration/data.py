@@ -30,6 +30,22 @@ class DataSet:
     drive_edges: list[tuple[float, bool]] | None = None
     #: The file's line of each row (for messages); None: rows counted from 1.
     lines: np.ndarray | None = None
+    #: Shift of every rising and every falling edge of a ``drive_on`` column, in s (the fit's
+    #: propagation of the logger's resolution moves them; 0 otherwise).
+    edge_shift_s: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def edge_resolution_s(self) -> float | None:
+        """How finely the drive's edges are known: the sample interval of a ``drive_on`` column.
+
+        None where no edges are replayed from a column (a CAN log's edges, or no drive state).
+        """
+        if self.drive_edges is not None or "drive_on" not in self.columns or self.n < 2:
+            return None
+        on = self.columns["drive_on"]
+        if not np.any(on[1:] != on[:-1]):
+            return None
+        return float(np.median(np.diff(self.columns["t_s"])))
 
     @property
     def spec(self) -> DataKind:

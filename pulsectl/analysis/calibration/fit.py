@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
+import itertools
 import math
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import brentq, least_squares
 
 from pulsectl.analysis.calibration.data import DataSet
 from pulsectl.analysis.calibration.errors import CalibrationError
+from pulsectl.analysis.calibration.identify import ADVICE, Degeneracy, advice, degenerate_pair
 from pulsectl.analysis.calibration.keys import FitKey, key_value, with_values, written
+from pulsectl.analysis.calibration.kinds import COLUMNS
 from pulsectl.analysis.calibration.result import CalibrationResult, bound_text
+from pulsectl.analysis.calibration.uncertainty import autocorrelation_time, reduced_chi2
 from pulsectl.errors import ScenarioError, describe_value
 from pulsectl.scenario.settings import Scenario
 
@@ -32,19 +37,17 @@ LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
 #: a change of about 35 %. With 1 (a factor e) the first step of a trace fit with a level probe
 #: could leap into a hopper that runs full, where Ψ hardly depends on the volume, and stall there.
 FIRST_STEP_LOG = 0.3
-#: What separates a parameter from the others, for the identifiability warning.
-SEPARATED_BY = {
-    "hopper.volume_below_gap": (
-        "the silo load cells see only ṁ_II: add measured cycle times (t_op_s, t_idle_s), "
-        "a weighed vibrating hopper or a level probe (level_psi, with drive_on)"
-    ),
-    "powder.permeation_size": "add steady flows (gap velocity or outlet mass flow) at several widths",
-    "powder.porosity": "add a measured bulk porosity, or flows in both laminar and turbulent permeation",
-    "powder.tensile_strength": "add bridging observations at rest and at several drive settings",
-    "vibration.k_inf": "add bridging observations (the smallest gap that flows) at several peak velocities",
-    "vibration.v_c": "add bridging observations (the smallest gap that flows) at several peak velocities",
-    "drive.amplitude": "add an accelerometer on the hopper",
-}
+#: Above this ratio of the residuals' rms to the noise (stated or the data's own scatter), the model
+#: does not fit the data: a warning with both numbers. With n >= 50 residuals a right model gives
+#: rms/σ within 1 ± 0.2 (χ² of n degrees of freedom; the scatter estimate's own 5-10 %).
+MISFIT_RATIO = 1.25
+#: |correlation| of two keys at the start above which a known degeneracy (:mod:`.identify`) holds one.
+DEGENERATE_CORRELATION = 0.995
+#: Offsets in log(value) a coarse scan tries for a key with no gradient at the start (x0.5 ... x2).
+SCAN_LOG_OFFSETS = (-0.7, -0.4, -0.2, 0.2, 0.4, 0.7)
+#: Δ cost from ±2 SE that the quadratic model predicts; a profile whose Δ differs by more than this
+#: share on either side is called non-linear and gets a profile-likelihood interval.
+PROFILE_TOLERANCE = 0.25
 
 
 @dataclass
@@ -54,15 +57,20 @@ class _Group:
     ds: DataSet
     column: str
     sigma: np.ndarray
-    given: bool
+    #: Where σ comes from (:data:`.kinds.NOISE_SOURCES`); ``residuals``: estimated at a first optimum.
+    source: str
+
+    @property
+    def given(self) -> bool:
+        return self.source != "residuals"
 
 
 def _groups(datasets: Sequence[DataSet]) -> list[_Group]:
     groups = []
     for ds in datasets:
         for m in ds.measured:
-            sigma, given = ds.spec.sigma(ds, m)
-            groups.append(_Group(ds, m, sigma, given))
+            sigma, source = ds.spec.sigma(ds, m)
+            groups.append(_Group(ds, m, sigma, source))
     return groups
 
 
@@ -85,6 +93,8 @@ class _Objective:
         self.on_progress = on_progress
         self.evaluations = 0
         self.best: tuple[float, np.ndarray] | None = None
+        #: False while the error bars perturb the data (shifted edges): not a point of the fit.
+        self.track = True
 
     def values(self, x: np.ndarray) -> np.ndarray:
         return self.initial * np.exp(x)
@@ -113,7 +123,7 @@ class _Objective:
                 "the model gave a non-finite value at " + self._at(x) + "; give tighter bounds"
             )
         cost = float(r @ r)
-        if self.best is None or cost < self.best[0]:
+        if self.track and (self.best is None or cost < self.best[0]):
             self.best = (cost, x.copy())
         if self.on_progress is not None:
             self.on_progress(self.evaluations, cost)
@@ -136,15 +146,16 @@ class _Jacobian:
     def __init__(self, objective: _Objective, lb: np.ndarray, ub: np.ndarray) -> None:
         self.objective, self.lb, self.ub = objective, lb, ub
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
+    def __call__(self, x: np.ndarray, columns: Sequence[int] | None = None) -> np.ndarray:
+        """The Jacobian at ``x``; only ``columns`` differentiated (the others 0), default all."""
         f0 = self.objective(x)
-        cols = []
-        for j in range(len(x)):
+        out = np.zeros((f0.size, len(x)))
+        for j in range(len(x)) if columns is None else columns:
             h = self.STEP if x[j] + self.STEP <= self.ub[j] else -self.STEP
             xj = x.copy()
             xj[j] += h
-            cols.append((self.objective(xj) - f0) / h)
-        return np.column_stack(cols)
+            out[:, j] = (self.objective(xj) - f0) / h
+        return out
 
 
 def calibrate(
@@ -155,7 +166,14 @@ def calibrate(
     loss: str = "linear",
     on_progress: Callable[[int, float], None] | None = None,
 ) -> CalibrationResult:
-    """Fit ``keys`` of ``scenario`` to ``datasets`` (see the module); Ctrl-C keeps the best point so far."""
+    """Fit ``keys`` of ``scenario`` to ``datasets`` (see the package); Ctrl-C keeps the best point so far.
+
+    The steps: the start (a coarse scan where a key has no gradient there, :func:`_starts`); known
+    degenerate pairs held (:mod:`.identify`); weighted least squares from each start, the best
+    kept; σ from the residuals where neither stated nor seen in the data's scatter; keys the data
+    hardly depend on left at their initial value; keys at a bound held there; and the error bars
+    (:func:`_error_bars`: misfit, correlated residuals, drive edges, profile intervals).
+    """
     if loss not in LOSSES:
         raise CalibrationError(f"--loss must be one of {', '.join(LOSSES)}, got {describe_value(loss)}")
     if not datasets:
@@ -174,32 +192,38 @@ def calibrate(
         [np.inf if k.high is None else math.log(k.high / x0) for k, x0 in zip(keys, obj.initial, strict=True)]
     )
     x0 = np.clip(np.zeros(p), lb + 1e-9 * (np.isfinite(lb)), ub - 1e-9 * (np.isfinite(ub)))
+    features = set().union(*(ds.spec.features(ds) for ds in datasets))
     warnings: list[str] = []
+    notes: list[str] = []
     status = "ok"
     jac = _Jacobian(obj, lb, ub)
+    held = np.zeros(p, dtype=bool)
+    degenerate = None
+    bars: _Bars | None = None
     try:
-        fit = least_squares(
-            obj, x0, jac=jac, bounds=(lb, ub), method="trf", loss="linear", x_scale=FIRST_STEP_LOG
-        )
+        j0 = jac(x0)
+        degenerate = _degenerate(j0, keys, features)
+        if degenerate is not None:
+            held[[k.key for k in keys].index(degenerate.held)] = True
+        starts, note = _starts(obj, x0, j0, lb, ub, held, keys)
+        if note:
+            notes.append(note)
+        fit, x = _best_fit(obj, jac, starts, lb, ub, held, "linear")
         estimated = [g for g in groups if not g.given]
         if estimated:
-            # A key held at its bound takes no degree of freedom from the residual variance.
-            pinned = np.count_nonzero(_bound_sides(fit.x, lb, ub, fit.active_mask))
-            _reweight(groups, estimated, fit.fun, p - pinned)
+            # A key held at its bound (or for a degeneracy) takes no degree of freedom.
+            pinned = np.count_nonzero(_bound_sides(x, lb, ub, fit.active_mask)) + int(held.sum())
+            _reweight(groups, estimated, obj(x), p - pinned)
         # One file of unknown σ under plain least squares: its weights scale uniformly, the optimum
         # stays where it is (only the Jacobian below sees the new σ).
         uniform = len(estimated) == len(groups) == 1 and loss == "linear"
         if (estimated and not uniform) or loss != "linear":
-            fit = least_squares(
-                obj, fit.x, jac=jac, bounds=(lb, ub), method="trf", loss=loss, x_scale=FIRST_STEP_LOG
-            )
-        x = fit.x
+            fit, x = _best_fit(obj, jac, [x], lb, ub, held, loss)
         if not fit.success:
             warnings.append(f"the fit did not converge: {fit.message}")
-        # Standard errors from the Jacobian of the weighted residuals at the optimum (with a robust
-        # loss too: the covariance of the weighted least-squares estimate at that point).
-        j = jac(x)
-        flat = _hardly_depend(j)
+        free_cols = np.flatnonzero(~held)
+        j = jac(x, free_cols)
+        flat = _hardly_depend(j) & ~held
         left = "its initial value"
         if flat.any() and abs(x[flat]).max() > 0:
             # Where the data do not depend on a key, the optimizer's last step is noise: keep its
@@ -207,24 +231,33 @@ def calibrate(
             x = np.where(flat, np.clip(0.0, lb, ub), x)
             if np.any(np.clip(0.0, lb, ub)[flat] != 0.0):
                 left = "its initial value, or the bound nearest it"
-            j = jac(x)
-            flat = _hardly_depend(j)
+            j = jac(x, free_cols)
+            flat = _hardly_depend(j) & ~held
         # A key the data hardly depend on is reported as that, whatever bound the optimizer left it at.
-        sides = np.where(flat, 0, _bound_sides(x, lb, ub, fit.active_mask))
+        sides = np.where(flat | held, 0, _bound_sides(x, lb, ub, fit.active_mask))
         if sides.any():
             # On the bound itself, not 1e-9 inside it where trf stopped: the value written is the bound.
             snapped = _on_bounds(x, sides, lb, ub)
             if np.any(snapped != x):
                 x = snapped
-                j = jac(x)
-        se_log, corr, ident, why = _uncertainty(j, keys, fixed=sides != 0)
+                j = jac(x, free_cols)
+        bars = _error_bars(obj, jac, x, j, groups, fixed=(sides != 0) | held)
+        se_log, corr, ident, why = _uncertainty(
+            bars.jac, keys, fixed=(sides != 0) | held, extra=bars.extra, features=features
+        )
         why = [w + f" (left at {left})" if "hardly depend on" in w else w for w in why]
-        warnings += [_bound_warning(k, side) for k, side in zip(keys, sides, strict=True) if side] + why
+        warnings += [_bound_warning(k, side) for k, side in zip(keys, sides, strict=True) if side]
+        if degenerate is not None:
+            warnings.append(_degenerate_warning(degenerate, obj, x, keys, se_log))
+            ident = False
+        warnings += why + bars.warnings
+        notes += bars.notes
+        intervals = _intervals(obj, x, bars, se_log, keys, fixed=(sides != 0) | held)
     except KeyboardInterrupt:
         status = "interrupted"
         warnings.append("interrupted (Ctrl-C): the values are the best point so far, without standard errors")
         x = obj.best[1] if obj.best is not None else x0
-        se_log, corr, ident = None, None, False
+        se_log, corr, ident, intervals = None, None, False, None
         sides = _bound_sides(x, lb, ub)
         x = _on_bounds(x, sides, lb, ub)
         warnings += [
@@ -233,7 +266,7 @@ def calibrate(
     values = obj.values(x)
     fitted = obj.scenario_at(x)
     models = [model_of(fitted, ds) for ds in datasets]
-    residuals, series = _residual_summary(datasets, models, groups)
+    residuals, series = _residual_summary(datasets, models, groups, bars)
     std = None if se_log is None else values * se_log
     return CalibrationResult(
         keys=keys,
@@ -249,7 +282,116 @@ def calibrate(
         evaluations=obj.evaluations,
         series=series,
         at_bound=sides,
+        notes=notes,
+        intervals=intervals,
+        error_bars=None if bars is None else bars.method,
     )
+
+
+def _solve(obj, jac, x: np.ndarray, lb, ub, held: np.ndarray, loss: str):
+    """least_squares on the keys not ``held`` from ``x``; the full vector and the result."""
+    idx = np.flatnonzero(~held)
+
+    def full(xf: np.ndarray) -> np.ndarray:
+        out = x.copy()
+        out[idx] = xf
+        return out
+
+    fit = least_squares(
+        lambda xf: obj(full(xf)),
+        x[idx],
+        jac=lambda xf: jac(full(xf), idx)[:, idx],
+        bounds=(lb[idx], ub[idx]),
+        method="trf",
+        loss=loss,
+        x_scale=FIRST_STEP_LOG,
+    )
+    mask = np.zeros(len(x), dtype=int)
+    mask[idx] = fit.active_mask
+    fit.active_mask = mask
+    return fit, full(fit.x)
+
+
+def _best_fit(obj, jac, starts, lb, ub, held, loss):
+    """:func:`_solve` from every start; the one of least cost."""
+    best = None
+    for start in starts:
+        fit, x = _solve(obj, jac, start, lb, ub, held, loss)
+        if best is None or fit.cost < best[0].cost:
+            best = (fit, x)
+    return best
+
+
+def _starts(obj, x0, j0, lb, ub, held, keys) -> tuple[list[np.ndarray], str | None]:
+    """The starts of the fit: ``x0``, and where a key has no gradient there the best of a coarse scan.
+
+    A key the data do not depend on at the start (a volume the nominal plant never fills) would stay
+    frozen there: each such key is tried at :data:`SCAN_LOG_OFFSETS` (the others held), and the best
+    point of the scan is a second start when it beats ``x0``.
+    """
+    frozen = np.flatnonzero(_hardly_depend(j0) & ~held)
+    if frozen.size == 0:
+        return [x0], None
+    before = obj.evaluations
+    r0 = obj(x0)
+    base = float(r0 @ r0)
+    start = x0.copy()
+    tried = 0
+    for k in frozen:
+        best = (base, x0[k])
+        for off in SCAN_LOG_OFFSETS:
+            if not lb[k] < x0[k] + off < ub[k]:
+                continue
+            trial = start.copy()
+            trial[k] = x0[k] + off
+            r = obj(trial)
+            tried += 1
+            if float(r @ r) < best[0]:
+                best = (float(r @ r), trial[k])
+        start[k] = best[1]
+    names = ", ".join(keys[k].key for k in frozen)
+    scanned = obj.evaluations - before
+    if np.array_equal(start, x0):
+        return [x0], (
+            f"no gradient at the start in {names}: a coarse scan of {tried} values ({scanned} model "
+            "evaluations) found no better start; fitted from 1 start"
+        )
+    return [x0, start], (
+        f"no gradient at the start in {names}: a coarse scan of {tried} values ({scanned} model "
+        f"evaluations) gave a second start at {obj._at(start)}; fitted from 2 starts, the better kept"
+    )
+
+
+def _degenerate(j0: np.ndarray, keys: Sequence[FitKey], features: set[str]) -> Degeneracy | None:
+    """A known degenerate pair (:data:`.identify.DEGENERACIES`) these data make at the start, or None."""
+    if len(keys) < 2:
+        return None
+    cov = np.linalg.pinv(j0.T @ j0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sd = np.sqrt(np.diag(cov))
+        corr = cov / np.outer(sd, sd)
+    return degenerate_pair([k.key for k in keys], corr, features, limit=DEGENERATE_CORRELATION)
+
+
+def _degenerate_warning(d: Degeneracy, obj, x, keys, se_log) -> str:
+    """The degeneracy named, the key held, the combination's value and standard error."""
+    names = [k.key for k in keys]
+    other = d.keys[0] if d.held == d.keys[1] else d.keys[1]
+    i = names.index(other)
+    value = d.value(obj.scenario_at(x))
+    text = (
+        f"not identifiable: {d.name}: these data depend on {d.keys[0]} and {d.keys[1]} only through "
+        f"{d.formula}; {d.held} is held at its value {obj.values(x)[names.index(d.held)]:.6g} and {other} "
+        f"fitted with it, so read the fit as the combination, {value:.4g} {d.unit}"
+    )
+    if se_log is not None and math.isfinite(se_log[i]):
+        h = 1e-4
+        up, down = x.copy(), x.copy()
+        up[i] += h
+        down[i] -= h
+        slope = (d.value(obj.scenario_at(up)) - d.value(obj.scenario_at(down))) / (2 * h)
+        text += f" ± {abs(slope) * se_log[i]:.2g}"
+    return text + f"; to fit both, add {d.separate}"
 
 
 def _bound_sides(
@@ -310,14 +452,208 @@ def _hardly_depend(jac: np.ndarray) -> np.ndarray:
     return ~(alone <= MAX_LOG_STD_ERROR)
 
 
+@dataclass
+class _GroupFit:
+    """Goodness of fit of one measured column: the noise it was judged against and what it did."""
+
+    noise: float | None
+    source: str
+    reduced_chi2: float | None
+    tau: float
+    inflation: float
+
+
+@dataclass
+class _Bars:
+    """What the error bars of a fit rest on: the inflated Jacobian, extra covariance, their story."""
+
+    jac: np.ndarray
+    extra: np.ndarray | None
+    groups: list[_GroupFit]
+    warnings: list[str]
+    notes: list[str]
+    method: str
+    #: Per row: the factor each residual's variance was inflated by.
+    inflation: np.ndarray
+
+
+def _slices(groups: list[_Group]) -> list[slice]:
+    offsets = np.cumsum([0] + [len(g.sigma) for g in groups])
+    return [slice(int(a), int(b)) for a, b in itertools.pairwise(offsets)]
+
+
+def _error_bars(obj, jac, x, j, groups: list[_Group], *, fixed: np.ndarray) -> _Bars:
+    """The Jacobian behind the standard errors, with what the data cannot know folded in.
+
+    - **misfit**: per measured column, the reduced χ² of its weighted residuals; above 1 the
+      column's σ is taken as √χ²·σ (its share of the covariance inflated by χ², as curve_fit does
+      without ``absolute_sigma``), and beyond :data:`MISFIT_RATIO` a warning gives both numbers;
+    - **correlated residuals** (a trace): the autocorrelation time τ of the column's residuals; its
+      variance grows by τ (an effective sample size n/τ);
+    - **drive edges** known only to a logger's sample interval Δ: the replayed edges sit mid-way
+      between the samples; a uniform ±Δ/2 shift of all rising and of all falling edges (the timer's
+      phase against the logger's grid) is propagated into the covariance through the Jacobian of
+      the residuals in the two shifts.
+    """
+    r = obj(x)
+    free = ~fixed
+    p_free = int(free.sum())
+    slices = _slices(groups)
+    measured = sum(len(g.sigma) for g in groups if g.source != "penalty")
+    inflation = np.ones(r.size)
+    stats, warnings, notes = [], [], []
+    for g, sl in zip(groups, slices, strict=True):
+        n = sl.stop - sl.start
+        if g.source == "penalty":
+            stats.append(_GroupFit(None, g.source, None, 1.0, 1.0))
+            continue
+        chi2 = reduced_chi2(r[sl], n - p_free * n / measured if measured else n)
+        tau = autocorrelation_time(r[sl]) if g.ds.spec.ordered else 1.0
+        factor = max(chi2, 1.0) * tau
+        inflation[sl] = factor
+        noise = float(np.sqrt(np.mean(g.sigma**2)))
+        stats.append(_GroupFit(noise, g.source, chi2, tau, factor))
+        rule = COLUMNS.get(g.column)
+        unit = f" {rule.unit}" if rule is not None and rule.unit else ""
+        where = f"{g.ds.path} {g.column}"
+        if g.source in ("stated", "scatter") and math.sqrt(chi2) > MISFIT_RATIO:
+            told = "stated" if g.source == "stated" else "from the data's own scatter"
+            warnings.append(
+                f"misfit: the model does not fit these data to their noise: {where} rms "
+                f"{math.sqrt(chi2) * noise:.3g}{unit} against {noise:.3g}{unit} ({told}); its share of "
+                f"the standard errors is inflated by √χ² = {math.sqrt(chi2):.3g}, as curve_fit does "
+                "without absolute_sigma"
+            )
+        if tau > 1.5:
+            notes.append(
+                f"correlated residuals in {where}: autocorrelation time {tau:.3g} rows, an effective "
+                f"sample size of {n / tau:.0f} of {n}; its share of the standard errors is widened by "
+                f"√τ = {math.sqrt(tau):.3g}"
+            )
+    jw = j / np.sqrt(inflation)[:, None]
+    extra = _edge_covariance(obj, x, jw, groups, slices, inflation, free, notes)
+    method = (
+        "±SE from (JᵀJ)⁻¹ of the weighted residuals (σ stated, else from the data's scatter, else from "
+        "the residuals), each column's share inflated by its reduced χ² where above 1 (as curve_fit "
+        "without absolute_sigma) and by its residuals' autocorrelation time; drive edges known to a "
+        "logger's sample interval propagated as a uniform shift; profile-likelihood intervals where "
+        "the cost is not quadratic within ±2 SE"
+    )
+    return _Bars(jw, extra, stats, warnings, notes, method, inflation)
+
+
+def _edge_covariance(obj, x, jw, groups, slices, inflation, free, notes) -> np.ndarray | None:
+    """Covariance (log parameters) from drive edges known only to a logger's interval, or None."""
+    datasets = [ds for ds in obj.datasets if ds.edge_resolution_s is not None]
+    if not datasets or not free.any():
+        return None
+    cols, variances = [], []
+    obj.track = False
+    try:
+        for ds in datasets:
+            delta = ds.edge_resolution_s
+            for side in (0, 1):
+                shifted = []
+                for sign in (1.0, -1.0):
+                    shift = [0.0, 0.0]
+                    shift[side] = sign * delta / 2
+                    ds.edge_shift_s = (shift[0], shift[1])
+                    shifted.append(obj(x))
+                ds.edge_shift_s = (0.0, 0.0)
+                cols.append((shifted[0] - shifted[1]) / delta / np.sqrt(inflation))
+                variances.append(delta**2 / 12.0)
+    finally:
+        obj.track = True
+    jd = np.column_stack(cols)
+    jf = jw[:, free]
+    b = np.linalg.pinv(jf.T @ jf) @ jf.T @ jd
+    extra_free = b @ np.diag(variances) @ b.T
+    extra = np.zeros((len(x), len(x)))
+    extra[np.ix_(free, free)] = extra_free
+    names = ", ".join(os.path.basename(ds.path) for ds in datasets)
+    notes.append(
+        f"drive edges of {names} known to the logger's sample interval "
+        f"({', '.join(f'{ds.edge_resolution_s:g} s' for ds in datasets)}): replayed mid-way between samples, "
+        "their uniform ±half-interval shift propagated into the standard errors"
+    )
+    return extra
+
+
+def _intervals(obj, x, bars: _Bars, se_log, keys, *, fixed) -> list[dict[str, Any]]:
+    """Per key: a 95 % interval, ±2 SE where the cost is quadratic there, else by profile likelihood.
+
+    The check: the cost (with the inflated weights) at ±2 SE along the key's linearised profile
+    (the others moved by their regression on it) should rise by 4; where it rises by more than
+    :data:`PROFILE_TOLERANCE` more or less on either side, the interval is where the cost along
+    that path rises by 4 (Δχ² = 4), widened by the share of the edges' propagated variance.
+    """
+    out: list[dict[str, Any]] = []
+    free = np.flatnonzero(~fixed)
+    jf = bars.jac[:, free]
+    cov = np.linalg.pinv(jf.T @ jf) if free.size else np.zeros((0, 0))
+    weight = 1.0 / np.sqrt(bars.inflation)
+
+    def cost(xx: np.ndarray) -> float:
+        r = obj(xx) * weight
+        return float(r @ r)
+
+    values = obj.values(x)
+    base = None
+    for i in range(len(keys)):
+        if fixed[i] or se_log is None or not math.isfinite(se_log[i]):
+            out.append({"low": None, "high": None, "method": None})
+            continue
+        lin = (float(values[i] * (1 - 2 * se_log[i])), float(values[i] * (1 + 2 * se_log[i])))
+        f = int(np.flatnonzero(free == i)[0])
+        direction = np.zeros(len(x))
+        direction[free] = cov[:, f] / cov[f, f]
+        sd = math.sqrt(cov[f, f])
+        if base is None:
+            base = cost(x)
+        rises = [cost(x + sgn * 2 * sd * direction) - base for sgn in (1.0, -1.0)]
+        if all(abs(rise / 4.0 - 1.0) <= PROFILE_TOLERANCE for rise in rises):
+            out.append({"low": lin[0], "high": lin[1], "method": "±2 SE"})
+            continue
+        widen = se_log[i] / sd if sd > 0 else 1.0
+        ends = []
+        for sgn in (1.0, -1.0):
+            path = sgn * direction
+
+            def rise(t: float, path=path, base=base) -> float:
+                return cost(x + t * path) - base - 4.0
+
+            step = _profile_end(rise, 2 * sd)
+            ends.append(x[i] + sgn * step * widen)
+        lo, hi = sorted(float(obj.initial[i] * math.exp(e)) for e in ends)
+        out.append({"low": lo, "high": hi, "method": "profile likelihood"})
+    return out
+
+
+def _profile_end(g: Callable[[float], float], guess: float) -> float:
+    """Where g (Δcost − 4 along a path) crosses 0 beyond 0, from a first guess; inf if it never does."""
+    lo, hi = 0.0, guess
+    for _ in range(12):
+        if g(hi) >= 0:
+            break
+        lo, hi = hi, 2.0 * hi
+    else:
+        return math.inf
+    return float(brentq(g, lo, hi, xtol=1e-3 * guess, maxiter=30))
+
+
 def _uncertainty(
-    jac: np.ndarray, keys: Sequence[FitKey], *, fixed: np.ndarray | None = None
+    jac: np.ndarray,
+    keys: Sequence[FitKey],
+    *,
+    fixed: np.ndarray | None = None,
+    extra: np.ndarray | None = None,
+    features: set[str] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, bool, list[str]]:
     """:func:`_free_uncertainty` of the keys not ``fixed`` (at a bound); NaN (null) for the fixed ones.
 
     A fixed key is held where it is, as in the reduced problem of a bound-constrained fit: the
-    others' covariance is (J_freeᵀJ_free)⁻¹, their correlations with it NaN (its diagonal 1), and
-    ``identifiable`` is false (a key at its bound is not identified by the data).
+    others' covariance is (J_freeᵀJ_free)⁻¹ (+ ``extra``), their correlations with it NaN (its
+    diagonal 1), and ``identifiable`` is false (a key at its bound is not identified by the data).
     """
     p = len(keys)
     fixed = np.zeros(p, dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
@@ -327,21 +663,32 @@ def _uncertainty(
     np.fill_diagonal(corr, 1.0)
     if free.size == 0:
         return se, corr, False, []
-    se_free, corr_free, ident, why = _free_uncertainty(jac[:, free], [keys[i] for i in free])
+    se_free, corr_free, ident, why = _free_uncertainty(
+        jac[:, free],
+        [keys[i] for i in free],
+        extra=None if extra is None else extra[np.ix_(free, free)],
+        features=features or set(),
+    )
     se[free] = se_free
     corr[np.ix_(free, free)] = corr_free
     return se, corr, ident and not fixed.any(), why
 
 
 def _free_uncertainty(
-    jac: np.ndarray, keys: Sequence[FitKey]
+    jac: np.ndarray,
+    keys: Sequence[FitKey],
+    *,
+    extra: np.ndarray | None = None,
+    features: set[str] = frozenset(),
 ) -> tuple[np.ndarray, np.ndarray, bool, list[str]]:
-    """Log-space standard errors and the correlation from (JᵀJ)⁻¹; whether the data tell the keys apart."""
+    """Log-space standard errors and correlation from (JᵀJ)⁻¹ (+ ``extra``); do the data tell them apart."""
     names = [k.key for k in keys]
     jtj = jac.T @ jac
     eig = np.linalg.eigvalsh(jtj)
     cond = math.inf if eig[0] <= 0 else float(eig[-1] / eig[0])
     cov = np.linalg.pinv(jtj)
+    if extra is not None:
+        cov = cov + extra
     with np.errstate(invalid="ignore", divide="ignore"):
         diag = np.diag(cov).copy()
         diag[np.diag(jtj) <= 0] = np.inf
@@ -358,7 +705,7 @@ def _free_uncertainty(
     for n in flat:
         warnings.append(
             f"not identifiable: the data hardly depend on {n} (its value is not known even to a factor e); "
-            f"{SEPARATED_BY.get(n, 'add a measurement that depends on it')}"
+            f"{advice(n, features)}"
         )
     pairs = [
         (names[i], names[j], corr[i, j])
@@ -370,7 +717,7 @@ def _free_uncertainty(
         and names[j] not in flat
     ]
     for a, b, c in pairs:
-        hint = SEPARATED_BY.get(b, SEPARATED_BY.get(a, "add a measurement that depends on one only"))
+        hint = advice(b, features) if b in ADVICE else advice(a, features)
         warnings.append(
             f"not identifiable: the data cannot tell {a} and {b} apart (correlation {c:+.3f}); "
             f"to separate them, {hint}"
@@ -383,14 +730,21 @@ def _free_uncertainty(
     return se, corr, not warnings, warnings
 
 
-def _residual_summary(datasets, models, groups) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """Per file and measured column: kind, n, rms of fitted − measured in the column's unit.
+def _residual_summary(
+    datasets, models, groups, bars: _Bars | None
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Per file and measured column: kind, n, rms of fitted − measured in the column's unit, and its fit.
 
     A file that measures two quantities (a gap velocity and an outlet mass flow, say) has one
     entry for each, named by ``column``: their units differ, so one rms of both would mean
     nothing. Bridging observations: the rms of the margins on the wrong side of b_min, in m.
+    ``noise`` is the σ the column was judged against (``noise_from``: stated, scatter, residuals
+    or penalty), ``reduced_chi2`` its reduced χ², ``effective_n`` its rows over the residuals'
+    autocorrelation time.
     """
     out, series = [], []
+    fits = iter(bars.groups) if bars is not None else None
+    by_group = {(id(g.ds), g.column): g for g in groups}
     for ds, model in zip(datasets, models, strict=True):
         kind = ds.spec
         x = ds.columns[kind.x_column]
@@ -408,7 +762,21 @@ def _residual_summary(datasets, models, groups) -> tuple[list[dict[str, Any]], l
                 }
             )
             rms = math.sqrt(float(r @ r) / len(r))
-            out.append({"file": ds.path, "kind": ds.kind, "n": ds.n, "rms": rms, "column": m})
+            gf = next(fits) if fits is not None else None
+            g = by_group[(id(ds), m)]
+            out.append(
+                {
+                    "file": ds.path,
+                    "kind": ds.kind,
+                    "n": ds.n,
+                    "rms": rms,
+                    "column": m,
+                    "noise": None if gf is None else gf.noise,
+                    "noise_from": g.source,
+                    "reduced_chi2": None if gf is None else gf.reduced_chi2,
+                    "effective_n": None if gf is None or gf.noise is None else ds.n / gf.tau,
+                }
+            )
     return out, series
 
 

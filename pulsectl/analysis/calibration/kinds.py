@@ -14,6 +14,7 @@ import numpy as np
 
 from pulsectl.analysis.calibration.errors import CalibrationError
 from pulsectl.analysis.calibration.model import row_model, trace_model
+from pulsectl.analysis.calibration.uncertainty import scatter_sigma
 from pulsectl.errors import ScenarioError
 from pulsectl.scenario.load import apply_overrides, parse_scenario
 from pulsectl.scenario.settings import Scenario
@@ -22,6 +23,8 @@ from pulsectl.scenario.settings import Scenario
 BRIDGING_SCALE_M = 0.005
 #: Relative σ of the first stage where a file gives none (only the weights between files).
 FIRST_STAGE_RELATIVE_SIGMA = 0.01
+#: Where a σ comes from: the file, the data's own scatter, the residuals, or a penalty's scale.
+NOISE_SOURCES = ("stated", "scatter", "residuals", "penalty")
 STEADY_MEASURED = ("gap_velocity_m_s", "outlet_mass_flow_kg_s", "throughput_kg_s")
 
 
@@ -71,7 +74,8 @@ class Column:
 #: Every column a kind reads, with its rule (``<column>_sigma``: > 0 and the column's magnitude).
 COLUMNS: dict[str, Column] = {
     "t_s": Column("time", "s", 0.0, 1e8),
-    "load_cell_mass_kg": Column("mass", "kg", 0.0, 1e6),
+    # A tared load cell reads its own noise around an empty silo: a few kg below 0 are data, not faults.
+    "load_cell_mass_kg": Column("mass", "kg", -5.0, 1e6),
     "level_psi": Column("level Ψ", "", 0.0, 1.0),
     "drive_on": Column("drive state", "", 0.0, 1.0, flag=True),
     "bridged": Column("bridging flag", "", 0.0, 1.0, flag=True),
@@ -109,6 +113,14 @@ class DataKind:
     x_label: ClassVar[str] = "gap width (m)"
     #: A trace is drawn as a line, rows as points.
     line_plot: ClassVar[bool] = False
+    #: Rows in time order: their residuals may be correlated (:func:`.uncertainty.autocorrelation_time`).
+    ordered: ClassVar[bool] = False
+    #: A penalty, not a measurement with a noise: no goodness of fit, no inflation.
+    penalty: ClassVar[bool] = False
+
+    def features(self, ds) -> set[str]:
+        """What this data set offers an identifiability advice: its kind, and optional columns it has."""
+        return {self.name} | {c for c in self.optional if c in ds.columns}
 
     # -- columns ---------------------------------------------------------------
 
@@ -132,13 +144,17 @@ class DataKind:
         """The model's value of every measured column of ``ds``."""
         raise NotImplementedError
 
-    def sigma(self, ds, column: str) -> tuple[np.ndarray, bool]:
-        """Each row's σ of ``column`` and whether the file gave it (else a first-stage guess)."""
+    def sigma(self, ds, column: str) -> tuple[np.ndarray, str]:
+        """Each row's σ of ``column`` and where it comes from (:data:`NOISE_SOURCES`).
+
+        ``stated``: the file's ``<column>_sigma``; ``scatter``: the data's own scatter (a trace);
+        ``residuals``: a first-stage guess, estimated from the residuals at a first optimum.
+        """
         s = ds.sigma(column)
         if s is not None:
-            return s, True
+            return s, "stated"
         scale = float(np.sqrt(np.mean(ds.columns[column] ** 2))) or 1.0
-        return np.full(ds.n, FIRST_STAGE_RELATIVE_SIGMA * scale), False
+        return np.full(ds.n, FIRST_STAGE_RELATIVE_SIGMA * scale), "residuals"
 
     def misfit(self, ds, column: str, model: dict[str, np.ndarray]) -> np.ndarray:
         """Fitted − measured, in the measured unit."""
@@ -164,6 +180,17 @@ class LoadCellTrace(DataKind):
     x_column = "t_s"
     x_label = "t (s)"
     line_plot = True
+    ordered = True
+
+    def sigma(self, ds, column: str) -> tuple[np.ndarray, str]:
+        """Stated, else the trace's own scatter (:func:`.uncertainty.scatter_sigma`), else from residuals."""
+        s = ds.sigma(column)
+        if s is not None:
+            return s, "stated"
+        scatter = scatter_sigma(ds.columns[column])
+        if scatter > 0:
+            return np.full(ds.n, scatter), "scatter"
+        return super().sigma(ds, column)
 
     def check(self, ds, scenario: Scenario) -> None:
         t = ds.columns["t_s"]
@@ -222,9 +249,11 @@ class Bridging(_Rows):
     def model(self, scenario: Scenario, ds) -> dict[str, np.ndarray]:
         return {"bridged": ds.columns["gap_width_m"] - row_model(scenario, ds.columns)["gap_b_min_m"]}
 
-    def sigma(self, ds, column: str) -> tuple[np.ndarray, bool]:
+    penalty = True
+
+    def sigma(self, ds, column: str) -> tuple[np.ndarray, str]:
         s = ds.sigma("gap_width_m")
-        return (s if s is not None else np.full(ds.n, BRIDGING_SCALE_M)), True
+        return (s if s is not None else np.full(ds.n, BRIDGING_SCALE_M)), "penalty"
 
     def _sign(self, ds) -> np.ndarray:
         return np.where(ds.columns["bridged"] == 1, 1.0, -1.0)

@@ -17,6 +17,9 @@ from plant_model.vibration import peak_velocity
 from pulsectl.scenario.settings import Scenario
 from pulsectl.simulation.run import Simulation
 
+#: The finest grid the plant is sampled on for a trace (events are exact whatever the grid).
+MODEL_GRID_S = 1.0
+
 
 def row_model(scenario: Scenario, columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The closed form of ``design_hopper`` at every row, broadcast (:mod:`plant_model.bottleneck`).
@@ -76,10 +79,23 @@ class ReplayLoop:
 
     name = "replay"
 
-    def __init__(self, t_s: np.ndarray, drive_on: np.ndarray) -> None:
+    def __init__(
+        self, t_s: np.ndarray, drive_on: np.ndarray, shift_s: tuple[float, float] = (0.0, 0.0)
+    ) -> None:
+        """Edges from a drive state sampled at ``t_s``: each mid-way between the samples that straddle it.
+
+        A logger that samples the drive's state sees an edge only at the first sample after it, so
+        the edge lies in (t_{i−1}, t_i]; the midpoint is unbiased for a phase the logger does not
+        know. ``shift_s`` moves every rising and every falling edge by that much (the fit's
+        propagation of the logger's resolution, :func:`.uncertainty.edge_covariance`).
+        """
         on = drive_on.astype(bool)
-        change = np.flatnonzero(np.r_[True, on[1:] != on[:-1]])
-        self.edges = [(float(t_s[i]), bool(on[i])) for i in change]
+        change = np.flatnonzero(on[1:] != on[:-1]) + 1
+        self.edges = [(float(t_s[0]), bool(on[0]))]
+        for i in change:
+            mid = 0.5 * (float(t_s[i - 1]) + float(t_s[i]))
+            self.edges.append((max(mid + shift_s[0 if on[i] else 1], float(t_s[0])), bool(on[i])))
+        self.edges.sort(key=lambda e: e[0])
         self.cycle_starts_s: list[float] = []
 
     @classmethod
@@ -116,10 +132,15 @@ def trace_model(scenario: Scenario, ds) -> dict[str, np.ndarray]:
     scenario = dataclasses.replace(scenario, truth=None)
     t = ds.columns["t_s"]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else max(float(t[0]), 1.0)
+    # The plant's trace is exact at its events; between them the flows are constant, so a grid of
+    # MODEL_GRID_S, interpolated, gives every sample of a faster logger exactly. Where the drive
+    # ramps, the flows curve: a tenth of the ramp keeps the interpolation error below 1e-3 of it.
+    ramps = [r for r in (scenario.drive.ramp_up_s, scenario.drive.ramp_down_s) if r > 0]
+    dt = max(dt, min([MODEL_GRID_S, *(r / 10 for r in ramps)]))
     if ds.drive_edges is not None:
         loop = ReplayLoop.from_edges(ds.drive_edges)
     elif "drive_on" in ds.columns:
-        loop = ReplayLoop(t, ds.columns["drive_on"])
+        loop = ReplayLoop(t, ds.columns["drive_on"], ds.edge_shift_s)
     else:
         loop = None
     result = Simulation(scenario, until_s=max(float(t[-1]), dt), sample_interval_s=dt, loop=loop).run()

@@ -30,6 +30,12 @@ class CalibrationResult:
     series: list[dict[str, Any]] = field(default_factory=list)
     #: Per key: -1 at its lower bound, +1 at its upper bound, 0 inside (or unbounded).
     at_bound: np.ndarray | None = None
+    #: What the fit did beyond one start, and what widened the error bars (not warnings).
+    notes: list[str] = field(default_factory=list)
+    #: Per key: a 95 % interval {"low", "high", "method": "±2 SE" or "profile likelihood"} (SI).
+    intervals: list[dict[str, Any]] | None = None
+    #: How the standard errors were made.
+    error_bars: str | None = None
 
     def bound_of(self, i: int) -> str | None:
         """``"upper bound 4e-05 m"`` where key ``i`` ended at a bound, else None."""
@@ -46,6 +52,7 @@ class CalibrationResult:
                 "std_error": se if se is not None and math.isfinite(se) else None,
                 "initial": float(self.initial[i]),
                 "unit": k.unit,
+                "interval": None if self.intervals is None else self.intervals[i],
             }
         corr = None if self.correlation is None else [[_finite(x) for x in row] for row in self.correlation]
         return {
@@ -55,6 +62,8 @@ class CalibrationResult:
             "identifiable": self.identifiable,
             "warnings": list(self.warnings),
             "calibrated_scenario": calibrated_scenario,
+            "notes": list(self.notes),
+            "error_bars": self.error_bars,
         }
 
 
