@@ -93,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="processes of the pool (1: in this process)")
     p.add_argument("--seed", type=int, default=0, help="seed of the rigs and their noise")
     p.add_argument("--quick", action="store_true", help="the suite's smoke test: 3 rigs, 200 s")
+    p.add_argument("--check-goals", action="store_true", help="exit 1 unless every goal is met")
     return p
 
 
@@ -240,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     verdicts, met = report(goals)
     print(verdicts)
-    return 0
+    return 0 if met or not args.check_goals else 1
 
 
 if __name__ == "__main__":

@@ -81,6 +81,8 @@ SMALL_RUNS = {
     "bench_memory.py": ["--intervals", "1"],
     "bench_tune.py": ["--grid", "3", "--plant-sample", "2", "--plant-pool", "2", "--repeat", "1"],
     "bench_calibrate.py": ["--rows", "5"],
+    "bench_calibrate_coverage.py": ["--quick", "--workers", "1"],
+    "bench_calibrate_memory.py": ["--rows", "1e4"],
     "bench_adaptive.py": ["--truths", "2", "--horizon", "200", "--workers", "1"],
 }
 

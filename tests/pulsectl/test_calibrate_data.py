@@ -94,7 +94,7 @@ def test_no_file_gives_a_traceback(tmp_path, capsys, blob):
 
 def test_rows_beyond_one_chunk_name_their_own_line(tmp_path, capsys, monkeypatch):
     """The reader holds one chunk at a time; a fault in a later chunk still names its line."""
-    monkeypatch.setattr(cal.data, "CHUNK_ROWS", 4)
+    monkeypatch.setattr(cal.data, "CHUNK_BYTES", 20)
     rows = [f"{i},{1800 - i}" for i in range(10)]
     rows[7] = "7,-100"
     err = run(tmp_path, "t_s,load_cell_mass_kg\n" + "\n".join(rows) + "\n", capsys)

@@ -436,13 +436,15 @@ def _reweight(groups: list[_Group], estimated: list[_Group], r: np.ndarray, p: i
     for i, g in enumerate(groups):
         if g.given:
             continue
-        res = r[offsets[i] : offsets[i + 1]] * g.sigma  # back to the measured unit
+        # The σ of each row relative to the others (1/√n of a binned trace's points, else equal).
+        shape = g.sigma / float(np.max(g.sigma))
+        res = r[offsets[i] : offsets[i + 1]] * g.sigma / shape  # in the measured unit, per row
         n = len(res)
         dof = n - p * n / total
         s = math.sqrt(float(res @ res) / dof) if dof > 0 else 0.0
         if not s > 0:
-            s = float(g.sigma[0]) * 1e-6 or 1e-12  # an exact fit: any small σ
-        g.sigma = np.full(n, s)
+            s = float(np.max(g.sigma)) * 1e-6 or 1e-12  # an exact fit: any small σ
+        g.sigma = s * shape
 
 
 def _hardly_depend(jac: np.ndarray) -> np.ndarray:
@@ -511,7 +513,9 @@ def _error_bars(obj, jac, x, j, groups: list[_Group], *, fixed: np.ndarray) -> _
         tau = autocorrelation_time(r[sl]) if g.ds.spec.ordered else 1.0
         factor = max(chi2, 1.0) * tau
         inflation[sl] = factor
-        noise = float(np.sqrt(np.mean(g.sigma**2)))
+        # σ of one row (a binned trace's points have σ/√n).
+        counts = 1.0 if g.ds.counts is None else g.ds.counts
+        noise = float(np.sqrt(np.mean(g.sigma**2 * counts)))
         stats.append(_GroupFit(noise, g.source, chi2, tau, factor))
         rule = COLUMNS.get(g.column)
         unit = f" {rule.unit}" if rule is not None and rule.unit else ""
@@ -768,13 +772,14 @@ def _residual_summary(
                 {
                     "file": ds.path,
                     "kind": ds.kind,
-                    "n": ds.n,
+                    "n": ds.n if ds.rows is None else ds.rows,
                     "rms": rms,
                     "column": m,
                     "noise": None if gf is None else gf.noise,
                     "noise_from": g.source,
                     "reduced_chi2": None if gf is None else gf.reduced_chi2,
                     "effective_n": None if gf is None or gf.noise is None else ds.n / gf.tau,
+                    "points": ds.n,
                 }
             )
     return out, series

@@ -185,12 +185,14 @@ class LoadCellTrace(DataKind):
     def sigma(self, ds, column: str) -> tuple[np.ndarray, str]:
         """Stated, else the trace's own scatter (:func:`.uncertainty.scatter_sigma`), else from residuals."""
         s = ds.sigma(column)
+        per_point = 1.0 if ds.counts is None else 1.0 / np.sqrt(ds.counts)  # a bin's mean: σ/√n
         if s is not None:
-            return s, "stated"
-        scatter = scatter_sigma(ds.columns[column])
+            return s * per_point, "stated"
+        scatter = scatter_sigma(ds.columns[column]) if ds.scatter is None else ds.scatter.get(column, 0.0)
         if scatter > 0:
-            return np.full(ds.n, scatter), "scatter"
-        return super().sigma(ds, column)
+            return np.full(ds.n, scatter) * per_point, "scatter"
+        sigma, source = super().sigma(ds, column)
+        return sigma * per_point, source
 
     def check(self, ds, scenario: Scenario) -> None:
         t = ds.columns["t_s"]

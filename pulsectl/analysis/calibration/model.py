@@ -138,7 +138,12 @@ def trace_model(scenario: Scenario, ds) -> dict[str, np.ndarray]:
     ramps = [r for r in (scenario.drive.ramp_up_s, scenario.drive.ramp_down_s) if r > 0]
     dt = max(dt, min([MODEL_GRID_S, *(r / 10 for r in ramps)]))
     if ds.drive_edges is not None:
-        loop = ReplayLoop.from_edges(ds.drive_edges)
+        shift = ds.edge_shift_s
+        loop = ReplayLoop.from_edges(
+            sorted(
+                ((t0 + shift[0 if on else 1] if i else t0), on) for i, (t0, on) in enumerate(ds.drive_edges)
+            )
+        )
     elif "drive_on" in ds.columns:
         loop = ReplayLoop(t, ds.columns["drive_on"], ds.edge_shift_s)
     else:
