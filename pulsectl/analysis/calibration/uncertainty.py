@@ -14,29 +14,42 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.stats import norm
 
-#: Second differences of white noise of σ have σ·√6; MAD/0.6745 estimates a Gaussian's σ.
-_MAD_TO_SIGMA = 1.0 / 0.6744897501960817
+#: The share of the largest |second differences| left out of the scatter (kinks at drive edges).
+SCATTER_TRIM = 0.1
 
 
 def scatter_sigma(values: np.ndarray) -> float:
     """The noise σ of a smoothly varying series from its own scatter, in its unit (0: none seen).
 
     The second difference y[i+1] − 2y[i] + y[i−1] removes any signal that is linear over three
-    samples (a load cell between drive edges) and leaves noise of variance 6σ²; its median absolute
-    deviation is robust to the few samples at a kink.
+    samples (a load cell between drive edges) and leaves noise of variance 6σ². Its rms without
+    the largest :data:`SCATTER_TRIM` of them (the kinks at drive edges), scaled by the truncated
+    normal's own σ, is robust to those kinks and, unlike a median, to a logger's quantisation
+    (a median of multiples of 0.1 kg moves in steps of 0.06 kg).
 
     >>> rng = np.random.default_rng(1)
     >>> y = 1800 - 1.1 * np.arange(5000.0) + rng.normal(0, 0.5, 5000)
-    >>> round(scatter_sigma(y), 1)
+    >>> round(scatter_sigma(y), 2)
     0.5
     """
     y = np.asarray(values, dtype=float)
     if y.size < 5:
         return 0.0
-    d2 = y[2:] - 2.0 * y[1:-1] + y[:-2]
-    mad = float(np.median(np.abs(d2 - np.median(d2))))
-    return _MAD_TO_SIGMA * mad / math.sqrt(6.0)
+    d2 = np.abs(y[2:] - 2.0 * y[1:-1] + y[:-2])
+    keep = np.sort(d2)[: max(1, round(d2.size * (1.0 - SCATTER_TRIM)))]
+    rms = math.sqrt(float(keep @ keep) / keep.size)
+    return rms / _TRIMMED_SD / math.sqrt(6.0)
+
+
+def _trimmed_sd(share: float) -> float:
+    """σ of a standard normal kept within its central ``1 − share``: √(1 − 2zφ(z)/(1 − share))."""
+    z = float(norm.ppf(1.0 - share / 2.0))
+    return math.sqrt(1.0 - 2.0 * z * float(norm.pdf(z)) / (1.0 - share))
+
+
+_TRIMMED_SD = _trimmed_sd(SCATTER_TRIM)
 
 
 def reduced_chi2(weighted: np.ndarray, dof: float) -> float:
