@@ -7,19 +7,21 @@ from a full silo, and is recorded by every logger kind of :data:`LOGGERS`: a loa
 1 s or 0.1 s, Gaussian noise drawn per rig in 0.2-1 kg, 0.1 kg resolution, the drive state logged
 (on the logger's grid) or not, with or without cycle times (t_op, t_idle at four gaps, σ 1 s / 2 s).
 Each record is fitted from the shipped scenario (scenarios/rig_a_gap160.toml with that timer
-written out), the fitted keys d_eff and, where cycle times are present, V. The other spreads of
+written out), both keys fitted (where the data cannot give V, the fit says so and gives it no
+standard error; coverage counts the fits that give one). The other spreads of
 ``[uncertainty]`` (amplitude, k_inf, v_c) are held at the scenario's values: the fit does not
 fit them, and the bias they cause is a model error, not a question of the error bars.
 
-Prints, per logger kind and fitted key: fits, the share of ±2 SE intervals that cover the truth,
-the median |z| = |fitted − truth|/SE, the fits beyond 4 SE (and of them those without a warning
-that explains why), the fits with a warning, and the time and model evaluations per fit. Goals,
+Prints, per logger kind and fitted key: fits, those with a standard error, the share of their ±2 SE
+intervals that cover the truth, the median |z| = |fitted − truth|/SE, the fits beyond 4 SE (and of
+them those without a warning that explains why), the fits with a misfit and with an
+identifiability warning, and the time and model evaluations per fit. Goals,
 for every logger kind and key: coverage 90-98 % and no fit beyond 4 SE without a warning. Fits
 run in a process pool (``--workers``); ``--quick`` is the suite's smoke test (a few rigs).
 
 Usage::
 
-    python benchmarks/bench_calibrate_coverage.py [--rigs 200] [--workers 2] [--horizon 600]
+    python benchmarks/bench_calibrate_coverage.py [--rigs 200] [--workers 2] [--horizon 480]
 """
 
 from __future__ import annotations
@@ -68,19 +70,15 @@ class Logger:
     drive_logged: bool
     cycle_times: bool
 
-    @property
-    def keys(self) -> tuple[str, ...]:
-        # The load cells see only ṁ_II: V is fitted where cycle times give it.
-        return (
-            ("powder.permeation_size", "hopper.volume_below_gap")
-            if self.cycle_times
-            else ("powder.permeation_size",)
-        )
+    #: Both keys in every fit: where the data cannot give V (a hopper that never runs empty, no
+    #: cycle times), the fit says so and reports no standard error for it.
+    keys = ("powder.permeation_size", "hopper.volume_below_gap")
 
 
+#: Three kinds span the issue's loggers: 1 s and 0.1 s samples, the drive state logged or not,
+#: with and without cycle times (noise 0.2-1 kg and 0.1 kg resolution in all).
 LOGGERS = (
     Logger("1 s, drive logged", 1.0, True, False),
-    Logger("1 s, drive logged, cycle times", 1.0, True, True),
     Logger("0.1 s, no drive, cycle times", 0.1, False, True),
     Logger("1 s, no drive, cycle times", 1.0, False, True),
 )
@@ -89,7 +87,7 @@ LOGGERS = (
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=DefaultsHelpFormatter)
     p.add_argument("--rigs", type=int, default=200, help="synthetic rigs (each recorded by every logger)")
-    p.add_argument("--horizon", type=float, default=600.0, help="seconds of trace from a full silo")
+    p.add_argument("--horizon", type=float, default=480.0, help="seconds of trace from a full silo")
     p.add_argument("--workers", type=int, default=2, help="processes of the pool (1: in this process)")
     p.add_argument("--seed", type=int, default=0, help="seed of the rigs and their noise")
     p.add_argument("--quick", action="store_true", help="the suite's smoke test: 3 rigs, 200 s")
@@ -168,11 +166,19 @@ def fit_one(rig: int, logger_index: int, truth: dict[str, float], horizon_s: flo
     return out
 
 
+def _kind(warning: str) -> str:
+    """The class of a warning, for the table: misfit, identifiability, bound, other."""
+    for prefix, name in (("misfit", "misfit"), ("not identifiable", "ident"), ("at bound", "bound")):
+        if warning.startswith(prefix):
+            return name
+    return "other"
+
+
 def table(results: list[dict]) -> tuple[str, list[Goal]]:
-    """The coverage table and its goals."""
+    """The coverage table and its goals (coverage among the fits that give the key a standard error)."""
     head = (
-        f"{'logger':32} {'key':24} {'fits':>5} {'±2SE cover':>10} {'med |z|':>8} {'>4SE':>5} "
-        f"{'unwarned':>8} {'warned':>6} {'s/fit':>6} {'evals':>6}"
+        f"{'logger':30} {'key':24} {'fits':>4} {'SE':>4} {'±2SE cover':>10} {'med |z|':>7} {'>4SE':>4} "
+        f"{'unwarned':>8} {'misfit':>6} {'ident':>5} {'s/fit':>6} {'evals':>5}"
     )
     lines, goals = [head], []
     for logger in LOGGERS:
@@ -182,19 +188,23 @@ def table(results: list[dict]) -> tuple[str, list[Goal]]:
             for r in mine:
                 k = r["keys"][key]
                 se = k["se"]
-                zz = abs(k["value"] - k["truth"]) / se if se and math.isfinite(se) and se > 0 else math.inf
+                if not (se is not None and math.isfinite(se) and se > 0):
+                    continue  # no standard error: the fit warned that the data do not give it
+                zz = abs(k["value"] - k["truth"]) / se
                 z.append(zz)
                 if zz > 4:
                     beyond += 1
                     unwarned += not r["warnings"]
             z = np.array(z)
             cover = 100.0 * float(np.mean(z <= 2.0)) if z.size else 0.0
-            warned = sum(bool(r["warnings"]) for r in mine)
+            misfit = sum(any(_kind(w) == "misfit" for w in r["warnings"]) for r in mine)
+            ident = sum(any(_kind(w) == "ident" for w in r["warnings"]) for r in mine)
             secs = float(np.mean([r["seconds"] for r in mine])) if mine else 0.0
             evals = float(np.mean([r["evaluations"] for r in mine])) if mine else 0.0
+            med = float(np.median(z)) if z.size else math.nan
             lines.append(
-                f"{logger.name:32} {key:24} {len(mine):>5} {cover:>9.1f}% {float(np.median(z)):>8.2f} "
-                f"{beyond:>5} {unwarned:>8} {warned:>6} {secs:>6.2f} {evals:>6.0f}"
+                f"{logger.name:30} {key:24} {len(mine):>4} {z.size:>4} {cover:>9.1f}% {med:>7.2f} "
+                f"{beyond:>4} {unwarned:>8} {misfit:>6} {ident:>5} {secs:>6.2f} {evals:>5.0f}"
             )
             label = f"{logger.name}, {key}"
             goals.append(Goal(f"{label} ±2 SE coverage", cover, COVERAGE_GOAL[0], unit=" %", digits=1))

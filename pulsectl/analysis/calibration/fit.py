@@ -48,6 +48,12 @@ SCAN_LOG_OFFSETS = (-0.7, -0.4, -0.2, 0.2, 0.4, 0.7)
 #: Δ cost from ±2 SE that the quadratic model predicts; a profile whose Δ differs by more than this
 #: share on either side is called non-linear and gets a profile-likelihood interval.
 PROFILE_TOLERANCE = 0.25
+#: A key whose cost, alone at ±2 SD, rises on one side by less than this share of the other is bounded
+#: from one side only.
+ONE_SIDED_SHARE = 0.1
+#: ... or that, a factor e^FAR_LOG away on one side, the cost rises by less than FAR_CHI2 (3σ).
+FAR_LOG = 0.5
+FAR_CHI2 = 9.0
 
 
 @dataclass
@@ -252,7 +258,15 @@ def calibrate(
             ident = False
         warnings += why + bars.warnings
         notes += bars.notes
-        intervals = _intervals(obj, x, bars, se_log, keys, fixed=(sides != 0) | held)
+        intervals, one_sided = _intervals(
+            obj, x, bars, se_log, keys, fixed=(sides != 0) | held, features=features
+        )
+        for i, text in one_sided.items():
+            se_log[i] = np.inf
+            corr[i, :] = corr[:, i] = np.nan
+            corr[i, i] = 1.0
+            warnings.append(text)
+            ident = False
     except KeyboardInterrupt:
         status = "interrupted"
         warnings.append("interrupted (Ctrl-C): the values are the best point so far, without standard errors")
@@ -583,7 +597,9 @@ def _edge_covariance(obj, x, jw, groups, slices, inflation, free, notes) -> np.n
     return extra
 
 
-def _intervals(obj, x, bars: _Bars, se_log, keys, *, fixed) -> list[dict[str, Any]]:
+def _intervals(
+    obj, x, bars: _Bars, se_log, keys, *, fixed, features: set[str]
+) -> tuple[list[dict[str, Any]], dict[int, str]]:
     """Per key: a 95 % interval, ±2 SE where the cost is quadratic there, else by profile likelihood.
 
     The check: the cost (with the inflated weights) at ±2 SE along the key's linearised profile
@@ -603,6 +619,7 @@ def _intervals(obj, x, bars: _Bars, se_log, keys, *, fixed) -> list[dict[str, An
 
     values = obj.values(x)
     base = None
+    one_sided: dict[int, str] = {}
     for i in range(len(keys)):
         if fixed[i] or se_log is None or not math.isfinite(se_log[i]):
             out.append({"low": None, "high": None, "method": None})
@@ -614,6 +631,29 @@ def _intervals(obj, x, bars: _Bars, se_log, keys, *, fixed) -> list[dict[str, An
         sd = math.sqrt(cov[f, f])
         if base is None:
             base = cost(x)
+        # The key alone (the others held), ±2 of its conditional SD: a quadratic cost rises by 4 on
+        # both sides. Where one side hardly rises, the data bound the key from the other side only
+        # (a volume seen only when the hopper runs empty): no standard error describes that.
+        axis = np.zeros(len(x))
+        axis[i] = 1.0 / math.sqrt(float(jf[:, f] @ jf[:, f]))
+        alone = [cost(x + sgn * 2 * axis) - base for sgn in (1.0, -1.0)]
+        # And a factor e^±0.5 away: a side where the data do not exclude that at 3σ (Δχ² < 9) is
+        # not bounded by them (a well determined key rises by (0.5/SE)², thousands, there).
+        far = [cost(x + sgn * FAR_LOG * np.eye(len(x))[i]) - base for sgn in (1.0, -1.0)]
+        if max(far) >= FAR_CHI2 > min(far):
+            alone = [a if f >= FAR_CHI2 else 0.0 for a, f in zip(alone, far, strict=True)]
+        if min(alone) < ONE_SIDED_SHARE * max(alone):
+            flat, steep = ("above", "below") if alone[0] < alone[1] else ("below", "above")
+            one_sided[i] = (
+                f"not identifiable: the data bound {keys[i].key} only from {steep}: the cost hardly "
+                f"changes {flat} {values[i]:.6g} {keys[i].unit} (Δχ² {min(far):.2g} against "
+                f"{max(far):.2g} a factor {math.exp(FAR_LOG):.2g} either side); it has no standard error, "
+                "read it as a "
+                f"{'lower' if flat == 'above' else 'upper'} limit; "
+                f"{advice(keys[i].key, features)}"
+            ).replace("  ", " ")
+            out.append({"low": None, "high": None, "method": None})
+            continue
         rises = [cost(x + sgn * 2 * sd * direction) - base for sgn in (1.0, -1.0)]
         if all(abs(rise / 4.0 - 1.0) <= PROFILE_TOLERANCE for rise in rises):
             out.append({"low": lin[0], "high": lin[1], "method": "±2 SE"})
@@ -630,7 +670,7 @@ def _intervals(obj, x, bars: _Bars, se_log, keys, *, fixed) -> list[dict[str, An
             ends.append(x[i] + sgn * step * widen)
         lo, hi = sorted(float(obj.initial[i] * math.exp(e)) for e in ends)
         out.append({"low": lo, "high": hi, "method": "profile likelihood"})
-    return out
+    return out, one_sided
 
 
 def _profile_end(g: Callable[[float], float], guess: float) -> float:
