@@ -281,7 +281,9 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
         [
             f"`{k.key}`",
             _si(r.initial[i], k.unit),
-            f"{_si(r.values[i], k.unit)} ± {_si(r.std_errors[i], k.unit)}",
+            f"{_si(r.values[i], k.unit)} ± {_si(r.std_errors[i], k.unit)}"
+            if np.isfinite(r.std_errors[i])
+            else f"{_si(r.values[i], k.unit)} (no standard error)",
             f"{r.values[i] / r.initial[i]:.2f}×",
         ]
         for i, k in enumerate(r.keys)
@@ -331,8 +333,13 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
         f"![rig A's paper data against the fit](figures/{FIGURE_FILE.name})\n\n"
         f"**Which parameters moved.** d_eff from {_si(r.initial[0], 'm')} to {_si(fitted[FIT_KEYS[0]], 'm')} "
         "(the gap and outlet velocities grow with it, about as d_eff² while the permeation stays laminar), "
-        f"and the volume below the gap from the frustum's {r.initial[1]:.4f} m³ to {v_fit:.3f} ± "
-        f"{se[FIT_KEYS[1]]:.3f} m³, {v_fit / r.initial[1]:.1f} times the frustum and "
+        f"and the volume below the gap from the frustum's {r.initial[1]:.4f} m³ to {v_fit:.3f}"
+        + (
+            f" ± {se[FIT_KEYS[1]]:.3f} m³"
+            if np.isfinite(se[FIT_KEYS[1]])
+            else " m³ (a limit: no standard error)"
+        )
+        + f", {v_fit / r.initial[1]:.1f} times the frustum and "
         f"{v_fit / cone:.1f} times the whole cone of the {fit.rig_a.hopper.diameter_m * 1e3:.0f} mm "
         f"vibrating hopper down to its apex ({cone:.4f} m³): {cone_words}. k_inf goes from "
         f"{r.initial[2]:g} to "

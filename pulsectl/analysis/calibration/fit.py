@@ -648,8 +648,8 @@ def _intervals(
                 f"not identifiable: the data bound {keys[i].key} only from {steep}: the cost hardly "
                 f"changes {flat} {values[i]:.6g} {keys[i].unit} (Δχ² {min(far):.2g} against "
                 f"{max(far):.2g} a factor {math.exp(FAR_LOG):.2g} either side); it has no standard error, "
-                "read it as a "
-                f"{'lower' if flat == 'above' else 'upper'} limit; "
+                "read it as "
+                f"{'a lower' if flat == 'above' else 'an upper'} limit; "
                 f"{advice(keys[i].key, features)}"
             ).replace("  ", " ")
             out.append({"low": None, "high": None, "method": None})
