@@ -192,7 +192,7 @@ def format_calibration(r: CalibrationResult, written: str | None) -> str:
     lines += ["", "residuals (fitted − measured, in the measured unit):"]
     for res in r.residuals:
         line = f"  {res['file']}: {res['kind']}, {res['n']} rows, {res['column']} rms {res['rms']:.4g}"
-        if res.get("noise") is not None and res.get("reduced_chi2") is not None:
+        if res.get("noise_from") in ("stated", "scatter") and res.get("reduced_chi2") is not None:
             line += f" (noise {res['noise']:.4g} {res['noise_from']}, reduced χ² {res['reduced_chi2']:.3g})"
         lines.append(line)
     lines += ["", f"identifiable: {'yes' if r.identifiable else 'no'}"]

@@ -299,7 +299,10 @@ def section_paper_calibration(folder: str | Path, out: Path) -> str:
     vel_b_low, vel_b_high = float((v_b - s_b).min()), float((v_b + s_b).max())
     files = ", ".join(_file(ds) for ds in fit.data_a)
     p = len(FIT_KEYS)
-    corr = max(abs(r.correlation[i][j]) for i in range(p) for j in range(p) if i != j)
+    corr = max(
+        (abs(c) for i in range(p) for j in range(p) if i != j and np.isfinite(c := r.correlation[i][j])),
+        default=float("nan"),
+    )
     v_fit = fitted["hopper.volume_below_gap"]
     vel_model = cal.model_of(r.scenario, fit.data_a[0])["gap_velocity_m_s"]
     widths = ", ".join(f"{b * 1e3:.0f}" for b in fit.data_a[0].columns["gap_width_m"])

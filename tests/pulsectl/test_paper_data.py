@@ -135,7 +135,12 @@ def test_the_calibrated_scenario_loads_and_rig_b_follows_from_it_by_the_volumes(
     out, text = section
     fitted = load_scenario(out / "calibration" / "rig_a_paper.toml")
     a = design_scenario(fitted)
-    assert f"| `hopper.volume_below_gap` | 0.0444 m³ | {fitted.hopper.hopper_volume_m3:.4f} m³ ±" in text
+    # Five rows bound the volume from one side only: no standard error (issue 20's one-sided check).
+    assert (
+        f"| `hopper.volume_below_gap` | 0.0444 m³ | {fitted.hopper.hopper_volume_m3:.4f} m³ "
+        "(no standard error)"
+        in text
+    )
     assert f"| `powder.permeation_size` | 33.0 µm | {fitted.powder.permeation_size_m * 1e6:.1f} µm ±" in text
     # Within the measured ranges with the volume free (the fit's own claim).
     assert abs(a.t_op_s - 25.0) < 5.0 and abs(a.t_idle_s - 60.0) < 20.0

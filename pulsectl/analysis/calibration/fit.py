@@ -45,6 +45,9 @@ MISFIT_RATIO = 1.25
 DEGENERATE_CORRELATION = 0.995
 #: Offsets in log(value) a coarse scan tries for a key with no gradient at the start (x0.5 ... x2).
 SCAN_LOG_OFFSETS = (-0.7, -0.4, -0.2, 0.2, 0.4, 0.7)
+#: A scanned point is a second start only where it lowers the cost by more than this (Δχ² = 1 with
+#: stated or scattered σ): a plateau's noise is no reason for a second fit.
+SCAN_GAIN = 1.0
 #: Δ cost from ±2 SE that the quadratic model predicts; a profile whose Δ differs by more than this
 #: share on either side is called non-linear and gets a profile-likelihood interval.
 PROFILE_TOLERANCE = 0.25
@@ -360,7 +363,7 @@ def _starts(obj, x0, j0, lb, ub, held, keys) -> tuple[list[np.ndarray], str | No
             trial[k] = x0[k] + off
             r = obj(trial)
             tried += 1
-            if float(r @ r) < best[0]:
+            if float(r @ r) < best[0] - SCAN_GAIN:
                 best = (float(r @ r), trial[k])
         start[k] = best[1]
     names = ", ".join(keys[k].key for k in frozen)
@@ -533,12 +536,14 @@ def _error_bars(obj, jac, x, j, groups: list[_Group], *, fixed: np.ndarray) -> _
         stats.append(_GroupFit(noise, g.source, chi2, tau, factor))
         rule = COLUMNS.get(g.column)
         unit = f" {rule.unit}" if rule is not None and rule.unit else ""
-        where = f"{g.ds.path} {g.column}"
-        if g.source in ("stated", "scatter") and math.sqrt(chi2) > MISFIT_RATIO:
+        where = f"{os.path.basename(g.ds.path)} {g.column}"
+        # The residuals' rms per row in the measured unit (a binned trace's points scaled back).
+        rms = math.sqrt(float(r[sl] @ r[sl]) / n) * noise
+        if g.source in ("stated", "scatter") and rms > MISFIT_RATIO * noise:
             told = "stated" if g.source == "stated" else "from the data's own scatter"
             warnings.append(
                 f"misfit: the model does not fit these data to their noise: {where} rms "
-                f"{math.sqrt(chi2) * noise:.3g}{unit} against {noise:.3g}{unit} ({told}); its share of "
+                f"{rms:.3g}{unit} against {noise:.3g}{unit} ({told}); its share of "
                 f"the standard errors is inflated by √χ² = {math.sqrt(chi2):.3g}, as curve_fit does "
                 "without absolute_sigma"
             )
