@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pulsectl.analysis.calibration.errors import CalibrationError
-from pulsectl.analysis.calibration.kinds import KINDS, DataKind, column_rule, kind_of
+from pulsectl.analysis.calibration.kinds import KINDS, DataKind, LoadCellTrace, column_rule, kind_of
 from pulsectl.analysis.calibration.model import MODEL_GRID_S
 from pulsectl.analysis.calibration.uncertainty import scatter_sigma
 from pulsectl.errors import describe_value
@@ -387,7 +387,7 @@ def trace_data(
     drive_edges: Sequence[tuple[float, bool]] | None = None,
 ) -> DataSet:
     """A load-cell trace from columns read elsewhere (a CAN log), checked as a CSV trace's rows are."""
-    kind = KINDS["load_cell_trace"]
+    kind = KINDS[LoadCellTrace.name]
     missing = [c for c in kind.required if c not in columns]
     if missing:
         raise CalibrationError(f"{source}: a load-cell trace needs {', '.join(missing)}")
