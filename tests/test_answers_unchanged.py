@@ -6,15 +6,22 @@ ramps, ``tune --json`` and ``sweep --json`` for the README's examples, recorded
 from the code at commit 2af7b71, before this round's restructuring; the one
 exception is ``design_rig_a_gap160_shear_test``, recorded with its scenario when
 it was added (and held against rig A's design in ``tests/pulsectl/test_shear_test.py``), and
-``design_rig_a_gap160_truth`` and ``design_rig_a_gap160_ramps3s_uncertain``, recorded with their
-scenarios (their designs are those of rig A and of its 3 s ramp case: a truth is the plant's
-alone, and [sensors] and [uncertainty] take no part in a design). A change of
+``design_rig_a_gap160_truth``, ``design_rig_a_gap160_ramps3s_uncertain`` and
+``design_rig_a_gap160_adaptive``, recorded with their scenarios (their designs are those of
+rig A and of its 3 s ramp case: a truth is the plant's alone, and [sensors], [uncertainty] and
+the control mode take no part in a design). A change of
 layout must leave them as they are, to round-off; a change that means to alter
 an answer says so here, with the key and the reason.
 
 New keys may appear (the output grows); a recorded key may not vanish or
 change its value. To re-record after a deliberate change of an answer, run
 ``python tests/test_answers_unchanged.py --record`` and say why in the commit.
+
+Issue 21 changed two answers of the three design files that carry them (``..._shear_test``,
+``..._truth``, ``..._ramps3s_uncertain``): ``mass_flow.theta_max_cone_deg`` (24.24° → 23.45°) and
+the funnel-flow line of ``warnings``, because φ_e now comes from Tomas's stationary yield locus at
+the outlet's major stress (58.5°) instead of defaulting to φ_st (40°). The shear-test file's two
+``std_error`` values moved in their eighth digit on re-recording (this machine's round-off).
 """
 
 from __future__ import annotations

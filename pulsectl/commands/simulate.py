@@ -28,10 +28,10 @@ from typing import Any
 
 from pulsectl.analysis.parallel import SerialRunner, make_runner
 from pulsectl.analysis.truths import format_truths, simulate_truths
-from pulsectl.canbus.bus import open_log, simulated_bus_pair
-from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.faults import parse_fault
-from pulsectl.canbus.loop import CanLoop
+from pulsectl.canbus.logs import open_log
+from pulsectl.canbus.profiles import DEFAULT_PROFILE, add_profile_arguments, chosen
+from pulsectl.canbus.simbus import simulated_bus_pair
 from pulsectl.commands.options import (
     EXIT_ERROR,
     EXIT_INTERRUPTED,
@@ -82,14 +82,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="inprocess: the controller drives the plant directly; virtual: the plant and "
         "controller nodes exchange the DBC's frames on an in-process simulated-time bus",
     )
-    can_group.add_argument(
-        "--profile",
-        choices=("dbc", "cia402"),
-        default="dbc",
-        help="with --bus virtual: the message set; dbc, the DBC of `pulsectl dbc`; cia402, the drive as a "
-        "CANopen CiA 402 frequency converter (node 5, the EDS of `pulsectl eds`) commanded by the "
-        "controller as its CANopen master",
-    )
+    add_profile_arguments(can_group, "simulate", prefix="with --bus virtual: ")
     can_group.add_argument(
         "--can-log",
         metavar="FILE",
@@ -136,10 +129,9 @@ def run(args: argparse.Namespace) -> int:
         return run_truths(args, until_s)
     scenario = load_checked(args.scenario)
     progress = not args.no_progress and sys.stderr.isatty()
-    if args.bus == "inprocess" and (args.can_log or args.fault or args.profile != "dbc"):
+    if args.bus == "inprocess" and (args.can_log or args.fault or args.profile != DEFAULT_PROFILE):
         raise OptionError("--can-log, --fault and --profile need --bus virtual")
-    if args.profile == "cia402" and args.fault:
-        raise OptionError("--fault acts on DBC messages; it does not apply with --profile cia402")
+    profile, options = chosen(args, "simulate")
     faults = [parse_fault(f) for f in args.fault]
     if args.out and args.can_log and _inside(args.can_log, args.out):
         raise OptionError(
@@ -157,10 +149,7 @@ def run(args: argparse.Namespace) -> int:
                     logger = open_log(args.can_log)
                     if logger is not None:
                         stack.callback(logger.stop)  # flushed and closed, also on Ctrl-C
-                    if args.profile == "cia402":
-                        loop = Cia402Loop(buses, on_frame=logger)
-                    else:
-                        loop = CanLoop(buses, on_frame=logger, faults=faults)
+                    loop = profile.simulated_loop(buses, on_frame=logger, faults=faults, options=options)
                 sim = make_simulation(
                     scenario,
                     until_s=until_s,
@@ -438,7 +427,7 @@ def format_summary(
     over = "ABOVE" if s["max_psi"] > s["psi_max"] + 1e-9 else "within"
     digits = 4 if over == "ABOVE" else 3
     rows.append(f"max Ψ            {s['max_psi']:.{digits}f} ({over} Ψ_max {s['psi_max']:g})")
-    rows.append(f"peak Ψ per cycle {_peaks(s.get('cycle_peak_psi') or [])}")
+    rows.append(f"peak Ψ per cycle {_peaks(s.get('cycle_peak_psi') or [], s['psi_max'], s['mode'])}")
 
     def share(x: float) -> str:
         return f", {100.0 * x / duration:.0f} % of the run" if duration > 0.0 and x > 0.0 else ""
@@ -550,15 +539,21 @@ def _adaptive_rows(a: dict | None) -> list[str]:
     return rows
 
 
-def _peaks(peaks: Sequence[float]) -> str:
-    """First three and the last peak; whether the complete cycles' peaks creep up.
+def _peaks(peaks: Sequence[float], psi_max: float = 1.0, mode: str = "schedule") -> str:
+    """First three and the last peak; whether the complete cycles' peaks are steady or rise.
 
-    The last cycle is cut short by the end of the run, so it takes no part in the judgement.
+    The last cycle is cut short by the end of the run, so it takes no part in the judgement. Peaks
+    that rise past ``psi_max`` are the timer's knife edge ("creeps up past Ψ_max"); peaks that rise
+    and stay below it are only "rising" (in adaptive mode, the margin shrinking as the controller
+    learns: working as designed, not an alarm).
 
-    >>> _peaks([0.8, 0.8, 0.8, 0.8, 0.05])
+    >>> _peaks([0.8, 0.8, 0.8, 0.8, 0.05], 0.8)
     '0.800 0.800 0.800 ... 0.050 (last); steady: complete cycles 0.800-0.800'
-    >>> _peaks([0.70, 0.72, 0.75, 0.79, 0.83, 0.5])
-    '0.700 0.720 0.750 ... 0.500 (last); CREEPS UP: 0.700 -> 0.830 over 5 complete cycles'
+    >>> _peaks([0.70, 0.72, 0.75, 0.79, 0.83, 0.5], 0.8)
+    '0.700 0.720 0.750 ... 0.500 (last); creeps up past Ψ_max 0.8: 0.700 -> 0.830 over 5 complete cycles'
+    >>> _peaks([0.46, 0.66, 0.70, 0.74, 0.75, 0.3], 0.8, "adaptive")
+    '0.460 0.660 0.700 ... 0.300 (last); rising as the controller learns: 0.460 -> 0.750 over 5 complete \
+cycles, below Ψ_max 0.8'
     """
     if not peaks:
         return "none"
@@ -570,8 +565,12 @@ def _peaks(peaks: Sequence[float]) -> str:
         return shown
     head, tail = max(complete[:3]), max(complete[-3:])
     if tail - head > 1e-3:
-        n = len(complete)
-        return f"{shown}; CREEPS UP: {complete[0]:.3f} -> {max(complete):.3f} over {n} complete cycles"
+        n, top = len(complete), max(complete)
+        rise = f"{complete[0]:.3f} -> {top:.3f} over {n} complete cycles"
+        if top > psi_max + 1e-9:
+            return f"{shown}; creeps up past Ψ_max {psi_max:g}: {rise}"
+        why = "as the controller learns" if mode == "adaptive" else "toward Ψ_max"
+        return f"{shown}; rising {why}: {rise}, below Ψ_max {psi_max:g}"
     return f"{shown}; steady: complete cycles {min(complete):.3f}-{max(complete):.3f}"
 
 
