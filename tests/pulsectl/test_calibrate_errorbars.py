@@ -89,8 +89,8 @@ def test_a_right_model_fits_to_the_noise_without_a_warning(rig_a):
 def test_a_key_without_gradient_at_the_start_is_left_by_a_scan(timer, overfilled):
     """From the shipped V the nominal plant never fills: a coarse scan gives a second start."""
     r = cal.calibrate(timer, [overfilled], cal.parse_fit(["powder.permeation_size,hopper.volume_below_gap"]))
-    (note,) = [n for n in r.notes if n.startswith("no gradient at the start in hopper.volume_below_gap")]
-    assert "fitted from 2 starts" in note
+    (note, *_) = [n for n in r.notes if n.startswith("no gradient at the start in hopper.volume_below_gap")]
+    assert "model evaluations" in note  # what the scan cost
     assert_allclose(r.values, [40e-6, 0.036], rtol=0.02)  # the issue's 37.6 µm and 0.0444 m³ no more
     assert np.all(np.abs(r.values - [40e-6, 0.036]) < 4 * r.std_errors)
 
@@ -175,3 +175,13 @@ def test_a_long_trace_kept_as_bins_fits_as_its_rows_do(rig_a, tmp_path, monkeypa
     assert abs(a.values[0] - b.values[0]) < 0.2 * a.std_errors[0]
     assert_allclose(b.std_errors[0], a.std_errors[0], rtol=0.1)
     assert_allclose(b.residuals[0]["noise"], a.residuals[0]["noise"], rtol=0.05)
+
+
+def test_a_volume_the_start_never_fills_is_found_by_the_scan(timer, overfilled):
+    """From V = 0.06 m³ (d_eff right) the plant never overfills: no gradient; the scan's second start wins."""
+    keys = cal.parse_fit(["powder.permeation_size,hopper.volume_below_gap"])
+    start = cal.with_values(timer, keys, [40e-6, 0.06], source="start")
+    r = cal.calibrate(start, [overfilled], cal.parse_fit(["hopper.volume_below_gap"]))
+    (note,) = [n for n in r.notes if n.startswith("no gradient at the start")]
+    assert "fitted from 2 starts" in note
+    assert abs(r.values[0] - 0.036) < 4 * r.std_errors[0]

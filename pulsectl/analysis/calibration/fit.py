@@ -218,6 +218,14 @@ def calibrate(
         if note:
             notes.append(note)
         fit, x = _best_fit(obj, jac, starts, lb, ub, held, "linear")
+        # A key may have no gradient at the start only because the others were far off (the plant
+        # fills the volume only at a larger d_eff): scan it again where the others went.
+        more, again = _starts(obj, x, jac(x, np.flatnonzero(~held)), lb, ub, held, keys)
+        if len(more) > 1:
+            second, x2 = _solve(obj, jac, more[1], lb, ub, held, "linear")
+            if second.cost < fit.cost:
+                fit, x = second, x2
+            notes.append(again.replace("at the start", "at the first optimum", 1))
         estimated = [g for g in groups if not g.given]
         if estimated:
             # A key held at its bound (or for a degeneracy) takes no degree of freedom.

@@ -120,6 +120,13 @@ def written(fit: FitKey, si: float) -> Any:
     return f"{si:.12g} {fit.unit}" if fit.unit else float(f"{si:.12g}")
 
 
+#: Keys that must move with a fitted key for a rule between them to keep holding, as
+#: ``{fitted key: f(scenario, {key: SI value}) -> {other key: text as written in a scenario}}``.
+#: The hook for ``[powder] particle_density`` (ρ_b = ρ_p·(1 − ε)): fitting ρ_b or ε should move it
+#: with them. Empty: which of the three follows is a modelling choice not made here.
+COUPLED: dict[str, Callable[[Scenario, dict[str, float]], dict[str, Any]]] = {}
+
+
 def with_values(
     scenario: Scenario, keys: Sequence[FitKey], values: Sequence[float], *, source: str
 ) -> Scenario:
@@ -129,7 +136,11 @@ def with_values(
     Today it writes the values into the scenario's table and parses it again; a typed
     ``Scenario.with_values`` that applies the keys' rules to SI values replaces this body alone.
     """
-    overrides = {k.key: written(k, v) for k, v in zip(keys, values, strict=True)}
+    si = {k.key: float(v) for k, v in zip(keys, values, strict=True)}
+    overrides: dict[str, Any] = {k.key: written(k, v) for k, v in zip(keys, values, strict=True)}
+    for key in si:
+        if key in COUPLED:
+            overrides.update(COUPLED[key](scenario, si))
     return parse_scenario(apply_overrides(scenario.raw, overrides, source=source), source=source)
 
 
