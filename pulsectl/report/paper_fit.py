@@ -120,8 +120,9 @@ class PaperFit:
 
 def _threshold(scenario: Scenario) -> float:
     """A_gap (Eq. 30) at the gap's vibrated b_min of the scenario's drive: Fig. 6's bridging threshold."""
-    probe = cal.DataSet("probe", "bridging", {"gap_width_m": np.array([scenario.hopper.gap_width_m])}, ())
-    b_min = float(cal.row_flows(scenario, probe)["gap_b_min_m"][0])
+    b_min = float(
+        cal.row_model(scenario, {"gap_width_m": np.array([scenario.hopper.gap_width_m])})["gap_b_min_m"][0]
+    )
     return float(annular_gap_area(scenario.hopper.diameter_m, b_min))
 
 
@@ -195,11 +196,10 @@ def identity_check(scenario: Scenario, widths_m: np.ndarray) -> tuple[int, float
     """
     keys = cal.parse_fit(["powder.permeation_size,powder.porosity"])
     widths = np.asarray(widths_m, dtype=float)
-    ds = cal.DataSet("grid", "steady_flows", {"gap_width_m": widths}, ())
     count, worst = 0, 0.0
     for d, eps in itertools.product(IDENTITY_SIZES_M, IDENTITY_POROSITIES):
         s = cal.with_values(scenario, keys, [d, eps], source="identity grid")
-        f = cal.row_flows(s, ds)
+        f = cal.row_model(s, {"gap_width_m": widths})
         region_ii = f["gap_mass_flow_kg_s"] > f["outlet_mass_flow_kg_s"]
         area = annular_gap_area(s.hopper.diameter_m, widths)
         ratio = f["t_idle_s"] * area * f["gap_velocity_m_s"] / (s.control.psi_max * s.hopper.hopper_volume_m3)
@@ -263,12 +263,17 @@ def _file(ds: cal.DataSet) -> str:
 def _params(r: cal.CalibrationResult) -> list[list[str]]:
     rows = []
     for i, k in enumerate(r.keys):
-        se = "—" if r.std_errors is None else _si(float(r.std_errors[i]), k.unit)
+        se = None if r.std_errors is None else float(r.std_errors[i])
+        shown = (
+            f"{_si(r.values[i], k.unit)} ± {_si(se, k.unit)}"
+            if se is not None and np.isfinite(se)
+            else f"{_si(r.values[i], k.unit)} (no standard error)"
+        )
         rows.append(
             [
                 f"`{k.key}`",
                 _si(r.initial[i], k.unit),
-                f"{_si(r.values[i], k.unit)} ± {se}",
+                shown,
                 f"{r.values[i] / r.initial[i]:.2f}×",
             ]
         )
@@ -400,8 +405,13 @@ def _section_6(fit: PaperFit, folder: Path) -> str:
         "**d_eff and the volume are not separable on these data.** Freeing "
         f"{', '.join(f'`{k}`' for k in FREE_KEYS)}:\n\n"
         + _command(fit.data_a, FREE_KEYS)
-        + f"gives a correlation of {corr:+.3f} between d_eff and the volume (identifiable: "
-        f"{'yes' if free.identifiable else 'no'}). The reason is in Eqs. 33-34: t_op/t_idle = "
+        + (
+            f"gives a correlation of {corr:+.3f} between d_eff and the volume (identifiable: "
+            if np.isfinite(corr)
+            else "names them one combination, V with ṁ_II from cycle times alone, and holds d_eff "
+            "(identifiable: "
+        )
+        + f"{'yes' if free.identifiable else 'no'}). The reason is in Eqs. 33-34: t_op/t_idle = "
         "1/(ṁ_I/ṁ_II − 1) is fixed by the geometry and the vibrated b_min (in the laminar regime v_gap and "
         "v_outlet both grow as d_eff², so their ratio does not move), and the times themselves scale as "
         "V/d_eff². The pulse times can fix V/d_eff², not d_eff and V apart.\n\n"
@@ -489,7 +499,13 @@ def _section_7(fit: PaperFit) -> str:
         + _command([reading, *fit.data_a], FREE_KEYS)
         + f"gives d_eff {_si(cond['powder.permeation_size'], 'm')} ± "
         f"{_si(se['powder.permeation_size'], 'm')} "
-        f"and V = {v_fit:.3f} ± {se['hopper.volume_below_gap']:.3f} m³, {v_fit / frustum:.1f} times the "
+        f"and V = {v_fit:.3f}"
+        + (
+            f" ± {se['hopper.volume_below_gap']:.3f} m³"
+            if np.isfinite(se["hopper.volume_below_gap"])
+            else " m³ (no standard error: the data bound it from one side only)"
+        )
+        + f", {v_fit / frustum:.1f} times the "
         f"frustum and {v_fit / cone:.1f} times the whole cone to its apex ({cone:.4f} m³) (identifiable: "
         f"{'yes' if c.identifiable else 'no'}, {c.evaluations} evaluations). With the reading entered once "
         "per flowing gap instead, as three rows of one reading, the fit would count it three times and "

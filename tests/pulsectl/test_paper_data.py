@@ -186,7 +186,9 @@ def test_the_text_data_cannot_tell_the_volume_from_d_eff_and_the_frustum_fit_is_
     from pulsectl.scenario.adapters import design_scenario
 
     out, text = section
-    assert "gives a correlation of +1.000 between d_eff and the volume (identifiable: no)" in text
+    # calibrate names the degenerate pair itself (issue 20) and holds d_eff, so no correlation to give.
+    assert "names them one combination, V with ṁ_II from cycle times alone, and holds d_eff" in text
+    assert "(identifiable: no)" in text
     fitted = load_scenario(out / "calibration" / "rig_a_paper.toml")
     a = design_scenario(fitted)
     assert_allclose(fitted.hopper.hopper_volume_m3, 0.04436, atol=1e-5)  # the frustum, not fitted
@@ -229,8 +231,7 @@ def test_t_idle_times_gap_flow_is_psi_max_v_in_region_ii_and_less_where_the_gap_
     points, worst = identity_check(rig_a, np.array(IDENTITY_GAPS_M))
     assert points == 3 * len(IDENTITY_SIZES_M) * len(IDENTITY_POROSITIES) and worst < 1e-12
     # A gap narrow enough to limit (region I): the outlet passes more, so t_idle is shorter.
-    ds = cal.DataSet("g", "steady_flows", {"gap_width_m": np.array([0.050])}, ())
-    f = cal.row_flows(rig_a, ds)
+    f = cal.row_model(rig_a, {"gap_width_m": np.array([0.050])})
     assert f["gap_mass_flow_kg_s"][0] < f["outlet_mass_flow_kg_s"][0]
     area = math.pi * (0.6 * 0.050 - 0.050**2)
     ratio = f["t_idle_s"][0] * area * f["gap_velocity_m_s"][0] / (0.8 * rig_a.hopper.hopper_volume_m3)
