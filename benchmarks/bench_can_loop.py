@@ -3,22 +3,32 @@
 ``pulsectl simulate SCENARIO --json`` (in-process link) and ``pulsectl simulate
 SCENARIO --bus virtual --json`` (plant and controller as CAN nodes, every frame
 encoded, protected, sent, checked and decoded) run in fresh child processes,
-one after the other, ``--repeat`` times each; the best wall time of each is
-taken, and their ratio printed. The CAN run's JSON is compared with the one
+one after the other, ``--repeat`` rounds (see below). The CAN run's JSON is compared with the one
 recorded before the compiled codec and the simulated-time bus
 (``tests/golden/simulate_rig_a_gap160_virtual.json``) to 1e-9: faster, not
 different. (The CAN run differs from the in-process one by the bus latency:
 that is expected and not compared here.)
+
+``--can-profile cia402`` runs the CAN side as the CiA 402 drive and its CANopen
+master (``--profile cia402``: PDOs, SDOs and NMT encoded by canopen) and compares
+its JSON with ``tests/golden/simulate_rig_a_gap160_cia402.json``, recorded before
+the drive kept its hot objects in attributes.
+
+The rounds are paired: each round runs the in-process command and then the CAN
+one, and the ratio is taken per round; the minimum, median and spread (max - min)
+of the ratios are printed with the load average before and after, since the
+machine's load moves both sides of a round together but not two rounds alike.
 
 ``--profile`` prints the top of ``cProfile`` of the CAN run (in this process).
 
 Usage::
 
     python benchmarks/bench_can_loop.py [--scenario scenarios/rig_a_gap160.toml] [--repeat 1]
-                                        [--profile] [--check-goals]
+                                        [--can-profile dbc|cia402] [--profile] [--check-goals]
 
-Goal (issue 10): the CAN loop within 10x of the in-process run. Exit status 0;
-with ``--check-goals`` 1 where the goal is missed or the answer changed.
+Goals: the CAN loop within 10x of the in-process run (issue 10), the CiA 402
+loop too (issue 24); the median ratio is the one judged. Exit status 0; with
+``--check-goals`` 1 where the goal is missed or the answer changed.
 """
 
 from __future__ import annotations
@@ -28,7 +38,9 @@ import cProfile
 import io
 import json
 import math
+import os
 import pstats
+import statistics
 import subprocess
 import sys
 import time
@@ -38,13 +50,18 @@ from _goals import Goal, report
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = "scenarios/rig_a_gap160.toml"
-RECORDED = ROOT / "tests" / "golden" / "simulate_rig_a_gap160_virtual.json"
+RECORDED = {
+    "dbc": ROOT / "tests" / "golden" / "simulate_rig_a_gap160_virtual.json",
+    "cia402": ROOT / "tests" / "golden" / "simulate_rig_a_gap160_cia402.json",
+}
 GOAL_RATIO = 10.0
 
 
-def run(scenario: str, bus: str) -> tuple[float, dict]:
+def run(scenario: str, bus: str, can_profile: str = "dbc") -> tuple[float, dict]:
     """(wall time in s, the JSON summary) of one whole ``pulsectl simulate`` in a child process."""
     argv = [sys.executable, "-m", "pulsectl", "simulate", scenario, "--bus", bus, "--json", "--no-progress"]
+    if bus != "inprocess" and can_profile != "dbc":
+        argv += ["--profile", can_profile]
     start = time.perf_counter()
     out = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, check=True, timeout=900).stdout
     return time.perf_counter() - start, json.loads(out)
@@ -68,14 +85,15 @@ def differences(recorded, now, where: str = "") -> list[str]:
     return [] if now == recorded else [f"{where}: was {recorded!r}, is {now!r}"]
 
 
-def profile(scenario: str, top: int) -> None:
+def profile(scenario: str, top: int, can_profile: str = "dbc") -> None:
     from pulsectl.cli import main
 
     prof = cProfile.Profile()
     sink = io.StringIO()
     stdout, sys.stdout = sys.stdout, sink
+    argv = ["simulate", str(ROOT / scenario), "--bus", "virtual", "--json", "--no-progress"]
     try:
-        prof.runcall(main, ["simulate", str(ROOT / scenario), "--bus", "virtual", "--json", "--no-progress"])
+        prof.runcall(main, argv + (["--profile", can_profile] if can_profile != "dbc" else []))
     finally:
         sys.stdout = stdout
     out = io.StringIO()
@@ -90,7 +108,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_SCENARIO,
         help=f"scenario to run, relative to the repository (default: {DEFAULT_SCENARIO})",
     )
-    parser.add_argument("--repeat", type=int, default=1, help="runs of each, the best taken (default: 1)")
+    parser.add_argument("--repeat", type=int, default=1, help="paired rounds (default: 1)")
+    parser.add_argument(
+        "--can-profile",
+        choices=sorted(RECORDED),
+        default="dbc",
+        help="the CAN side: the DBC's nodes or the CiA 402 drive and master (default: dbc)",
+    )
     parser.add_argument("--profile", action="store_true", help="also print cProfile's top of the CAN run")
     parser.add_argument("--top", type=int, default=25, help="functions --profile shows (default: 25)")
     parser.add_argument("--check-goals", action="store_true", help="exit 1 if a goal is missed")
@@ -101,38 +125,48 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     inprocess, can_runs = [], []
     can_summary: dict = {}
+    load_before = os.getloadavg()
     for _ in range(args.repeat):
         wall, _summary = run(args.scenario, "inprocess")
         inprocess.append(wall)
-        wall, can_summary = run(args.scenario, "virtual")
+        wall, can_summary = run(args.scenario, "virtual", args.can_profile)
         can_runs.append(wall)
+    load_after = os.getloadavg()
     can = can_summary.get("can", {})
     frames = sum(n for node in can.values() if isinstance(node, dict) for n in node.get("sent", {}).values())
-    best_in, best_can = min(inprocess), min(can_runs)
+    ratios = [c / i for c, i in zip(can_runs, inprocess, strict=True)]
+    median = statistics.median(ratios)
     duration_s = can_summary.get("duration_s", math.nan)
-    print(f"{args.scenario}: {duration_s:,.0f} s simulated, {frames:,d} frames over the CAN loop")
-    print(f"  in-process  simulate --json:             {best_in:6.2f} s (best of {args.repeat})")
-    print(f"  CAN loop    simulate --bus virtual --json: {best_can:6.2f} s (best of {args.repeat})")
-    print(f"  ratio CAN / in-process: {best_can / best_in:.1f}x")
+    side = "--profile cia402" if args.can_profile == "cia402" else "(DBC)"
+    print(f"{args.scenario}: {duration_s:,.0f} s simulated, {frames:,d} frames over the CAN loop {side}")
+    print(f"  in-process  simulate --json:             {statistics.median(inprocess):6.2f} s (median)")
+    print(f"  CAN loop    simulate --bus virtual --json: {statistics.median(can_runs):6.2f} s (median)")
+    print(
+        f"  ratio CAN / in-process, {args.repeat} paired rounds: min {min(ratios):.1f}x, "
+        f"median {median:.1f}x, spread {max(ratios) - min(ratios):.1f}x"
+    )
+    print("  load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}".format(*load_before))
+    print("  load average (1, 5, 15 min) after:  {:.2f} {:.2f} {:.2f}".format(*load_after))
     goals = [
         Goal(
-            "CAN loop / in-process, whole commands",
-            best_can / best_in,
+            f"CAN loop {side} / in-process, whole commands (median of paired rounds)",
+            median,
             GOAL_RATIO,
             "x",
             higher_is_better=False,
         )
     ]
     answer_ok = True
-    if args.scenario == DEFAULT_SCENARIO and RECORDED.exists():
-        diffs = differences(json.loads(RECORDED.read_text()), can_summary)
+    recorded = RECORDED[args.can_profile]
+    if args.scenario == DEFAULT_SCENARIO and recorded.exists():
+        diffs = differences(json.loads(recorded.read_text()), can_summary)
         answer_ok = not diffs
         same = "the same to 1e-9" if answer_ok else "CHANGED"
         print(f"  the CAN run's answer against the one recorded before the speed-up: {same}")
         for line in diffs[:10]:
             print("   ", line)
     if args.profile:
-        profile(args.scenario, args.top)
+        profile(args.scenario, args.top, args.can_profile)
     verdict, met = report(goals)
     print(verdict)
     return 1 if args.check_goals and not (met and answer_ok) else 0
