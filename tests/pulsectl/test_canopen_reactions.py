@@ -82,7 +82,6 @@ def enable(drive, write, heartbeat):
 @pytest.mark.parametrize(
     ("abort_option", "quick_stop_option", "end", "error"),
     [
-        (0, 1, "OPERATION ENABLED", 0),  # no action
         (1, 1, "FAULT", 0x8130),  # fault signal
         (2, 1, "SWITCH ON DISABLED", 0x8130),  # disable voltage command
         (3, 1, "SWITCH ON DISABLED", 0x8130),  # quick stop command, then transition 12
@@ -105,11 +104,8 @@ def test_heartbeat_loss_takes_the_reaction_of_6007(bench, abort_option, quick_st
     assert state_of(drive._get(0x6041)) == end
     assert drive._get(0x603F) == error
     emcy = [m for m in sent(other_end) if m.arbitration_id == 0x80 + NODE_ID]
-    if error:
-        assert [struct.unpack_from("<H", m.data)[0] for m in emcy] == [error]
-        assert plant.frequency_hz == 0.0  # every reaction but "none" stops the drive
-    else:
-        assert emcy == [] and plant.frequency_hz == 25.0
+    assert [struct.unpack_from("<H", m.data)[0] for m in emcy] == [error]
+    assert plant.frequency_hz == 0.0  # every reaction stops the drive ("none" is not accepted)
 
 
 def test_a_fault_reset_needs_the_heartbeat_back(bench):
@@ -162,7 +158,13 @@ def test_a_fault_reset_is_the_rising_edge_of_bit_7_and_no_held_bit(bench):
         (0x01, 0x605A, 0, "<h", -1, 0x06090032),  # below its LowLimit (manufacturer codes: none here)
         (0x01, 0x6007, 0, "<h", 4, 0x06090031),
         (0x01, 0x6007, 0, "<h", -1, 0x06090032),
-        (0x01, 0x6046, 1, "<I", 4000, 0x06090036),  # a min amount above the max amount (3600)
+        (0x01, 0x6007, 0, "<h", 0, 0x06090032),  # no action: the motor would run on without a master
+        (0x01, 0x6049, 1, "<I", 1, 0x06090032),  # 1 rpm per s: a stop of 25 min; at least 60 rpm per s
+        (0x01, 0x6049, 2, "<H", 65535, 0x06090031),  # per 65535 s: a stop that never ends; 0 or 1 s
+        (0x01, 0x604A, 1, "<I", 1, 0x06090032),  # the quick-stop deceleration: at least 600 rpm per s
+        (0x01, 0x604A, 2, "<H", 2, 0x06090031),
+        (0x01, 0x6046, 2, "<I", 32767, 0x06090031),  # 546 Hz: above the motor's 3600 rpm
+        (0x01, 0x6046, 1, "<I", 3601, 0x06090031),
         (0x80, 0x1800, 2, "<B", 1, 0x06090032),  # synchronous TPDO: no SYNC here, event-driven only
         (0x80, 0x1400, 2, "<B", 240, 0x06090032),
         (0x01, 0x6048, 1, "<I", 0, 0x06090032),  # a ramp of 0 rpm per time would never arrive
@@ -213,7 +215,8 @@ def test_the_option_codes_the_eds_allows_are_those_the_drive_takes(bench):
     drive, *_, write, _heartbeat, _ = bench
     od = drive.node.object_dictionary
     assert (od[0x605A].min, od[0x605A].max) == (0, 8)  # CiA 402: 0-4 stop then disable, 5-8 stay
-    assert (od[0x6007].min, od[0x6007].max) == (0, 3)  # CiA 402: none, fault, disable voltage, quick stop
+    # CiA 402: 0 none, 1 fault, 2 disable voltage, 3 quick stop; "none" refused (it would run on, unwatched).
+    assert (od[0x6007].min, od[0x6007].max) == (1, 3)
     for code in range(od[0x605A].min, od[0x605A].max + 1):
         write(0x605A, 0, "<h", code)
         assert drive.machine.quick_stop_option == code

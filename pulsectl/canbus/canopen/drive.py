@@ -7,6 +7,10 @@ packing. What it lacks is here:
 
 - NMT rules: SDO in pre-operational and operational, none in stopped; PDOs (both ways) only in
   operational; reset node / reset communication boot again (boot-up message, pre-operational);
+  leaving operational while operation is enabled (NMT stop, enter pre-operational, reset
+  communication, from any node) takes the reaction of 0x6007, whatever the new state: RPDOs,
+  the master's commands, are no longer processed there, so the drive must not run on its last one
+  (0x603F = 0x8100, with an EMCY where the new state sends one: not in stopped);
 - the CiA 402 power state machine (:mod:`.state_machine`) fed by every controlword received (RPDO1 or
   SDO), so that no fault reset edge is lost between two ticks;
 - the consumer heartbeat (0x1016) and the RPDO deadline (0x1400:05, event timer), monitored from the
@@ -16,9 +20,19 @@ packing. What it lacks is here:
   0x1001, 0x1003 and an EMCY frame: 0x8130 for a lost heartbeat, and for a master that falls silent
   as a whole whichever of its deadlines passes first; 0x8250 for RPDOs lost while its heartbeat
   still comes (:meth:`Cia402Drive._master_going`); a fault reset clears it only once the lost
-  frames come again;
+  frames come again. A deadline passes only where the drive knows the frame did not come: it has
+  read the bus past the deadline (a frame that arrived later, by the bus's stamps), or it reads
+  nothing (so it is not behind), or it has been behind for :data:`RECEIVE_BACKLOG_S` beyond the
+  deadline. A flood of frames the drive does not use may hold its reading back in real time; it
+  then does not take a heartbeat still waiting behind them for one that was lost
+  (:meth:`Cia402Drive._overdue`);
 - range checks of the written values (the EDS's LowLimit/HighLimit among them), answered with the
-  SDO abort code of CiA 301, and the abort of SDO requests canopen's server cannot answer;
+  SDO abort code of CiA 301, and the abort of SDO requests canopen's server cannot answer. The
+  limits protect what a real converter protects: the motor's maximum speed (0x6046 at most 3600
+  rpm, so a larger target velocity is held to it), a minimum deceleration 0x6049 (every stop ends
+  in bounded time), a quick-stop deceleration 0x604A with a minimum that applies, where it is the
+  faster, to a quick stop, a fault reaction and every reaction of 0x6007, and 0x6007 itself 1-3
+  (0, no action, would leave the motor running when the master is lost);
 - frames of the wrong length for their COB-ID (NMT, SDO request, consumed heartbeat, RPDO) or
   format are rejected and counted, never read (:meth:`Cia402Drive._judge`), in real time too;
 - an RPDO of the wrong length in operational is also reported as CiA 301 says
@@ -31,7 +45,14 @@ packing. What it lacks is here:
   errors still held, as a fault reset of a communication loss does;
 - the vl velocity: 0x6042 limited by 0x6046 commands the plant's drive (rpm / 60 = Hz; statusword
   bit 11 while limited), 0x6048/0x6049 set the plant's ramps; 0x6043/0x6044 report the plant's
-  frequency × 60.
+  frequency × 60;
+- statusword bit 7 (warning) while an RPDO length error holds, and until one TPDO has carried it,
+  so that a master can tell the drive's EMCY from one another node forged.
+
+The objects the drive uses on every tick (:data:`HOT`) are plain attributes, kept in step with the
+object dictionary by canopen's LocalNode read and write callbacks: an SDO (or a TPDO) reads the
+attribute, an SDO (or an RPDO) write sets it once the range checks pass. The plant is observed
+only when a TPDO is due (its sensors when TPDO2 is), as a drive samples what it sends.
 
 The plant (:class:`plant_model.plant.HopperPlant`) lives in SimPy and is touched only from the
 SimPy process of :meth:`Cia402Drive.tick`; the bus thread only steps the state machine and the
@@ -73,8 +94,10 @@ log = logging.getLogger(__name__)
 
 #: EMCY / 0x603F codes (CiA 301): life guard or heartbeat error; RPDO timeout.
 HEARTBEAT_ERROR = 0x8130
-#: 0x603F when NMT stops the node while operation is enabled (CiA 301: 0x81xx communication).
-NMT_STOPPED_ERROR = 0x8100
+#: 0x603F when the node leaves NMT operational while operation is enabled (CiA 301: 0x8100,
+#: communication, generic): NMT stop, enter pre-operational or reset communication.
+NMT_LEFT_ERROR = 0x8100
+NMT_STOPPED_ERROR = NMT_LEFT_ERROR
 RPDO_TIMEOUT = 0x8250
 #: EMCY codes (CiA 301) of an RPDO of the wrong length: too short; too long.
 PDO_LENGTH_ERROR = 0x8210
@@ -99,6 +122,38 @@ ABORT_DEVICE_STATE = 0x08000022
 #: LowLimit/HighLimit of the EDS (below: ABORT_VALUE_TOO_LOW, above: ABORT_VALUE_TOO_HIGH).
 ACCEPTED = {0x6060: {2}}
 TICK_S = 0.01
+#: How long beyond a deadline the drive's reading of the bus may lag behind (a flood of frames in
+#: front of the master's) before the deadline counts as passed anyway, in s.
+RECEIVE_BACKLOG_S = 1.0
+#: Statusword bit 7 (CiA 402): warning.
+WARNING = 1 << 7
+#: The objects the drive keeps as attributes (index, subindex) -> attribute name; the object
+#: dictionary reads and writes them through the node's callbacks.
+HOT = {
+    (0x1016, 1): "_consumer_heartbeat",
+    (0x1400, 5): "_rpdo_timer_ms",
+    (0x2100, 0): "_mass_kg",
+    (0x2101, 0): "_level",
+    (0x2102, 0): "_switches",
+    (0x6007, 0): "_abort_option",
+    (0x603F, 0): "_error_code",
+    (0x6041, 0): "_statusword",
+    (0x6042, 0): "_target_rpm",
+    (0x6043, 0): "_velocity_rpm",
+    (0x6044, 0): "_velocity_rpm",
+    (0x6046, 1): "_min_rpm",
+    (0x6046, 2): "_max_rpm",
+    (0x6048, 1): "_accel_rpm",
+    (0x6048, 2): "_accel_s",
+    (0x6049, 1): "_decel_rpm",
+    (0x6049, 2): "_decel_s",
+    (0x604A, 1): "_quick_rpm",
+    (0x604A, 2): "_quick_s",
+}
+#: The states in which the motor is stopped by the drive itself (the quick-stop ramp applies).
+STOPPING = (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE, State.FAULT)
+#: The attributes of the hopper's sensors (TPDO2's objects): read from the plant when sent.
+SENSORS = {"_mass_kg", "_level", "_switches"}
 
 
 def default_ramp(frequency_hz: float, ramp_s: float) -> tuple[int, int]:
@@ -167,7 +222,9 @@ class Cia402Drive:
         self.env, self.plant, self.node_id, self.clock = env, plant, node_id, clock
         self.realtime = realtime
         self._lock = threading.RLock()
-        self.network = NodeNetwork(bus, env=None if realtime else env, on_frame=on_frame, accept=self._judge)
+        self.network = NodeNetwork(
+            bus, env=None if realtime else env, on_frame=on_frame, accept=self._judge, clock=clock
+        )
         self.source = None if realtime else PollingSource(bus)
         self.node = canopen.LocalNode(node_id, canopen.objectdictionary.import_od(eds_path(), node_id))
         self.network.add_node(self.node)
@@ -184,6 +241,11 @@ class Cia402Drive:
         if self._listener is not None:
             self.network.listeners.append(self._listener)
         self._heartbeat_cob: int | None = None
+        self._entries: dict[tuple[int, int], Any] = {}  # the EDS's entries looked up so far
+        self._rpdo_lengths: dict[int, int] = {}  # COB-ID -> bytes, of the enabled RPDOs
+        self._tpdos: list[tuple[Any, float, list[tuple[Any, str | None]]]] = []
+        self._was_operational = False
+        self._left_operational = False  # left NMT operational since the last tick
         self._closed = False
         self._scenario_ramps = (plant.config.drive.ramp_up_s, plant.config.drive.ramp_down_s)
         self._reset_application()
@@ -194,12 +256,19 @@ class Cia402Drive:
         """Power-on values: the EDS defaults, then the scenario's ramps and maximum."""
         with self._lock:
             self.node.data_store.clear()
+            for (index, sub), name in HOT.items():
+                setattr(self, name, self._od_default(index, sub))
+            self._ramp_key: tuple | None = None  # the ramp objects the plant's ramps were set from
+            self._ramps = self._scenario_ramps
+            self._reacting = False  # a reaction of 0x6007 stops the motor: the quick-stop ramp applies
+            self._warning_unsent = False  # statusword bit 7 not yet carried by a TPDO
             self.machine = PowerStateMachine(quick_stop_option=self._od_default(0x605A))
             self._controlwords: list[int] = []
             self._controlword = 0
             self._comm_fault = 0  # the latched error code of a communication loss, 0 if none
             self._last_heartbeat: float | None = None
             self._last_rpdo: float | None = None
+            self._heartbeat_arrival = self._rpdo_arrival = 0.0  # the bus's stamps of those frames
             # A loss taken stays until its frames come again: no fault reset clears it before.
             self._heartbeat_missing = self._rpdo_missing = False
             self._stop_reacted = False  # the 0x6007 reaction to NMT stopped is taken once per stop
@@ -207,12 +276,12 @@ class Cia402Drive:
             self._pdo_length_errors: dict[int, int] = {}  # COB-ID -> EMCY code, while the error holds
             drive = self.plant.config.drive
             for index, ramp in zip((0x6048, 0x6049), self._scenario_ramps, strict=True):
-                speed, dt = default_ramp(drive.frequency_hz, ramp)  # from [drive]
-                self._store(index, 1, speed)
+                speed, dt = default_ramp(drive.frequency_hz, ramp)  # from [drive], within the limits
+                self._store(index, 1, max(speed, self._entry(index, 1).min or 1))
                 self._store(index, 2, dt)
             needed = math.ceil(drive.frequency_hz * RPM_PER_HZ)
             if needed > self._od_default(0x6046, 2):
-                self._store(0x6046, 2, needed)
+                self._store(0x6046, 2, min(needed, self._entry(0x6046, 2).max))
             self._target_reached = True
             self._internal_limit = False  # statusword bit 11: 0x6046 limits the target velocity
             self.machine.step(0)  # transition 1: the self-test is done
@@ -228,6 +297,7 @@ class Cia402Drive:
     def _boot(self) -> None:
         self.node.nmt.send_command(0x81)  # initialising: the boot-up message
         self.node.nmt.send_command(0x80)  # pre-operational: starts the heartbeat of 0x1017
+        self._was_operational = False
         self._subscribe_pdos()
         self._heartbeat_cob = None
         self._subscribe_heartbeat()
@@ -262,9 +332,7 @@ class Cia402Drive:
         elif cob == self._heartbeat_cob:
             want = 1
         else:
-            want = next(
-                (m.length // 8 for m in self.node.rpdo.map.values() if m.enabled and m.cob_id == cob), None
-            )
+            want = self._rpdo_lengths.get(cob)
             if want is not None and length != want:
                 self._pdo_length_error(cob, PDO_LENGTH_ERROR if length < want else PDO_LENGTH_EXCEEDED)
         return None if want is None or length == want else "wrong_length"
@@ -282,6 +350,7 @@ class Cia402Drive:
             if cob_id in self._pdo_length_errors:
                 return  # one EMCY per stretch of bad frames
             self._pdo_length_errors[cob_id] = code
+            self._warning_unsent = True
             log.warning(
                 "drive node %d: RPDO 0x%03X of the wrong length (EMCY 0x%04X)", self.node_id, cob_id, code
             )
@@ -300,7 +369,7 @@ class Cia402Drive:
 
     def _error_register(self) -> int:
         """0x1001 for the errors held: a communication loss in 0x603F, RPDO length errors."""
-        held = self._get(0x603F) or self._pdo_length_errors
+        held = self._error_code or self._pdo_length_errors
         return ERR_GENERIC | ERR_COMMUNICATION if held else 0
 
     def _record_error(self, code: int) -> None:
@@ -337,6 +406,7 @@ class Cia402Drive:
         if len(data) < 2 or data[1] not in (0, self.node_id):
             return
         command = data[0]
+        was_operational = self._was_operational
         if command == 0x81:  # reset node: application and communication
             self._reset_application()
             self._boot()
@@ -344,13 +414,22 @@ class Cia402Drive:
             self._boot()
         elif command == 0x01:
             self._subscribe_pdos()  # the mapping may have changed in pre-operational
+        operational = self.nmt_state == "OPERATIONAL"
+        if was_operational and not operational:
+            self._left_operational = True  # the tick takes the reaction of 0x6007
+        self._was_operational = operational
 
     def _check_subindex(self, index: int, subindex: int) -> None:
         """canopen makes up any subindex of an ARRAY; this one has those of its EDS only."""
         self._entry(index, subindex)
 
-    def _on_read(self, index: int, subindex: int, od: Any) -> None:
+    def _on_read(self, index: int, subindex: int, od: Any) -> Any:
+        """The value of a hot object (its attribute); None for the others (canopen's store)."""
+        name = HOT.get((index, subindex))
+        if name is not None:
+            return getattr(self, name)
         self._check_subindex(index, subindex)
+        return None
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         """Check a written value (SDO or RPDO); raise SdoAbortedError with the CiA 301 code."""
@@ -380,6 +459,9 @@ class Cia402Drive:
             bits = sum(self._get(index, s) & 0xFF for s in range(1, value + 1))
             if bits > 64:
                 raise SdoAbortedError(ABORT_PDO_TOO_LONG)
+        name = HOT.get((index, subindex))
+        if name is not None:
+            setattr(self, name, value)
         if index == 0x6040:
             self._controlwords.append(value)
         elif index == 0x605A:
@@ -410,6 +492,7 @@ class Cia402Drive:
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         with self._lock:
             self._last_heartbeat = self.clock()
+            self._heartbeat_arrival = timestamp
             self._heartbeat_missing = False
 
     def _subscribe_pdos(self) -> None:
@@ -426,6 +509,12 @@ class Cia402Drive:
             self.node.rpdo.read(from_od=False)  # subscribes the enabled RPDOs
             for pdo_map in self.node.rpdo.map.values():
                 pdo_map.callbacks = [self._on_rpdo]
+            self._rpdo_lengths = {m.cob_id: m.length // 8 for m in self.node.rpdo.map.values() if m.enabled}
+            self._tpdos = [
+                (m, m.event_timer / 1000.0, [(var, HOT.get((var.index, var.subindex))) for var in m.map])
+                for m in self.node.tpdo.map.values()
+                if m.enabled and (m.event_timer or 0) > 0
+            ]
 
     def _on_rpdo(self, pdo_map: Any) -> None:
         if self.nmt_state != "OPERATIONAL":
@@ -433,6 +522,7 @@ class Cia402Drive:
             return
         with self._lock:
             self._last_rpdo = self.clock()
+            self._rpdo_arrival = pdo_map.timestamp
             self._rpdo_missing = False
             self._pdo_length_ok(pdo_map.cob_id)
             for var in pdo_map.map:
@@ -453,23 +543,36 @@ class Cia402Drive:
         By the object dictionary's public tables: an ARRAY has the subindices of its EDS only (canopen's
         own lookup would make up any other from the first).
         """
+        entry = self._entries.get((index, sub))
+        if entry is not None:
+            return entry
         od = self.node.object_dictionary
         if index not in od:
             raise SdoAbortedError(ABORT_NO_OBJECT)
         obj = od[index]
         if isinstance(obj, canopen.objectdictionary.ODVariable):
-            return obj
-        if sub not in obj.subindices:
+            entry = obj
+        elif sub not in obj.subindices:
             raise SdoAbortedError(ABORT_NO_SUBINDEX)
-        return obj.subindices[sub]
+        else:
+            entry = obj.subindices[sub]
+        self._entries[(index, sub)] = entry
+        return entry
 
     def _od_default(self, index: int, sub: int = 0) -> int:
         return self._entry(index, sub).default
 
     def _get(self, index: int, sub: int = 0) -> int:
+        name = HOT.get((index, sub))
+        if name is not None:
+            return getattr(self, name)
         return self._entry(index, sub).decode_raw(self.node.get_data(index, sub))
 
     def _store(self, index: int, sub: int, value: int) -> None:
+        name = HOT.get((index, sub))
+        if name is not None:
+            setattr(self, name, value)
+            return
         self.node.data_store.setdefault(index, {})[sub] = self._entry(index, sub).encode_raw(value)
 
     # -- the drive (SimPy) ------------------------------------------------------------------
@@ -480,7 +583,7 @@ class Cia402Drive:
         for word in words:
             rising_reset = word & 0x80 and not self._controlword & 0x80
             self._controlword = word
-            if rising_reset and self._get(0x603F) and self._comm_ok():
+            if rising_reset and self._error_code and self._comm_ok():
                 self._clear_fault()  # the error of a reaction 1 (fault), 2 or 3 of 0x6007
             self.machine.step(word, fault=bool(self._comm_fault), stopped=self._stopped)
         self._publish_statusword()
@@ -492,10 +595,32 @@ class Cia402Drive:
         return self._heartbeat_lost() is None and self._rpdo_lost() is None
 
     def _heartbeat_lost(self) -> bool | None:
-        period_ms = self._get(0x1016, 1) & 0xFFFF
+        period_ms = self._consumer_heartbeat & 0xFFFF
         if not period_ms or self._last_heartbeat is None:
             return None  # off, or not started: monitoring begins with the first heartbeat
-        return True if self.clock() - self._last_heartbeat > period_ms / 1000.0 else None
+        return True if self._overdue(self._last_heartbeat, self._heartbeat_arrival, period_ms) else None
+
+    def _overdue(self, read_s: float, arrival_s: float, period_ms: int) -> bool:
+        """The deadline ``period_ms`` after a frame read at ``read_s`` (the drive's clock), that arrived
+        at ``arrival_s`` (the bus's stamp), has passed, and the drive knows no other came in time.
+
+        Read within the period: no. Else yes where the drive has read a frame that arrived more than
+        the period after it (the bus went on, and no such frame came before that one), or where it
+        has read nothing for a period (it is not behind: nothing waits to be read), or where it has
+        been behind for :data:`RECEIVE_BACKLOG_S` beyond the deadline. A flood in front of the
+        master's frames, read late but in order, trips none of these while they come in time.
+        """
+        period_s = period_ms / 1000.0
+        now = self.clock()
+        late = now - read_s
+        if late <= period_s:
+            return False
+        network = self.network
+        return (
+            network.newest_arrival_s - arrival_s > period_s
+            or now - network.last_read_s > period_s
+            or late > period_s + RECEIVE_BACKLOG_S
+        )
 
     def _master_going(self) -> bool:
         """At an RPDO deadline: the master's heartbeat, consumed, is older than half its consumer time.
@@ -506,23 +631,23 @@ class Cia402Drive:
         within its producer period: so the error is 0x8130 whichever deadline passes first, and
         0x8250 only for a master whose heartbeat still comes.
         """
-        period_ms = self._get(0x1016, 1) & 0xFFFF
+        period_ms = self._consumer_heartbeat & 0xFFFF
         if not period_ms or self._last_heartbeat is None:
             return False
         return self.clock() - self._last_heartbeat > period_ms / 2000.0
 
     def _rpdo_lost(self) -> bool | None:
-        timer_ms = self._get(0x1400, 5)
+        timer_ms = self._rpdo_timer_ms
         if not timer_ms or self._last_rpdo is None or self.nmt_state != "OPERATIONAL":
             return None
-        return True if self.clock() - self._last_rpdo > timer_ms / 1000.0 else None
+        return True if self._overdue(self._last_rpdo, self._rpdo_arrival, timer_ms) else None
 
     def _communication_lost(self, code: int) -> None:
-        """The reaction of 0x6007 to a lost heartbeat or RPDO, or NMT stopped, while operation is enabled."""
-        option = self._get(0x6007)
+        """The reaction of 0x6007 to a lost heartbeat or RPDO, or NMT operational left, while operation is
+        enabled: 1 fault, 2 disable voltage, 3 quick stop (0, no action, is outside its value range)."""
+        option = self._abort_option
         log.warning("drive node %d: communication lost (0x%04X), reaction %d", self.node_id, code, option)
-        if option == 0:
-            return
+        self._reacting = True
         self._store(0x603F, 0, code)
         self._store(0x1001, 0, ERR_GENERIC | ERR_COMMUNICATION)
         self._record_error(code)
@@ -544,8 +669,24 @@ class Cia402Drive:
         self.node.emcy.reset(register)
 
     def tick(self) -> None:
-        """One period of the drive: monitoring, the state machine, the plant, the TPDOs."""
-        obs = self.plant.observe()  # advances the plant to now: its frequency is that of now
+        """One period of the drive: monitoring, the state machine, the plant, the TPDOs.
+
+        The plant is advanced to now where the tick needs it (a TPDO is due, the motor is being
+        stopped by the drive itself, or the node is not operational, where an SDO may read
+        anything); its sensors are read where a TPDO carrying them is due, or outside operational.
+        """
+        now = float(self.env.now)
+        operational = self.nmt_state == "OPERATIONAL"
+        due = (
+            [t for t in self._tpdos if now + 1e-9 >= getattr(t[0], "_pulsectl_due", 0.0)]
+            if operational
+            else []
+        )
+        obs = None
+        if not operational or any(name in SENSORS for t in due for _, name in t[2]):
+            obs = self.plant.observe()  # advances the plant to now: its frequency is that of now
+        elif due or self._reacting or self.machine.state in STOPPING:
+            self.plant.drive_status()  # advances the plant to now, without the sensors' readings
         with self._lock:
             self._take_controlwords()
             if self.machine.state is State.OPERATION_ENABLED:
@@ -557,31 +698,33 @@ class Cia402Drive:
                     self._last_rpdo = None
                     self._rpdo_missing = True
                     self._communication_lost(HEARTBEAT_ERROR if self._master_going() else RPDO_TIMEOUT)
-                elif self.nmt_state == "STOPPED" and not self._stop_reacted:
-                    self._stop_reacted = True
-                    self._communication_lost(NMT_STOPPED_ERROR)
-            if self.nmt_state == "OPERATIONAL":
-                self._stop_reacted = False
+                elif self._left_operational:
+                    self._communication_lost(NMT_LEFT_ERROR)
+            self._left_operational = False
             self._stopped = self.plant.frequency_hz == 0.0
             self.machine.step(self._controlword, fault=bool(self._comm_fault), stopped=self._stopped)
             enabled = self.machine.drive_enabled
             target_rpm = self._limited_target()
-            self._internal_limit = target_rpm != abs(self._get(0x6042))
+            self._internal_limit = target_rpm != abs(self._target_rpm)
         self._command_plant(enabled, target_rpm)
         with self._lock:
             self._stopped = self.plant.frequency_hz == 0.0
             self._target_reached = self.plant.rate_hz_s == 0.0
+            if self._reacting and self._stopped and self._target_reached:
+                self._reacting = False  # the reaction's stop is done
             self._publish_statusword()
-            self._publish_plant(obs)
-        if self.nmt_state == "OPERATIONAL":
-            self._send_tpdos()
+            self._velocity_rpm = round(self.plant.frequency_hz * RPM_PER_HZ)
+            if obs is not None:
+                self._publish_plant(obs)
+        if due:
+            self._send_tpdos(due, now)
 
     def _limited_target(self) -> float:
         """|0x6042| limited to [0x6046:01, 0x6046:02] (0 stays 0), in rpm."""
-        target = abs(self._get(0x6042))
+        target = abs(self._target_rpm)
         if target == 0:
             return 0.0
-        return float(min(max(target, self._get(0x6046, 1)), self._get(0x6046, 2)))
+        return float(min(max(target, self._min_rpm), self._max_rpm))
 
     def _command_plant(self, enabled: bool, target_rpm: float) -> None:
         self._apply_ramps()
@@ -595,52 +738,72 @@ class Cia402Drive:
             self.plant.command(run, f_hz)
 
     def _apply_ramps(self) -> None:
-        """The plant's ramps from 0x6048/0x6049; the scenario's own, exactly, until a master changes them."""
+        """The plant's ramps from 0x6048/0x6049; the scenario's own, exactly, until a master changes them.
+
+        A stop the drive takes by itself (quick stop, fault reaction, a reaction of 0x6007) ramps
+        down by the quick-stop deceleration 0x604A where that is the faster.
+        """
+        quick = bool(self._reacting or self._comm_fault or self.machine.state in STOPPING)
+        key = (
+            self._accel_rpm,
+            self._accel_s,
+            self._decel_rpm,
+            self._decel_s,
+            self._quick_rpm,
+            self._quick_s,
+            quick,
+        )
         drive = self.plant.config.drive
-        ramps = []
-        for index, scenario_s in ((0x6048, self._scenario_ramps[0]), (0x6049, self._scenario_ramps[1])):
-            value = (self._get(index, 1), self._get(index, 2))
-            if value == default_ramp(drive.frequency_hz, scenario_s):
-                ramps.append(scenario_s)
-            else:
-                ramps.append(ramp_time_s(drive.frequency_hz, *value))
-        up, down = ramps
+        if key != self._ramp_key:
+            self._ramp_key = key
+            ramps = []
+            for value, scenario_s in (
+                ((self._accel_rpm, self._accel_s), self._scenario_ramps[0]),
+                ((self._decel_rpm, self._decel_s), self._scenario_ramps[1]),
+            ):
+                if value == default_ramp(drive.frequency_hz, scenario_s):
+                    ramps.append(scenario_s)
+                else:
+                    ramps.append(ramp_time_s(drive.frequency_hz, *value))
+            if quick:
+                ramps[1] = min(ramps[1], ramp_time_s(drive.frequency_hz, self._quick_rpm, self._quick_s))
+            self._ramps = (ramps[0], ramps[1])
+        up, down = self._ramps
         if (up, down) != (drive.ramp_up_s, drive.ramp_down_s):
             new = dataclasses.replace(drive, ramp_up_s=up, ramp_down_s=down)
             self.plant.config = dataclasses.replace(self.plant.config, drive=new)
             self.plant.command(self.plant.run_requested, self.plant.commanded_hz)  # re-plan the ramp
 
     def _publish_statusword(self) -> None:
-        """0x6041 from the state machine (any thread): bit 9 remote, bit 10 the drive is not ramping,
-        bit 11 internal limit active (vl: 0x6046 holds the target velocity to its min or max amount)."""
+        """0x6041 from the state machine (any thread): bit 7 warning (an RPDO length error held, or one
+        no TPDO has carried yet), bit 9 remote, bit 10 the drive is not ramping, bit 11 internal limit
+        active (vl: 0x6046 holds the target velocity to its min or max amount)."""
         statusword = self.machine.statusword | REMOTE | (TARGET_REACHED if self._target_reached else 0)
         statusword |= INTERNAL_LIMIT if self._internal_limit else 0
-        self._store(0x6041, 0, statusword)
+        statusword |= WARNING if self._pdo_length_errors or self._warning_unsent else 0
+        self._statusword = statusword
 
     def _publish_plant(self, obs: Observation) -> None:
         """The velocities and the sensors ``obs`` of the plant at this tick (the SimPy process only)."""
-        rpm = round(self.plant.frequency_hz * RPM_PER_HZ)
-        self._store(0x6043, 0, rpm)
-        self._store(0x6044, 0, rpm)
-        self._store(0x2100, 0, obs.mass_kg)
-        level = LEVEL_NOT_AVAILABLE if obs.level_psi is None else round(obs.level_psi * 10000)
-        self._store(0x2101, 0, level)
-        self._store(0x2102, 0, sum(1 << i for i, on in enumerate(obs.switches[:8]) if on))
+        self._velocity_rpm = round(self.plant.frequency_hz * RPM_PER_HZ)
+        self._mass_kg = obs.mass_kg
+        self._level = LEVEL_NOT_AVAILABLE if obs.level_psi is None else round(obs.level_psi * 10000)
+        self._switches = sum(1 << i for i, on in enumerate(obs.switches[:8]) if on)
 
-    def _send_tpdos(self) -> None:
-        now = float(self.env.now)
+    def _send_tpdos(self, due: list[tuple[Any, float, list[tuple[Any, str | None]]]], now: float) -> None:
+        """Send the TPDOs ``due`` now, each packed by canopen from the objects it maps."""
         with self._lock:
-            for pdo_map in self.node.tpdo.map.values():
-                period_s = (pdo_map.event_timer or 0) / 1000.0
-                if not pdo_map.enabled or period_s <= 0.0:
-                    continue
-                due = getattr(pdo_map, "_pulsectl_due", 0.0)
-                if now + 1e-9 < due:
-                    continue
+            for pdo_map, period_s, fields in due:
+                due_s = getattr(pdo_map, "_pulsectl_due", 0.0)
                 # On the grid; a node that fell behind (or just started) lays it anew, without a burst.
-                pdo_map._pulsectl_due = due + period_s if due + period_s > now + 1e-9 else now + period_s
-                for var in pdo_map.map:
-                    var.set_data(self.node.get_data(var.index, var.subindex))
+                pdo_map._pulsectl_due = due_s + period_s if due_s + period_s > now + 1e-9 else now + period_s
+                for var, name in fields:
+                    if name is None:
+                        var.set_data(self.node.get_data(var.index, var.subindex))
+                    else:
+                        var.set_data(var.od.encode_raw(getattr(self, name)))
+                    if name == "_statusword" and self._statusword & WARNING:
+                        self._warning_unsent = False  # carried: a master sees it
                 pdo_map.transmit()
 
     def receive(self) -> None:
@@ -670,7 +833,7 @@ class Cia402Drive:
             "max_lateness_s": self.lateness.max_s if self.realtime else None,
             "nmt_state": self.nmt_state,
             "power_state": self.machine.state.name.lower(),
-            "error_code": self._get(0x603F),
+            "error_code": self._error_code,
         }
 
 

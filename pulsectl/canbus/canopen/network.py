@@ -15,14 +15,20 @@ on top of it, in real time and in simulated time alike:
   connection set uses (11-bit identifier, classic CAN, data frame): the others are counted as
   ``wrong_format`` and dropped, as the DBC nodes do; a node's ``accept`` judges further (the
   length its EDS gives a frame). In real time canopen's notifier hands its frames to
-  :meth:`NodeNetwork.deliver` too (not straight to the subscribers, as canopen's own listener does).
+  :meth:`NodeNetwork.deliver` too (not straight to the subscribers, as canopen's own listener does);
+- :meth:`NodeNetwork.deliver` notes how far the node has read the bus: the newest arrival among
+  the frames it has read (:attr:`NodeNetwork.newest_arrival_s`, the bus's own stamps) and when it
+  last read one (:attr:`NodeNetwork.last_read_s`, the node's clock). A deadline monitor tells by
+  them a frame that did not come from one still waiting to be read behind a flood of others.
 
 The network never opens or shuts the bus: it belongs to the caller.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -52,6 +58,7 @@ FUNCTIONS = {
 }
 
 
+@functools.cache  # a pure function of the COB-ID, called for every frame sent and received
 def function_of(can_id: int) -> str:
     """The CANopen function of a COB-ID of the pre-defined connection set.
 
@@ -152,6 +159,10 @@ class NodeNetwork(canopen.Network):
         processes. Without it, real time: the wall clock, and a thread for each periodic frame.
     on_frame : callable, optional
         Called with every frame sent (a :class:`can.Logger`, say).
+    accept : callable, optional
+        Judges each frame received: None to take it, else why it is rejected.
+    clock : callable, optional
+        The node's clock, for :attr:`last_read_s` (default ``env.now``, or ``time.monotonic``).
 
     Notes
     -----
@@ -168,8 +179,16 @@ class NodeNetwork(canopen.Network):
         env: simpy.Environment | None = None,
         on_frame: Callable[[can.Message], None] | None = None,
         accept: Callable[[can.Message], str | None] | None = None,
+        clock: Callable[[], float] | None = None,
     ) -> None:
         super().__init__(bus)
+        if clock is None:
+            clock = time.monotonic if env is None else (lambda: float(env.now))
+        self.clock = clock
+        #: The newest arrival (the bus's stamp; its drain's time in simulated time) of a frame read.
+        self.newest_arrival_s = -math.inf
+        #: When, on :attr:`clock`, the node last read a frame.
+        self.last_read_s = -math.inf
         self.env = env
         self.on_frame = on_frame
         self.accept = accept
@@ -229,7 +248,13 @@ class NodeNetwork(canopen.Network):
         it, else the reason it is rejected (counted, not delivered).
         """
         accept = accept if accept is not None else self.accept
+        self.last_read_s = self.clock()
+        newest = self.newest_arrival_s
         for arrival, msg in frames:
+            if arrival is None:
+                arrival = now
+            if arrival > newest:
+                newest = self.newest_arrival_s = arrival
             if msg.is_extended_id or msg.is_fd or msg.is_remote_frame or msg.is_error_frame:
                 self.reject("wrong_format")
                 continue
@@ -239,7 +264,7 @@ class NodeNetwork(canopen.Network):
                 continue
             kind = function_of(msg.arbitration_id)
             self.received[kind] = self.received.get(kind, 0) + 1
-            self.notify(msg.arbitration_id, bytearray(msg.data), now if arrival is None else arrival)
+            self.notify(msg.arbitration_id, bytearray(msg.data), arrival)
 
 
 class _CheckedListener(can.Listener):
