@@ -29,13 +29,22 @@ Commissioning (the boot), in order:
 The master produces its heartbeat every :data:`RPDO_CYCLE_S` from the start. It stops pulsing, with
 the reason in its status (:attr:`reason`, ``stop_reason`` of its statistics), on an EMCY (any error
 code, the drive's 0x8210/0x8220 for an RPDO of the wrong length among them; the first one since
-the boot counts even if the drive's error reset comes in the same poll), on the statusword's fault
-bit, on the drive leaving operation enabled or NMT operational, on an SDO refused during the boot,
+the boot counts even if the drive's error reset comes in the same poll) that the drive's next
+TPDO1 confirms (statusword fault, bit 3, or warning, bit 7), on the statusword's fault
+bit, on the drive leaving operation enabled or NMT operational (once booted, a heartbeat with
+another NMT state counts when the next one says the same), on an SDO refused during the boot,
 and on a silent drive: no heartbeat within ``[can] status_timeout``, or, once started, no TPDO1
 within it. A stopped master sends "shutdown" (the drive stops and stays disabled) and never resets
 a fault nor enables the drive again by itself: only a master started anew runs the drive again, by
 the boot above. The master does not receive its own RPDO1: a frame another node sends on that
 COB-ID never becomes the data of the master's next one.
+
+CANopen has no authentication: any node may send an EMCY or a heartbeat with the drive's COB-ID.
+One such frame alone does not stop the master (denial of service by one frame): an EMCY the
+drive's own statusword does not confirm is logged and dropped at the next TPDO1, and a heartbeat
+that says the drive left operational is taken when the next heartbeat says so too. A drive that
+really faults shows it in every TPDO1 from then on, and one that really left operational says so
+in every heartbeat (and sends no TPDO1, which the silence rule catches besides).
 """
 
 from __future__ import annotations
@@ -88,6 +97,8 @@ PROFILE_402 = 402
 MODE_VL = 2
 #: Abort connection option code 0x6007 the master sets: 1, fault (ramp to stop, latched).
 ABORT_OPTION_FAULT = 1
+#: Statusword bits that confirm an EMCY of the drive: fault (bit 3), warning (bit 7).
+SW_FAULT, SW_WARNING = 1 << 3, 1 << 7
 #: Generic error (CiA 301 EMCY code), the drive fault of a statusword fault without an EMCY seen.
 GENERIC_ERROR = 0x1000
 #: Receive tick while the boot waits for answers (SDO, state machine).
@@ -255,8 +266,13 @@ class Cia402Master(ControllerNode):
         #: The first error EMCY since the boot: it stops pulsing even if an error reset follows at once.
         self.emcy_error: canopen.emcy.EmcyError | None = None
         self.drive.emcy.add_callback(self._on_emcy)
-        #: The NMT state of the drive's last heartbeat (0 its boot-up), None before the first one.
+        #: An error EMCY not yet confirmed by a TPDO1 read after it.
+        self._emcy_unconfirmed: canopen.emcy.EmcyError | None = None
+        self._status_pdo.add_callback(self._on_status_pdo)
+        #: The NMT state of the drive's last heartbeat (0 its boot-up), None before the first one;
+        #: once booted, a change counts when two heartbeats in a row say it.
         self.drive_nmt_received: int | None = None
+        self._nmt_heard: int | None = None  # a new state one heartbeat said, awaiting the next
         self.drive.nmt.add_heartbeat_callback(self._on_drive_heartbeat)
         # The boot, as a list of steps; the reset masking of the base class lasts until it is done.
         self.reset_until_s = math.inf
@@ -328,15 +344,38 @@ class Cia402Master(ControllerNode):
         which may come in the same poll: whether the master stops must not hang on that)."""
         self.emcy_log.append((float(self.env.now), entry.code, entry.register))
         if entry.code & 0xFF00:
-            if self.emcy_error is None:
-                self.emcy_error = entry
+            if self.emcy_error is None and self._emcy_unconfirmed is None:
+                self._emcy_unconfirmed = entry  # the next TPDO1 tells whether the drive sent it
             log.warning(
                 "controller: EMCY 0x%04X from drive node %d: %s", entry.code, self.drive_node_id, entry
             )
 
+    def _on_status_pdo(self, pdo_map: Any) -> None:
+        """Each TPDO1, in order with the EMCY frames: it confirms the EMCY read before it, or drops it."""
+        entry = self._emcy_unconfirmed
+        if entry is None:
+            return
+        self._emcy_unconfirmed = None
+        if pdo_map[0x6041].raw & (SW_FAULT | SW_WARNING):
+            if self.emcy_error is None:
+                self.emcy_error = entry
+        else:
+            log.warning(
+                "controller: EMCY 0x%04X not confirmed by drive node %d's statusword: ignored",
+                entry.code,
+                self.drive_node_id,
+            )
+
     def _on_drive_heartbeat(self, state: int) -> None:
-        """canopen's heartbeat callback: the state the drive sent (not what the master last commanded)."""
-        self.drive_nmt_received = state
+        """canopen's heartbeat callback: the state the drive sent (not what the master last commanded).
+
+        Once booted, another state than the one held counts when the next heartbeat says it too.
+        """
+        held = self.drive_nmt_received
+        if not self._booted or held is None or state == held or state == self._nmt_heard:
+            self.drive_nmt_received, self._nmt_heard = state, None
+        else:
+            self._nmt_heard = state
 
     @property
     def drive_nmt_state(self) -> str | None:
@@ -487,7 +526,7 @@ class Cia402Master(ControllerNode):
             self._booted = True
             self.first_run_s = self.reset_until_s = now
             self.drive.emcy.active.clear()  # what was there before is reset
-            self.emcy_error = None
+            self.emcy_error = self._emcy_unconfirmed = None
             self.phase_of_boot = "done"
             self._controlword = State402.CW_OPERATION_ENABLED
             log.info("controller: drive node %d in operation enabled at %.3f s", self.drive_node_id, now)
