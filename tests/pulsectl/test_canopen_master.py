@@ -673,3 +673,93 @@ def test_a_level_mode_master_without_tpdo2_holds_the_drive_and_runs_again_on_fre
     again = [v for t, v in targets if 3.0 + 2 * 0.1 <= t]
     assert again and set(again) == {RPM}
     assert master.stats()["stop_reason_name"] == "none" and bench.controller.phase == "operation"
+
+
+# -- a third node: NMT, forged EMCY and heartbeat ------------------------------------------------------
+
+
+def watch_plant(bench, every_s=TICK_S / 2):
+    """(t, Ψ, frequency) of the plant every ``every_s`` (twice per drive tick) from the start."""
+    samples = []
+
+    def proc():
+        while True:
+            obs = bench.plant.drive_status()
+            samples.append((bench.env.now, bench.plant.psi, obs[1]))
+            yield bench.env.timeout(every_s)
+
+    bench.env.process(proc())
+    return samples
+
+
+@pytest.mark.parametrize("command", [0x80, 0x82], ids=["enter-pre-operational", "reset-communication"])
+def test_nmt_from_another_node_while_running_stops_the_drive_by_6007(rig_a_160, command):
+    """A third node sends NMT "enter pre-operational" or "reset communication" to the running drive.
+
+    The drive no longer processes RPDOs, so the master's "shutdown" cannot reach it: it must stop by
+    the reaction of 0x6007 the master configured (1, fault). Bound: the drive takes the NMT frame at
+    its next tick and reacts in that tick (≤ TICK_S), then ramps down by the quick-stop deceleration
+    where faster than 0x6049 (the scenario's ramps are 0 s: at once). So the motor stands still at
+    most TICK_S after the frame, and Ψ, below psi_max then, never exceeds psi_max while vibrating
+    (t_op 200 s would fill the hopper to Ψ = 1 if the drive ran on, as it did).
+    """
+    scenario = with_schedule(rig_a_160, 200.0, 5.0)
+    t_nmt = 3.0
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        samples = watch_plant(bench)
+        third = third_node(buses)
+        bench.at(
+            t_nmt, lambda: third.send(can.Message(arbitration_id=0, data=[command, 0], is_extended_id=False))
+        )
+        bench.run(60.0)
+    drive, master, plant = bench.drive, bench.master, bench.plant
+    running = [t for t, _, f in samples if t > t_nmt + TICK_S + 1e-9 and f > 0.0]
+    assert running == []
+    psi_at_nmt = max(p for t, p, _ in samples if t <= t_nmt)
+    assert psi_at_nmt < scenario.control.psi_max
+    assert plant.time_above_psi_max_vibrating_s == 0.0 and plant.max_psi <= 1.0
+    assert [c for _, c in drive.fault_log] == [0x8100] and t_nmt <= drive.fault_log[0][0] <= t_nmt + TICK_S
+    assert drive.machine.state.name == "FAULT" and drive.nmt_state == "PRE-OPERATIONAL"
+    # The master stops too: on the drive's heartbeat (pre-operational, twice) or its silence (no TPDO1
+    # outside operational), whichever it sees first.
+    assert master.stats()["stop_reason_name"] in ("drive_fault", "drive_silent")
+    assert bench.controller.phase == "stopped"
+
+
+def forged(cob_id, data):
+    return can.Message(arbitration_id=cob_id, data=data, is_extended_id=False)
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        forged(0x80 + NODE_ID, struct.pack("<HB5x", 0x8130, 0x11)),  # EMCY: heartbeat error
+        forged(0x80 + NODE_ID, struct.pack("<HB5x", 0x2310, 0x03)),  # EMCY: overcurrent
+        forged(0x700 + NODE_ID, bytes([0x04])),  # heartbeat: stopped
+        forged(0x700 + NODE_ID, bytes([0x7F])),  # heartbeat: pre-operational
+        forged(0x700 + NODE_ID, bytes([0x00])),  # heartbeat: boot-up
+    ],
+    ids=["emcy-8130", "emcy-2310", "hb-stopped", "hb-pre-operational", "hb-boot-up"],
+)
+def test_one_forged_emcy_or_heartbeat_does_not_stop_the_master_and_a_real_fault_still_does(rig_a_160, frame):
+    """CANopen has no authentication: a third node sends one EMCY or heartbeat with the drive's COB-ID.
+
+    The drive's own next TPDO1 shows no fault or warning (the EMCY is dropped), its next heartbeat says
+    operational (the forged state is not taken): the master runs on, the drive keeps its cycle. Then a
+    real fault (the master's heartbeat lost by the drive: EMCY 0x8130 and a fault statusword) stops it.
+    """
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        third = third_node(buses)
+        bench.at(2.013, lambda: third.send(frame))  # off every grid: no real frame in the same poll
+        bench.run(4.0)
+        master = bench.master
+        assert master.stats()["stop_reason_name"] == "none", master.reason
+        assert bench.controller.phase == "operation" and bench.plant.frequency_hz == 25.0
+        drop_sent(master.network, 0x700 + MASTER_ID, 5.0, bench.env)
+        bench.run(6.0)
+    assert [c for _, c in bench.drive.fault_log] == [0x8130]
+    assert master.stats()["stop_reason_name"] == "drive_fault" and "EMCY 0x8130" in master.reason
+    assert bench.plant.frequency_hz == 0.0

@@ -469,3 +469,103 @@ def test_an_sdo_request_without_sense_is_aborted_and_the_drive_goes_on(
     assert answers[0][0] == 0x80 and struct.unpack_from("<HBL", answers[0], 1) == (0x1000, 0, code)
     assert struct.unpack_from("<HBL", answers[1], 1) == (0x1000, 0, 0x00010192)  # and it still serves
     drive.close()
+
+
+@pytest.mark.parametrize("nmt_command", [0x80, 0x82], ids=["enter-pre-operational", "reset-communication"])
+@pytest.mark.parametrize(
+    ("abort_option", "end"),
+    [(1, "FAULT"), (2, "SWITCH ON DISABLED"), (3, "SWITCH ON DISABLED")],
+    ids=["fault", "disable-voltage", "quick-stop"],
+)
+def test_leaving_operational_while_enabled_takes_the_reaction_of_6007(bench, nmt_command, abort_option, end):
+    """NMT "enter pre-operational" or "reset communication" from any node: no RPDO is processed in
+    pre-operational, so the master could no longer stop the drive; CiA 402 lists the event for 0x6007.
+    The reaction comes at the next tick, with 0x603F = 0x8100 and an EMCY (pre-operational sends
+    EMCY, unlike stopped), and the motor stops (the scenario's ramps are 0 s)."""
+    drive, plant, _clock, write, heartbeat, other_end = bench
+    write(0x6007, 0, "<h", abort_option)
+    enable(drive, write, heartbeat)
+    assert plant.frequency_hz == 25.0
+    sent(other_end)
+    nmt(drive, nmt_command)
+    assert drive.nmt_state == "PRE-OPERATIONAL"
+    drive.tick()
+    assert plant.frequency_hz == 0.0 and not plant.run_requested
+    for _ in range(2):
+        drive.tick()
+    assert state_of(drive._get(0x6041)) == end
+    assert drive._get(0x603F) == 0x8100 and drive._get(0x1003, 1) == 0x8100
+    emcy = [m for m in sent(other_end) if m.arbitration_id == 0x80 + NODE_ID]
+    assert [struct.unpack_from("<H", m.data)[0] for m in emcy] == [0x8100]
+    # The master's RPDO "enable operation" is not processed in pre-operational: the drive stays stopped.
+    drive.network.notify(0x200 + NODE_ID, bytearray(struct.pack("<Hh", 0x0F, 1500)), 0.0)
+    drive.tick()
+    assert plant.frequency_hz == 0.0 and drive.rejected == {"pdo_not_operational": 1}
+
+
+def test_a_drive_enabled_in_pre_operational_by_sdo_does_not_react_to_staying_there(bench):
+    """The reaction is to the edge out of operational, not to the state: a drive enabled by SDO in
+    pre-operational (a deliberate command) runs, and a second "enter pre-operational" changes nothing."""
+    drive, plant, _clock, write, heartbeat, _ = bench
+    nmt(drive, 0x80)
+    enable(drive, write, heartbeat)
+    nmt(drive, 0x80)
+    drive.tick()
+    assert plant.frequency_hz == 25.0 and drive._get(0x603F) == 0
+
+
+def test_a_stop_ends_in_bounded_time_whatever_a_node_writes(bench):
+    """The SDO writes that switched off every stop are refused, a too-large target is held to the
+    motor's maximum speed, and the slowest deceleration 0x6049 accepts still stops in bounded time.
+
+    The bounds are the EDS's: 0x6049 at least 60 rpm per 1 s, so a stop from 1500 rpm takes at most
+    25 s; a reaction of 0x6007 ramps by the quick-stop deceleration 0x604A (default 3600 rpm per 1 s,
+    at least 600), 1500/3600 s from 1500 rpm.
+    """
+    drive, plant, clock, write, heartbeat, _ = bench
+    for index, sub, fmt, value in [
+        (0x6049, 1, "<I", 1),  # 1 rpm ...
+        (0x6049, 2, "<H", 65535),  # ... per 65535 s
+        (0x604A, 1, "<I", 1),
+        (0x6007, 0, "<h", 0),  # no reaction to a lost master
+        (0x6046, 2, "<I", 32767),  # 546 Hz
+    ]:
+        with pytest.raises(SdoAbortedError):
+            write(index, sub, fmt, value)
+    write(0x6049, 1, "<I", 60)  # the slowest accepted: 60 rpm per 1 s
+    write(0x6049, 2, "<H", 1)
+    enable(drive, write, heartbeat)
+    write(0x6042, 0, "<h", 32767)  # a target of 546 Hz: held to 3600 rpm = 60 Hz
+    drive.tick()
+    assert plant.target_hz == 60.0 and drive._get(0x6041) & 0x0800
+    env = drive.env
+    write(0x6042, 0, "<h", 1500)
+    drive.tick()
+    env.run(until=env.now + 36.0)  # 60 Hz down to 25 Hz at 1 Hz/s
+    drive.tick()
+    assert plant.target_hz == 25.0 and plant.frequency_hz == 25.0
+    # A stop commanded by the master (target 0): the deceleration 0x6049 ramp, 1500 rpm in 25 s.
+    write(0x6042, 0, "<h", 0)
+    drive.tick()
+    t0 = env.now
+    env.run(until=t0 + 24.9)
+    assert plant.frequency_hz > 0.0
+    env.run(until=t0 + 25.0 + 1e-6)
+    drive.tick()
+    assert plant.frequency_hz == 0.0
+    # Running again, then the master lost: the reaction (fault) ramps by 0x604A, 1500 rpm in 1500/3600 s.
+    write(0x6042, 0, "<h", 1500)
+    env.run(until=env.now + 30.0)
+    drive.tick()
+    assert plant.frequency_hz == 25.0
+    heartbeat()
+    clock.now_s += 1.0  # the consumer time, 100 ms, is long past
+    drive.tick()
+    assert drive.fault_log and drive.fault_log[-1][1] == 0x8130
+    t1 = env.now
+    quick_s = 1500 / 3600
+    env.run(until=t1 + 0.9 * quick_s)
+    assert plant.frequency_hz > 0.0
+    env.run(until=t1 + quick_s + 1e-6)
+    drive.tick()
+    assert plant.frequency_hz == 0.0 and state_of(drive._get(0x6041)) == "FAULT"
