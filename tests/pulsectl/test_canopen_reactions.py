@@ -20,7 +20,7 @@ from canopen.sdo import SdoAbortedError
 from numpy.testing import assert_allclose
 
 from plant_model.plant import HopperPlant
-from pulsectl.canbus.canopen.drive import Cia402Drive
+from pulsectl.canbus.canopen.drive import RECEIVE_BACKLOG_S, TICK_S, Cia402Drive
 from pulsectl.scenario.adapters import plant_config
 
 NODE_ID, MASTER_ID, CONSUMER_MS = 5, 1, 100
@@ -569,3 +569,121 @@ def test_a_stop_ends_in_bounded_time_whatever_a_node_writes(bench):
     env.run(until=t1 + quick_s + 1e-6)
     drive.tick()
     assert plant.frequency_hz == 0.0 and state_of(drive._get(0x6041)) == "FAULT"
+
+
+def flood_run(drive, clock, *, until_s, flood_from_s, flood_until_s, master_dies_s, per_ms, reads_per_ms):
+    """The master's heartbeat and RPDO1 every 20 ms and, from ``flood_from_s`` to ``flood_until_s``,
+    ``per_ms`` frames a millisecond the drive does not use (SYNC, TIME, NMT to node 0x33), all stamped
+    with their arrival; the drive reads at most ``reads_per_ms`` of them a millisecond, in order, as a
+    receiving thread slower than the flood does (the rest wait), and ticks every 10 ms.
+
+    Returns (the first reaction (t, code) or None; the time the drive first read a frame that arrived
+    more than 60 ms after the master's last heartbeat, or None; the largest lag of a frame read, its
+    read time less its arrival; the time that lag first exceeded RECEIVE_BACKLOG_S, or None).
+    """
+    waiting: list[tuple[float, can.Message]] = []
+    unused = [
+        can.Message(arbitration_id=0x080, data=b"", is_extended_id=False),
+        can.Message(arbitration_id=0x100, data=bytes(6), is_extended_id=False),
+        can.Message(arbitration_id=0x000, data=bytes([0x01, 0x33]), is_extended_id=False),
+    ]
+    hb = can.Message(arbitration_id=0x700 + MASTER_ID, data=bytes([0x05]), is_extended_id=False)
+    rpdo = can.Message(
+        arbitration_id=0x200 + NODE_ID, data=struct.pack("<Hh", 0x0F, 1500), is_extended_id=False
+    )
+    last_hb_s, proof_s, max_lag_s, overrun_s = -1.0, None, 0.0, None
+    for i in range(round(until_s * 1000)):
+        clock.now_s = t = i / 1000
+        if t < master_dies_s and i % 20 == 0:
+            waiting += [(t, hb), (t, rpdo)]
+            last_hb_s = t
+        if flood_from_s <= t < flood_until_s:
+            waiting += [(t, unused[(i + k) % 3]) for k in range(per_ms)]
+        batch, waiting = waiting[:reads_per_ms], waiting[reads_per_ms:]
+        if batch:
+            drive.network.deliver(batch, t)
+            newest = batch[-1][0]
+            if proof_s is None and t >= master_dies_s and newest - last_hb_s > 0.060:
+                proof_s = t
+            max_lag_s = max(max_lag_s, t - newest)
+            if overrun_s is None and t - newest > RECEIVE_BACKLOG_S:
+                overrun_s = t
+        if i % 10 == 0:
+            drive.tick()
+            if drive.fault_log:  # on the test's clock (env.now stands still)
+                return (t, drive.fault_log[0][1]), proof_s, max_lag_s, overrun_s
+    return None, proof_s, max_lag_s, overrun_s
+
+
+def test_a_flood_of_unused_frames_read_late_does_not_trip_the_drive(watched):
+    """20,000 frames/s for 0.25 s that the drive does not use, read at 5,000/s: its reading falls
+    behind by about 0.75 s (4,250 frames left over, at 5 a ms), so the master's heartbeats (60 ms
+    consumer time) are read 88 ms apart (22 frames come a ms, 5 are read) and late, but in order and
+    stamped on time. They did come: no 0x8130 (the drive before took the time it read a heartbeat for
+    the time it came, and tripped), and no 0x8110 either (it lags less than RECEIVE_BACKLOG_S)."""
+    drive, clock, _heartbeat = watched
+    reaction, _, max_lag_s, _ = flood_run(
+        drive,
+        clock,
+        until_s=4.0,
+        flood_from_s=1.0,
+        flood_until_s=1.25,
+        master_dies_s=99.0,
+        per_ms=20,
+        reads_per_ms=5,
+    )
+    assert reaction is None
+    assert 0.5 < max_lag_s < RECEIVE_BACKLOG_S
+    assert drive.network.received["nmt"] >= 1600 and drive.plant.frequency_hz == 25.0
+    assert state_of(drive._get(0x6041)) == "OPERATION ENABLED"
+
+
+@pytest.mark.parametrize("flood", [True, False], ids=["in-a-flood", "silent-bus"])
+def test_a_master_lost_in_a_flood_still_trips_the_drive_once_it_reads_past_the_deadline(watched, flood):
+    """The master falls silent at 1.1 s, in the flood or on a silent bus. In the flood, the drive
+    trips at the tick after it has read a frame that came more than the consumer time (60 ms) after
+    the master's last heartbeat: the detection is late by what the drive had still to read, which
+    the overrun check bounds by RECEIVE_BACKLOG_S (here the lag stays below it). On a silent bus it
+    reads nothing: it trips at the deadline as before, at the first tick past it."""
+    drive, clock, _heartbeat = watched
+    reaction, proof_s, max_lag_s, _ = flood_run(
+        drive,
+        clock,
+        until_s=4.0,
+        flood_from_s=1.0 if flood else 99.0,
+        flood_until_s=1.25,
+        master_dies_s=1.1,
+        per_ms=20,
+        reads_per_ms=5,
+    )
+    assert reaction is not None and reaction[1] == 0x8130
+    t_s = reaction[0]
+    last_hb_s = 1.08
+    if flood:
+        assert proof_s is not None and proof_s <= t_s <= proof_s + TICK_S + 1e-9
+        assert t_s > last_hb_s + 0.060 + 0.2  # read late: the backlog, not the deadline, set it
+        assert t_s <= last_hb_s + 0.060 + max_lag_s + TICK_S + 1e-9 and max_lag_s < RECEIVE_BACKLOG_S
+    else:
+        assert last_hb_s + 0.060 - 1e-9 <= t_s <= last_hb_s + 0.060 + TICK_S + 1e-9
+
+
+def test_a_drive_that_reads_its_frames_too_late_stops_with_can_overrun(watched):
+    """A flood it cannot keep up with for long (20,000 frames/s for 1 s, read at 5,000/s): the master's
+    commands would reach it more than RECEIVE_BACKLOG_S late, so it acts on none that old and takes
+    the reaction of 0x6007 (fault) with 0x8110, CAN overrun, at the tick after its lag passes the
+    bound. The master's heartbeats all came: no 0x8130."""
+    drive, clock, _heartbeat = watched
+    reaction, _, _, overrun_s = flood_run(
+        drive,
+        clock,
+        until_s=5.0,
+        flood_from_s=1.0,
+        flood_until_s=2.0,
+        master_dies_s=99.0,
+        per_ms=20,
+        reads_per_ms=5,
+    )
+    assert overrun_s is not None and reaction is not None and reaction[1] == 0x8110
+    assert overrun_s <= reaction[0] <= overrun_s + TICK_S + 1e-9
+    assert drive._get(0x603F) == 0x8110 and state_of(drive._get(0x6041)) == "FAULT REACTION ACTIVE"
+    assert drive.plant.fault == 0x8110 and drive.plant.target_hz == 0.0  # ramping to stop

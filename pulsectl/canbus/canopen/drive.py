@@ -22,10 +22,12 @@ packing. What it lacks is here:
   still comes (:meth:`Cia402Drive._master_going`); a fault reset clears it only once the lost
   frames come again. A deadline passes only where the drive knows the frame did not come: it has
   read the bus past the deadline (a frame that arrived later, by the bus's stamps), or it reads
-  nothing (so it is not behind), or it has been behind for :data:`RECEIVE_BACKLOG_S` beyond the
+  nothing (so it is not behind), or it has read none for :data:`RECEIVE_BACKLOG_S` beyond the
   deadline. A flood of frames the drive does not use may hold its reading back in real time; it
   then does not take a heartbeat still waiting behind them for one that was lost
-  (:meth:`Cia402Drive._overdue`);
+  (:meth:`Cia402Drive._overdue`). But it reads the master's commands as late as that: reading them
+  more than :data:`RECEIVE_BACKLOG_S` after they came (by python-can's stamps), it takes the
+  reaction of 0x6007 with 0x8110 (CAN overrun), a safe stop for a true cause;
 - range checks of the written values (the EDS's LowLimit/HighLimit among them), answered with the
   SDO abort code of CiA 301, and the abort of SDO requests canopen's server cannot answer. The
   limits protect what a real converter protects: the motor's maximum speed (0x6046 at most 3600
@@ -99,6 +101,8 @@ HEARTBEAT_ERROR = 0x8130
 NMT_LEFT_ERROR = 0x8100
 NMT_STOPPED_ERROR = NMT_LEFT_ERROR
 RPDO_TIMEOUT = 0x8250
+#: 0x603F / EMCY (CiA 301: CAN overrun, objects lost) when the drive reads its frames too late to act on.
+CAN_OVERRUN = 0x8110
 #: EMCY codes (CiA 301) of an RPDO of the wrong length: too short; too long.
 PDO_LENGTH_ERROR = 0x8210
 PDO_LENGTH_EXCEEDED = 0x8220
@@ -122,8 +126,9 @@ ABORT_DEVICE_STATE = 0x08000022
 #: LowLimit/HighLimit of the EDS (below: ABORT_VALUE_TOO_LOW, above: ABORT_VALUE_TOO_HIGH).
 ACCEPTED = {0x6060: {2}}
 TICK_S = 0.01
-#: How long beyond a deadline the drive's reading of the bus may lag behind (a flood of frames in
-#: front of the master's) before the deadline counts as passed anyway, in s.
+#: How late the drive may read its frames (a flood in front of the master's), in s: beyond it, it
+#: would act on commands that old, so it takes the reaction of 0x6007 (0x8110, CAN overrun); and no
+#: heartbeat read for this long beyond the consumer time is a loss even without a later frame read.
 RECEIVE_BACKLOG_S = 1.0
 #: Statusword bit 7 (CiA 402): warning.
 WARNING = 1 << 7
@@ -217,13 +222,17 @@ class Cia402Drive:
     ) -> None:
         if not 1 <= node_id <= 127:
             raise ValueError(f"node id must be 1-127, got {node_id!r}")
+        own_clock = clock is not None
         if clock is None:
             clock = time.monotonic if realtime else (lambda: float(env.now))
         self.env, self.plant, self.node_id, self.clock = env, plant, node_id, clock
         self.realtime = realtime
         self._lock = threading.RLock()
+        # The stamps of the frames received: python-can's wall clock in real time, unless the caller
+        # gives its own clock (a test that stamps frames on it); simulated time, the drain's time.
+        wall = time.time if realtime and not own_clock else clock
         self.network = NodeNetwork(
-            bus, env=None if realtime else env, on_frame=on_frame, accept=self._judge, clock=clock
+            bus, env=None if realtime else env, on_frame=on_frame, accept=self._judge, clock=clock, wall=wall
         )
         self.source = None if realtime else PollingSource(bus)
         self.node = canopen.LocalNode(node_id, canopen.objectdictionary.import_od(eds_path(), node_id))
@@ -607,8 +616,9 @@ class Cia402Drive:
         Read within the period: no. Else yes where the drive has read a frame that arrived more than
         the period after it (the bus went on, and no such frame came before that one), or where it
         has read nothing for a period (it is not behind: nothing waits to be read), or where it has
-        been behind for :data:`RECEIVE_BACKLOG_S` beyond the deadline. A flood in front of the
-        master's frames, read late but in order, trips none of these while they come in time.
+        read no such frame for :data:`RECEIVE_BACKLOG_S` beyond the deadline (stamps it cannot
+        use). A flood in front of the master's frames, read late but in order, trips none of these
+        while they come in time; how late it reads is :meth:`_overrun`'s.
         """
         period_s = period_ms / 1000.0
         now = self.clock()
@@ -620,6 +630,16 @@ class Cia402Drive:
             network.newest_arrival_s - arrival_s > period_s
             or now - network.last_read_s > period_s
             or late > period_s + RECEIVE_BACKLOG_S
+        )
+
+    def _overrun(self) -> bool:
+        """The drive, watching its master, reads its frames more than RECEIVE_BACKLOG_S after they came."""
+        network = self.network
+        watching = self._consumer_heartbeat & 0xFFFF or self._rpdo_timer_ms
+        return (
+            bool(watching)
+            and network.lag_s > RECEIVE_BACKLOG_S
+            and network.last_read_s >= self.clock() - TICK_S
         )
 
     def _master_going(self) -> bool:
@@ -700,6 +720,8 @@ class Cia402Drive:
                     self._communication_lost(HEARTBEAT_ERROR if self._master_going() else RPDO_TIMEOUT)
                 elif self._left_operational:
                     self._communication_lost(NMT_LEFT_ERROR)
+                elif self._overrun():
+                    self._communication_lost(CAN_OVERRUN)
             self._left_operational = False
             self._stopped = self.plant.frequency_hz == 0.0
             self.machine.step(self._controlword, fault=bool(self._comm_fault), stopped=self._stopped)

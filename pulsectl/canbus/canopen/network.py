@@ -18,8 +18,10 @@ on top of it, in real time and in simulated time alike:
   :meth:`NodeNetwork.deliver` too (not straight to the subscribers, as canopen's own listener does);
 - :meth:`NodeNetwork.deliver` notes how far the node has read the bus: the newest arrival among
   the frames it has read (:attr:`NodeNetwork.newest_arrival_s`, the bus's own stamps) and when it
-  last read one (:attr:`NodeNetwork.last_read_s`, the node's clock). A deadline monitor tells by
-  them a frame that did not come from one still waiting to be read behind a flood of others.
+  last read one (:attr:`NodeNetwork.last_read_s`, the node's clock), and how late it read the
+  newest of a batch (:attr:`NodeNetwork.lag_s`, on the clock the stamps are in: the wall clock of
+  python-can's stamps in real time). A deadline monitor tells by them a frame that did not come from
+  one still waiting to be read behind a flood of others, and a node that reads too late to act.
 
 The network never opens or shuts the bus: it belongs to the caller.
 """
@@ -40,6 +42,8 @@ import simpy
 
 log = logging.getLogger(__name__)
 
+#: A lag beyond which a frame's stamp is taken to be on another clock than the wall clock (1 day), s.
+STAMP_PLAUSIBLE_S = 86400.0
 #: The CANopen function of each function code of the pre-defined connection set (CiA 301).
 FUNCTIONS = {
     0x000: "nmt",
@@ -163,6 +167,10 @@ class NodeNetwork(canopen.Network):
         Judges each frame received: None to take it, else why it is rejected.
     clock : callable, optional
         The node's clock, for :attr:`last_read_s` (default ``env.now``, or ``time.monotonic``).
+    wall : callable, optional
+        The clock the frames' arrival stamps are in, for :attr:`lag_s` (default ``env.now`` in
+        simulated time, where frames arrive when drained; ``time.time`` in real time, python-can's
+        stamps being seconds since the epoch).
 
     Notes
     -----
@@ -180,11 +188,16 @@ class NodeNetwork(canopen.Network):
         on_frame: Callable[[can.Message], None] | None = None,
         accept: Callable[[can.Message], str | None] | None = None,
         clock: Callable[[], float] | None = None,
+        wall: Callable[[], float] | None = None,
     ) -> None:
         super().__init__(bus)
         if clock is None:
             clock = time.monotonic if env is None else (lambda: float(env.now))
-        self.clock = clock
+        if wall is None:
+            wall = time.time if env is None else (lambda: float(env.now))
+        self.clock, self.wall = clock, wall
+        #: How late the newest frame of the last batch was read, s (0 while unknown).
+        self.lag_s = 0.0
         #: The newest arrival (the bus's stamp; its drain's time in simulated time) of a frame read.
         self.newest_arrival_s = -math.inf
         #: When, on :attr:`clock`, the node last read a frame.
@@ -265,6 +278,10 @@ class NodeNetwork(canopen.Network):
             kind = function_of(msg.arbitration_id)
             self.received[kind] = self.received.get(kind, 0) + 1
             self.notify(msg.arbitration_id, bytearray(msg.data), arrival)
+        if frames and newest > -math.inf:
+            lag = self.wall() - newest
+            if abs(lag) < STAMP_PLAUSIBLE_S:  # else the interface stamps on a clock of its own
+                self.lag_s = lag
 
 
 class _CheckedListener(can.Listener):
