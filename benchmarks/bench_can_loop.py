@@ -40,6 +40,7 @@ import json
 import math
 import os
 import pstats
+import resource
 import statistics
 import subprocess
 import sys
@@ -55,22 +56,45 @@ RECORDED = {
     "cia402": ROOT / "tests" / "golden" / "simulate_rig_a_gap160_cia402.json",
 }
 GOAL_RATIO = 10.0
+#: A mass-balance error is round-off: compared as at most this fraction of the initial mass.
+ROUND_OFF = 1e-10
+#: CPU seconds of each child run, by bus (steadier than the wall time on a loaded machine).
+CPU_S: dict[str, list[float]] = {}
 
 
 def run(scenario: str, bus: str, can_profile: str = "dbc") -> tuple[float, dict]:
-    """(wall time in s, the JSON summary) of one whole ``pulsectl simulate`` in a child process."""
+    """(wall time in s, the JSON summary) of one whole ``pulsectl simulate`` in a child process.
+
+    The child's CPU time (user + system) is added to :data:`CPU_S` under ``bus``.
+    """
     argv = [sys.executable, "-m", "pulsectl", "simulate", scenario, "--bus", bus, "--json", "--no-progress"]
     if bus != "inprocess" and can_profile != "dbc":
         argv += ["--profile", can_profile]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     out = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, check=True, timeout=900).stdout
-    return time.perf_counter() - start, json.loads(out)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    CPU_S.setdefault(bus, []).append(cpu)
+    return wall, json.loads(out)
 
 
 def differences(recorded, now, where: str = "") -> list[str]:
-    """Where ``now`` departs from ``recorded`` (numbers to 1e-9 relative, 1e-9 absolute near zero)."""
+    """Where ``now`` departs from ``recorded`` (numbers to 1e-9 relative, 1e-9 absolute near zero; the
+    mass-balance error, a round-off figure, only as within ROUND_OFF of the initial mass)."""
     if isinstance(recorded, dict):
-        return [d for k, v in recorded.items() for d in differences(v, now.get(k, KeyError), f"{where}.{k}")]
+        out = []
+        for k, v in recorded.items():
+            if k == "mass_balance_error_kg" and "initial_mass_kg" in recorded:
+                # Round-off itself: another order of the same sums moves it; it must stay round-off.
+                bound = ROUND_OFF * recorded["initial_mass_kg"]
+                got = now.get(k, math.inf)
+                if not (isinstance(got, int | float) and abs(got) <= bound):
+                    out.append(f"{where}.{k}: is {got!r}, beyond round-off ({bound:.1e} kg)")
+                continue
+            out += differences(v, now.get(k, KeyError), f"{where}.{k}")
+        return out
     if isinstance(recorded, list):
         if not isinstance(now, list) or len(now) != len(recorded):
             return [f"{where}: was a list of {len(recorded)}"]
@@ -144,6 +168,12 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  ratio CAN / in-process, {args.repeat} paired rounds: min {min(ratios):.1f}x, "
         f"median {median:.1f}x, spread {max(ratios) - min(ratios):.1f}x"
+    )
+    cpu_ratios = [c / i for c, i in zip(CPU_S["virtual"], CPU_S["inprocess"], strict=True)]
+    print(
+        f"  CPU time (user + system): {statistics.median(CPU_S['inprocess']):.2f} s in-process, "
+        f"{statistics.median(CPU_S['virtual']):.2f} s CAN (medians); ratio min {min(cpu_ratios):.1f}x, "
+        f"median {statistics.median(cpu_ratios):.1f}x"
     )
     print("  load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}".format(*load_before))
     print("  load average (1, 5, 15 min) after:  {:.2f} {:.2f} {:.2f}".format(*load_after))

@@ -252,7 +252,7 @@ class Cia402Drive:
         self._heartbeat_cob: int | None = None
         self._entries: dict[tuple[int, int], Any] = {}  # the EDS's entries looked up so far
         self._rpdo_lengths: dict[int, int] = {}  # COB-ID -> bytes, of the enabled RPDOs
-        self._tpdos: list[tuple[Any, float, list[tuple[Any, str | None]]]] = []
+        self._tpdos: list[tuple[Any, float, list[list[Any]], bool]] = []  # map, period, fields, sensors
         self._was_operational = False
         self._left_operational = False  # left NMT operational since the last tick
         self._closed = False
@@ -519,11 +519,16 @@ class Cia402Drive:
             for pdo_map in self.node.rpdo.map.values():
                 pdo_map.callbacks = [self._on_rpdo]
             self._rpdo_lengths = {m.cob_id: m.length // 8 for m in self.node.rpdo.map.values() if m.enabled}
-            self._tpdos = [
-                (m, m.event_timer / 1000.0, [(var, HOT.get((var.index, var.subindex))) for var in m.map])
-                for m in self.node.tpdo.map.values()
-                if m.enabled and (m.event_timer or 0) > 0
-            ]
+            self._tpdos = []
+            for m in self.node.tpdo.map.values():
+                if not m.enabled or not m.event_timer:
+                    continue
+                if not hasattr(m, "_pulsectl_due"):
+                    m._pulsectl_due = 0.0  # the first one goes out at once
+                # Each mapped object: [its PDO variable, its attribute (None: not hot), last value packed].
+                fields = [[var, HOT.get((var.index, var.subindex)), None] for var in m.map]
+                sensors = any(name in SENSORS for _, name, _ in fields)
+                self._tpdos.append((m, m.event_timer / 1000.0, fields, sensors))
 
     def _on_rpdo(self, pdo_map: Any) -> None:
         if self.nmt_state != "OPERATIONAL":
@@ -635,12 +640,10 @@ class Cia402Drive:
     def _overrun(self) -> bool:
         """The drive, watching its master, reads its frames more than RECEIVE_BACKLOG_S after they came."""
         network = self.network
+        if network.lag_s <= RECEIVE_BACKLOG_S:  # the common case, first: no clock read at every tick
+            return False
         watching = self._consumer_heartbeat & 0xFFFF or self._rpdo_timer_ms
-        return (
-            bool(watching)
-            and network.lag_s > RECEIVE_BACKLOG_S
-            and network.last_read_s >= self.clock() - TICK_S
-        )
+        return bool(watching) and network.last_read_s >= self.clock() - TICK_S
 
     def _master_going(self) -> bool:
         """At an RPDO deadline: the master's heartbeat, consumed, is older than half its consumer time.
@@ -697,13 +700,9 @@ class Cia402Drive:
         """
         now = float(self.env.now)
         operational = self.nmt_state == "OPERATIONAL"
-        due = (
-            [t for t in self._tpdos if now + 1e-9 >= getattr(t[0], "_pulsectl_due", 0.0)]
-            if operational
-            else []
-        )
+        due = [t for t in self._tpdos if now + 1e-9 >= t[0]._pulsectl_due] if operational else []
         obs = None
-        if not operational or any(name in SENSORS for t in due for _, name in t[2]):
+        if not operational or any(t[3] for t in due):
             obs = self.plant.observe()  # advances the plant to now: its frequency is that of now
         elif due or self._reacting or self.machine.state in STOPPING:
             self.plant.drive_status()  # advances the plant to now, without the sensors' readings
@@ -812,19 +811,27 @@ class Cia402Drive:
         self._level = LEVEL_NOT_AVAILABLE if obs.level_psi is None else round(obs.level_psi * 10000)
         self._switches = sum(1 << i for i, on in enumerate(obs.switches[:8]) if on)
 
-    def _send_tpdos(self, due: list[tuple[Any, float, list[tuple[Any, str | None]]]], now: float) -> None:
-        """Send the TPDOs ``due`` now, each packed by canopen from the objects it maps."""
+    def _send_tpdos(self, due: list[tuple[Any, float, list[list[Any]], bool]], now: float) -> None:
+        """Send the TPDOs ``due`` now, each packed by canopen from the objects it maps.
+
+        A hot object whose value is the one last packed into the map's data is not packed again: the
+        map keeps its bytes between transmissions (only the drive writes them).
+        """
         with self._lock:
-            for pdo_map, period_s, fields in due:
-                due_s = getattr(pdo_map, "_pulsectl_due", 0.0)
+            for pdo_map, period_s, fields, _sensors in due:
+                due_s = pdo_map._pulsectl_due
                 # On the grid; a node that fell behind (or just started) lays it anew, without a burst.
                 pdo_map._pulsectl_due = due_s + period_s if due_s + period_s > now + 1e-9 else now + period_s
-                for var, name in fields:
+                for field in fields:
+                    var, name, last = field
                     if name is None:
                         var.set_data(self.node.get_data(var.index, var.subindex))
-                    else:
-                        var.set_data(var.od.encode_raw(getattr(self, name)))
-                    if name == "_statusword" and self._statusword & WARNING:
+                        continue
+                    value = getattr(self, name)
+                    if value != last or last is None:
+                        var.set_data(var.od.encode_raw(value))
+                        field[2] = value
+                    if name == "_statusword" and value & WARNING:
                         self._warning_unsent = False  # carried: a master sees it
                 pdo_map.transmit()
 

@@ -230,7 +230,8 @@ class NodeNetwork(canopen.Network):
         )
         with self.send_lock:
             self.bus.send(msg)
-        self.check()
+        if self.notifier is not None:  # canopen's check: a receiving thread's error, in real time
+            self.check()
         kind = function_of(can_id)
         self.sent[kind] = self.sent.get(kind, 0) + 1
         self.log_frame(msg)

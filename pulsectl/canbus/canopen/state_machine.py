@@ -35,6 +35,7 @@ way to stop (its deceleration ramp 0x6049), so the codes differ only in the stat
 from __future__ import annotations
 
 import enum
+import functools
 
 #: Statusword bits (CiA 402).
 READY_TO_SWITCH_ON = 1 << 0
@@ -73,6 +74,9 @@ class State(enum.Enum):
         return self.value
 
 
+#: Bits 0-6 of the statusword of each state (an enum's value is a slow attribute to read on every tick).
+_STATUSWORD = {state: state.value for state in State}
+
 #: The commands of the controlword: (mask, value) over bits 7, 3, 2, 1, 0 (CiA 402).
 COMMANDS = {
     "shutdown": (0x0087, 0x0006),
@@ -83,6 +87,7 @@ COMMANDS = {
 }
 
 
+@functools.cache  # a pure function of a 16-bit word, taken at every drive tick
 def command_of(controlword: int) -> str | None:
     """The command a controlword gives (bit 7 set gives none but the fault reset edge)."""
     for name, (mask, value) in COMMANDS.items():
@@ -117,7 +122,7 @@ class PowerStateMachine:
 
     @property
     def statusword(self) -> int:
-        return self.state.statusword
+        return _STATUSWORD[self.state]
 
     @property
     def drive_enabled(self) -> bool:
