@@ -53,6 +53,8 @@ EXPECTED = {
     (0x6048, 2): (dt.UNSIGNED16, "rw", None),
     (0x6049, 1): (dt.UNSIGNED32, "rw", None),
     (0x6049, 2): (dt.UNSIGNED16, "rw", None),
+    (0x604A, 1): (dt.UNSIGNED32, "rw", None),  # vl velocity quick stop: delta speed
+    (0x604A, 2): (dt.UNSIGNED16, "rw", None),  # and delta time
 }
 #: Objects the profile lets a master map into PDOs, in the direction it needs them.
 RPDO_MAPPABLE = {0x6040, 0x6042}
@@ -169,3 +171,25 @@ def test_the_default_mappings_documented_at_the_top_of_the_eds_are_the_eds_own(o
         assert od[comm][1].default == int(doc["base"], 16) + NODE_ID, pdo
         if doc["ms"] is not None:
             assert od[comm][5].default == int(doc["ms"]), pdo
+
+
+def test_the_eds_states_the_limits_that_bound_every_stop(od):
+    """Issue 19: what a converter protects has a limit a PLC can read from the EDS.
+
+    Invariants, not the values: the max amount limits (it lies below what 0x6042, INTEGER16, can ask,
+    and above 0, the minimum amount's range within it); each deceleration has a positive minimum rate
+    (delta speed at least its LowLimit per delta time at most its HighLimit), so a stop from the max
+    amount ends within a time the EDS gives; the quick stop is at least as fast as the slowest normal
+    stop; 0x6007 excludes 0 (no action).
+    """
+    max_amount = od[0x6046][2]
+    assert max_amount.max is not None and 0 < max_amount.max < 2**15 - 1
+    assert od[0x6046][1].max is not None and od[0x6046][1].max <= max_amount.max
+    rates = {}
+    for index in (0x6049, 0x604A):
+        speed, delta_t = od[index][1], od[index][2]
+        assert speed.min is not None and speed.min > 0 and delta_t.max is not None and delta_t.max > 0
+        rates[index] = speed.min / delta_t.max  # rpm per s, the slowest the drive accepts
+        assert max_amount.max / rates[index] < 3600.0  # a stop from the max amount ends within an hour
+    assert rates[0x604A] >= rates[0x6049]
+    assert od[0x6007].min >= 1 and od[0x6007].max == 3
