@@ -687,3 +687,21 @@ def test_a_drive_that_reads_its_frames_too_late_stops_with_can_overrun(watched):
     assert overrun_s <= reaction[0] <= overrun_s + TICK_S + 1e-9
     assert drive._get(0x603F) == 0x8110 and state_of(drive._get(0x6041)) == "FAULT REACTION ACTIVE"
     assert drive.plant.fault == 0x8110 and drive.plant.target_hz == 0.0  # ramping to stop
+
+
+def test_a_repeated_rpdo_acts_again_after_an_sdo_wrote_its_objects(bench):
+    """The drive skips writing an RPDO's data that repeats the last one taken, but only while no object
+    was written since: an SDO that set the target to 0 between two equal RPDO1s is undone by the second,
+    as a drive that writes every RPDO would."""
+    drive, plant, _clock, write, heartbeat, _ = bench
+    enable(drive, write, heartbeat)
+    rpdo = bytearray(struct.pack("<Hh", 0x0F, 1200))
+    drive.network.notify(0x200 + NODE_ID, rpdo, 0.0)
+    drive.tick()
+    assert plant.target_hz == 20.0
+    write(0x6042, 0, "<h", 0)
+    drive.tick()
+    assert plant.target_hz == 0.0
+    drive.network.notify(0x200 + NODE_ID, rpdo, 0.0)
+    drive.tick()
+    assert plant.target_hz == 20.0 and drive._get(0x6042) == 1200

@@ -268,6 +268,8 @@ class Cia402Drive:
             for (index, sub), name in HOT.items():
                 setattr(self, name, self._od_default(index, sub))
             self._ramp_key: tuple | None = None  # the ramp objects the plant's ramps were set from
+            self._writes = 0  # writes to the object dictionary (SDO or RPDO) so far
+            self._rpdo_last: dict[int, tuple[bytes, int]] = {}  # COB-ID -> (data, writes) last taken
             self._ramps = self._scenario_ramps
             self._reacting = False  # a reaction of 0x6007 stops the motor: the quick-stop ramp applies
             self._warning_unsent = False  # statusword bit 7 not yet carried by a TPDO
@@ -442,6 +444,7 @@ class Cia402Drive:
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         """Check a written value (SDO or RPDO); raise SdoAbortedError with the CiA 301 code."""
+        self._writes += 1
         self._check_subindex(index, subindex)
         value = od.decode_raw(data)
         if od.min is not None and value < od.min:
@@ -516,6 +519,7 @@ class Cia402Drive:
                 if pdo_map.enabled:
                     self.network.unsubscribe(pdo_map.cob_id, pdo_map.on_message)
             self.node.rpdo.read(from_od=False)  # subscribes the enabled RPDOs
+            self._rpdo_last.clear()  # a mapping read anew: no RPDO's data stands for its objects
             for pdo_map in self.node.rpdo.map.values():
                 pdo_map.callbacks = [self._on_rpdo]
             self._rpdo_lengths = {m.cob_id: m.length // 8 for m in self.node.rpdo.map.values() if m.enabled}
@@ -539,12 +543,23 @@ class Cia402Drive:
             self._rpdo_arrival = pdo_map.timestamp
             self._rpdo_missing = False
             self._pdo_length_ok(pdo_map.cob_id)
+            data = bytes(pdo_map.data)
+            if self._rpdo_last.get(pdo_map.cob_id) == (data, self._writes):
+                # The same data as the last one, all taken, and no object written since: writing it
+                # again changes nothing (a repeated controlword is no edge; the tick steps with it).
+                return
+            accepted = True
             for var in pdo_map.map:
                 try:
                     self.node.set_data(var.index, var.subindex, var.get_data())
                 except SdoAbortedError:
                     self._reject("rpdo_value")
+                    accepted = False
             self._take_controlwords()
+            if accepted:
+                self._rpdo_last[pdo_map.cob_id] = (data, self._writes)
+            else:
+                self._rpdo_last.pop(pdo_map.cob_id, None)
 
     def _reject(self, why: str) -> None:
         self.rejected[why] = self.rejected.get(why, 0) + 1
