@@ -20,7 +20,7 @@ from canopen.sdo import SdoAbortedError
 from numpy.testing import assert_allclose
 
 from plant_model.plant import HopperPlant
-from pulsectl.canbus.canopen.drive import Cia402Drive
+from pulsectl.canbus.canopen.drive import RECEIVE_BACKLOG_S, TICK_S, Cia402Drive
 from pulsectl.scenario.adapters import plant_config
 
 NODE_ID, MASTER_ID, CONSUMER_MS = 5, 1, 100
@@ -82,7 +82,6 @@ def enable(drive, write, heartbeat):
 @pytest.mark.parametrize(
     ("abort_option", "quick_stop_option", "end", "error"),
     [
-        (0, 1, "OPERATION ENABLED", 0),  # no action
         (1, 1, "FAULT", 0x8130),  # fault signal
         (2, 1, "SWITCH ON DISABLED", 0x8130),  # disable voltage command
         (3, 1, "SWITCH ON DISABLED", 0x8130),  # quick stop command, then transition 12
@@ -105,11 +104,8 @@ def test_heartbeat_loss_takes_the_reaction_of_6007(bench, abort_option, quick_st
     assert state_of(drive._get(0x6041)) == end
     assert drive._get(0x603F) == error
     emcy = [m for m in sent(other_end) if m.arbitration_id == 0x80 + NODE_ID]
-    if error:
-        assert [struct.unpack_from("<H", m.data)[0] for m in emcy] == [error]
-        assert plant.frequency_hz == 0.0  # every reaction but "none" stops the drive
-    else:
-        assert emcy == [] and plant.frequency_hz == 25.0
+    assert [struct.unpack_from("<H", m.data)[0] for m in emcy] == [error]
+    assert plant.frequency_hz == 0.0  # every reaction stops the drive ("none" is not accepted)
 
 
 def test_a_fault_reset_needs_the_heartbeat_back(bench):
@@ -162,7 +158,13 @@ def test_a_fault_reset_is_the_rising_edge_of_bit_7_and_no_held_bit(bench):
         (0x01, 0x605A, 0, "<h", -1, 0x06090032),  # below its LowLimit (manufacturer codes: none here)
         (0x01, 0x6007, 0, "<h", 4, 0x06090031),
         (0x01, 0x6007, 0, "<h", -1, 0x06090032),
-        (0x01, 0x6046, 1, "<I", 4000, 0x06090036),  # a min amount above the max amount (3600)
+        (0x01, 0x6007, 0, "<h", 0, 0x06090032),  # no action: the motor would run on without a master
+        (0x01, 0x6049, 1, "<I", 1, 0x06090032),  # 1 rpm per s: a stop of 25 min; at least 60 rpm per s
+        (0x01, 0x6049, 2, "<H", 65535, 0x06090031),  # per 65535 s: a stop that never ends; 0 or 1 s
+        (0x01, 0x604A, 1, "<I", 1, 0x06090032),  # the quick-stop deceleration: at least 600 rpm per s
+        (0x01, 0x604A, 2, "<H", 2, 0x06090031),
+        (0x01, 0x6046, 2, "<I", 32767, 0x06090031),  # 546 Hz: above the motor's 3600 rpm
+        (0x01, 0x6046, 1, "<I", 3601, 0x06090031),
         (0x80, 0x1800, 2, "<B", 1, 0x06090032),  # synchronous TPDO: no SYNC here, event-driven only
         (0x80, 0x1400, 2, "<B", 240, 0x06090032),
         (0x01, 0x6048, 1, "<I", 0, 0x06090032),  # a ramp of 0 rpm per time would never arrive
@@ -213,7 +215,8 @@ def test_the_option_codes_the_eds_allows_are_those_the_drive_takes(bench):
     drive, *_, write, _heartbeat, _ = bench
     od = drive.node.object_dictionary
     assert (od[0x605A].min, od[0x605A].max) == (0, 8)  # CiA 402: 0-4 stop then disable, 5-8 stay
-    assert (od[0x6007].min, od[0x6007].max) == (0, 3)  # CiA 402: none, fault, disable voltage, quick stop
+    # CiA 402: 0 none, 1 fault, 2 disable voltage, 3 quick stop; "none" refused (it would run on, unwatched).
+    assert (od[0x6007].min, od[0x6007].max) == (1, 3)
     for code in range(od[0x605A].min, od[0x605A].max + 1):
         write(0x605A, 0, "<h", code)
         assert drive.machine.quick_stop_option == code
@@ -466,3 +469,239 @@ def test_an_sdo_request_without_sense_is_aborted_and_the_drive_goes_on(
     assert answers[0][0] == 0x80 and struct.unpack_from("<HBL", answers[0], 1) == (0x1000, 0, code)
     assert struct.unpack_from("<HBL", answers[1], 1) == (0x1000, 0, 0x00010192)  # and it still serves
     drive.close()
+
+
+@pytest.mark.parametrize("nmt_command", [0x80, 0x82], ids=["enter-pre-operational", "reset-communication"])
+@pytest.mark.parametrize(
+    ("abort_option", "end"),
+    [(1, "FAULT"), (2, "SWITCH ON DISABLED"), (3, "SWITCH ON DISABLED")],
+    ids=["fault", "disable-voltage", "quick-stop"],
+)
+def test_leaving_operational_while_enabled_takes_the_reaction_of_6007(bench, nmt_command, abort_option, end):
+    """NMT "enter pre-operational" or "reset communication" from any node: no RPDO is processed in
+    pre-operational, so the master could no longer stop the drive; CiA 402 lists the event for 0x6007.
+    The reaction comes at the next tick, with 0x603F = 0x8100 and an EMCY (pre-operational sends
+    EMCY, unlike stopped), and the motor stops (the scenario's ramps are 0 s)."""
+    drive, plant, _clock, write, heartbeat, other_end = bench
+    write(0x6007, 0, "<h", abort_option)
+    enable(drive, write, heartbeat)
+    assert plant.frequency_hz == 25.0
+    sent(other_end)
+    nmt(drive, nmt_command)
+    assert drive.nmt_state == "PRE-OPERATIONAL"
+    drive.tick()
+    assert plant.frequency_hz == 0.0 and not plant.run_requested
+    for _ in range(2):
+        drive.tick()
+    assert state_of(drive._get(0x6041)) == end
+    assert drive._get(0x603F) == 0x8100 and drive._get(0x1003, 1) == 0x8100
+    emcy = [m for m in sent(other_end) if m.arbitration_id == 0x80 + NODE_ID]
+    assert [struct.unpack_from("<H", m.data)[0] for m in emcy] == [0x8100]
+    # The master's RPDO "enable operation" is not processed in pre-operational: the drive stays stopped.
+    drive.network.notify(0x200 + NODE_ID, bytearray(struct.pack("<Hh", 0x0F, 1500)), 0.0)
+    drive.tick()
+    assert plant.frequency_hz == 0.0 and drive.rejected == {"pdo_not_operational": 1}
+
+
+def test_a_drive_enabled_in_pre_operational_by_sdo_does_not_react_to_staying_there(bench):
+    """The reaction is to the edge out of operational, not to the state: a drive enabled by SDO in
+    pre-operational (a deliberate command) runs, and a second "enter pre-operational" changes nothing."""
+    drive, plant, _clock, write, heartbeat, _ = bench
+    nmt(drive, 0x80)
+    enable(drive, write, heartbeat)
+    nmt(drive, 0x80)
+    drive.tick()
+    assert plant.frequency_hz == 25.0 and drive._get(0x603F) == 0
+
+
+def test_a_stop_ends_in_bounded_time_whatever_a_node_writes(bench):
+    """The SDO writes that switched off every stop are refused, a too-large target is held to the
+    motor's maximum speed, and the slowest deceleration 0x6049 accepts still stops in bounded time.
+
+    The bounds are the EDS's: 0x6049 at least 60 rpm per 1 s, so a stop from 1500 rpm takes at most
+    25 s; a reaction of 0x6007 ramps by the quick-stop deceleration 0x604A (default 3600 rpm per 1 s,
+    at least 600), 1500/3600 s from 1500 rpm.
+    """
+    drive, plant, clock, write, heartbeat, _ = bench
+    for index, sub, fmt, value in [
+        (0x6049, 1, "<I", 1),  # 1 rpm ...
+        (0x6049, 2, "<H", 65535),  # ... per 65535 s
+        (0x604A, 1, "<I", 1),
+        (0x6007, 0, "<h", 0),  # no reaction to a lost master
+        (0x6046, 2, "<I", 32767),  # 546 Hz
+    ]:
+        with pytest.raises(SdoAbortedError):
+            write(index, sub, fmt, value)
+    write(0x6049, 1, "<I", 60)  # the slowest accepted: 60 rpm per 1 s
+    write(0x6049, 2, "<H", 1)
+    enable(drive, write, heartbeat)
+    write(0x6042, 0, "<h", 32767)  # a target of 546 Hz: held to 3600 rpm = 60 Hz
+    drive.tick()
+    assert plant.target_hz == 60.0 and drive._get(0x6041) & 0x0800
+    env = drive.env
+    write(0x6042, 0, "<h", 1500)
+    drive.tick()
+    env.run(until=env.now + 36.0)  # 60 Hz down to 25 Hz at 1 Hz/s
+    drive.tick()
+    assert plant.target_hz == 25.0 and plant.frequency_hz == 25.0
+    # A stop commanded by the master (target 0): the deceleration 0x6049 ramp, 1500 rpm in 25 s.
+    write(0x6042, 0, "<h", 0)
+    drive.tick()
+    t0 = env.now
+    env.run(until=t0 + 24.9)
+    assert plant.frequency_hz > 0.0
+    env.run(until=t0 + 25.0 + 1e-6)
+    drive.tick()
+    assert plant.frequency_hz == 0.0
+    # Running again, then the master lost: the reaction (fault) ramps by 0x604A, 1500 rpm in 1500/3600 s.
+    write(0x6042, 0, "<h", 1500)
+    env.run(until=env.now + 30.0)
+    drive.tick()
+    assert plant.frequency_hz == 25.0
+    heartbeat()
+    clock.now_s += 1.0  # the consumer time, 100 ms, is long past
+    drive.tick()
+    assert drive.fault_log and drive.fault_log[-1][1] == 0x8130
+    t1 = env.now
+    quick_s = 1500 / 3600
+    env.run(until=t1 + 0.9 * quick_s)
+    assert plant.frequency_hz > 0.0
+    env.run(until=t1 + quick_s + 1e-6)
+    drive.tick()
+    assert plant.frequency_hz == 0.0 and state_of(drive._get(0x6041)) == "FAULT"
+
+
+def flood_run(drive, clock, *, until_s, flood_from_s, flood_until_s, master_dies_s, per_ms, reads_per_ms):
+    """The master's heartbeat and RPDO1 every 20 ms and, from ``flood_from_s`` to ``flood_until_s``,
+    ``per_ms`` frames a millisecond the drive does not use (SYNC, TIME, NMT to node 0x33), all stamped
+    with their arrival; the drive reads at most ``reads_per_ms`` of them a millisecond, in order, as a
+    receiving thread slower than the flood does (the rest wait), and ticks every 10 ms.
+
+    Returns (the first reaction (t, code) or None; the time the drive first read a frame that arrived
+    more than 60 ms after the master's last heartbeat, or None; the largest lag of a frame read, its
+    read time less its arrival; the time that lag first exceeded RECEIVE_BACKLOG_S, or None).
+    """
+    waiting: list[tuple[float, can.Message]] = []
+    unused = [
+        can.Message(arbitration_id=0x080, data=b"", is_extended_id=False),
+        can.Message(arbitration_id=0x100, data=bytes(6), is_extended_id=False),
+        can.Message(arbitration_id=0x000, data=bytes([0x01, 0x33]), is_extended_id=False),
+    ]
+    hb = can.Message(arbitration_id=0x700 + MASTER_ID, data=bytes([0x05]), is_extended_id=False)
+    rpdo = can.Message(
+        arbitration_id=0x200 + NODE_ID, data=struct.pack("<Hh", 0x0F, 1500), is_extended_id=False
+    )
+    last_hb_s, proof_s, max_lag_s, overrun_s = -1.0, None, 0.0, None
+    for i in range(round(until_s * 1000)):
+        clock.now_s = t = i / 1000
+        if t < master_dies_s and i % 20 == 0:
+            waiting += [(t, hb), (t, rpdo)]
+            last_hb_s = t
+        if flood_from_s <= t < flood_until_s:
+            waiting += [(t, unused[(i + k) % 3]) for k in range(per_ms)]
+        batch, waiting = waiting[:reads_per_ms], waiting[reads_per_ms:]
+        if batch:
+            drive.network.deliver(batch, t)
+            newest = batch[-1][0]
+            if proof_s is None and t >= master_dies_s and newest - last_hb_s > 0.060:
+                proof_s = t
+            max_lag_s = max(max_lag_s, t - newest)
+            if overrun_s is None and t - newest > RECEIVE_BACKLOG_S:
+                overrun_s = t
+        if i % 10 == 0:
+            drive.tick()
+            if drive.fault_log:  # on the test's clock (env.now stands still)
+                return (t, drive.fault_log[0][1]), proof_s, max_lag_s, overrun_s
+    return None, proof_s, max_lag_s, overrun_s
+
+
+def test_a_flood_of_unused_frames_read_late_does_not_trip_the_drive(watched):
+    """20,000 frames/s for 0.25 s that the drive does not use, read at 5,000/s: its reading falls
+    behind by about 0.75 s (4,250 frames left over, at 5 a ms), so the master's heartbeats (60 ms
+    consumer time) are read 88 ms apart (22 frames come a ms, 5 are read) and late, but in order and
+    stamped on time. They did come: no 0x8130 (the drive before took the time it read a heartbeat for
+    the time it came, and tripped), and no 0x8110 either (it lags less than RECEIVE_BACKLOG_S)."""
+    drive, clock, _heartbeat = watched
+    reaction, _, max_lag_s, _ = flood_run(
+        drive,
+        clock,
+        until_s=4.0,
+        flood_from_s=1.0,
+        flood_until_s=1.25,
+        master_dies_s=99.0,
+        per_ms=20,
+        reads_per_ms=5,
+    )
+    assert reaction is None
+    assert 0.5 < max_lag_s < RECEIVE_BACKLOG_S
+    assert drive.network.received["nmt"] >= 1600 and drive.plant.frequency_hz == 25.0
+    assert state_of(drive._get(0x6041)) == "OPERATION ENABLED"
+
+
+@pytest.mark.parametrize("flood", [True, False], ids=["in-a-flood", "silent-bus"])
+def test_a_master_lost_in_a_flood_still_trips_the_drive_once_it_reads_past_the_deadline(watched, flood):
+    """The master falls silent at 1.1 s, in the flood or on a silent bus. In the flood, the drive
+    trips at the tick after it has read a frame that came more than the consumer time (60 ms) after
+    the master's last heartbeat: the detection is late by what the drive had still to read, which
+    the overrun check bounds by RECEIVE_BACKLOG_S (here the lag stays below it). On a silent bus it
+    reads nothing: it trips at the deadline as before, at the first tick past it."""
+    drive, clock, _heartbeat = watched
+    reaction, proof_s, max_lag_s, _ = flood_run(
+        drive,
+        clock,
+        until_s=4.0,
+        flood_from_s=1.0 if flood else 99.0,
+        flood_until_s=1.25,
+        master_dies_s=1.1,
+        per_ms=20,
+        reads_per_ms=5,
+    )
+    assert reaction is not None and reaction[1] == 0x8130
+    t_s = reaction[0]
+    last_hb_s = 1.08
+    if flood:
+        assert proof_s is not None and proof_s <= t_s <= proof_s + TICK_S + 1e-9
+        assert t_s > last_hb_s + 0.060 + 0.2  # read late: the backlog, not the deadline, set it
+        assert t_s <= last_hb_s + 0.060 + max_lag_s + TICK_S + 1e-9 and max_lag_s < RECEIVE_BACKLOG_S
+    else:
+        assert last_hb_s + 0.060 - 1e-9 <= t_s <= last_hb_s + 0.060 + TICK_S + 1e-9
+
+
+def test_a_drive_that_reads_its_frames_too_late_stops_with_can_overrun(watched):
+    """A flood it cannot keep up with for long (20,000 frames/s for 1 s, read at 5,000/s): the master's
+    commands would reach it more than RECEIVE_BACKLOG_S late, so it acts on none that old and takes
+    the reaction of 0x6007 (fault) with 0x8110, CAN overrun, at the tick after its lag passes the
+    bound. The master's heartbeats all came: no 0x8130."""
+    drive, clock, _heartbeat = watched
+    reaction, _, _, overrun_s = flood_run(
+        drive,
+        clock,
+        until_s=5.0,
+        flood_from_s=1.0,
+        flood_until_s=2.0,
+        master_dies_s=99.0,
+        per_ms=20,
+        reads_per_ms=5,
+    )
+    assert overrun_s is not None and reaction is not None and reaction[1] == 0x8110
+    assert overrun_s <= reaction[0] <= overrun_s + TICK_S + 1e-9
+    assert drive._get(0x603F) == 0x8110 and state_of(drive._get(0x6041)) == "FAULT REACTION ACTIVE"
+    assert drive.plant.fault == 0x8110 and drive.plant.target_hz == 0.0  # ramping to stop
+
+
+def test_a_repeated_rpdo_acts_again_after_an_sdo_wrote_its_objects(bench):
+    """The drive skips writing an RPDO's data that repeats the last one taken, but only while no object
+    was written since: an SDO that set the target to 0 between two equal RPDO1s is undone by the second,
+    as a drive that writes every RPDO would."""
+    drive, plant, _clock, write, heartbeat, _ = bench
+    enable(drive, write, heartbeat)
+    rpdo = bytearray(struct.pack("<Hh", 0x0F, 1200))
+    drive.network.notify(0x200 + NODE_ID, rpdo, 0.0)
+    drive.tick()
+    assert plant.target_hz == 20.0
+    write(0x6042, 0, "<h", 0)
+    drive.tick()
+    assert plant.target_hz == 0.0
+    drive.network.notify(0x200 + NODE_ID, rpdo, 0.0)
+    drive.tick()
+    assert plant.target_hz == 20.0 and drive._get(0x6042) == 1200

@@ -15,14 +15,22 @@ on top of it, in real time and in simulated time alike:
   connection set uses (11-bit identifier, classic CAN, data frame): the others are counted as
   ``wrong_format`` and dropped, as the DBC nodes do; a node's ``accept`` judges further (the
   length its EDS gives a frame). In real time canopen's notifier hands its frames to
-  :meth:`NodeNetwork.deliver` too (not straight to the subscribers, as canopen's own listener does).
+  :meth:`NodeNetwork.deliver` too (not straight to the subscribers, as canopen's own listener does);
+- :meth:`NodeNetwork.deliver` notes how far the node has read the bus: the newest arrival among
+  the frames it has read (:attr:`NodeNetwork.newest_arrival_s`, the bus's own stamps) and when it
+  last read one (:attr:`NodeNetwork.last_read_s`, the node's clock), and how late it read the
+  newest of a batch (:attr:`NodeNetwork.lag_s`, on the clock the stamps are in: the wall clock of
+  python-can's stamps in real time). A deadline monitor tells by them a frame that did not come from
+  one still waiting to be read behind a flood of others, and a node that reads too late to act.
 
 The network never opens or shuts the bus: it belongs to the caller.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -34,6 +42,8 @@ import simpy
 
 log = logging.getLogger(__name__)
 
+#: A lag beyond which a frame's stamp is taken to be on another clock than the wall clock (1 day), s.
+STAMP_PLAUSIBLE_S = 86400.0
 #: The CANopen function of each function code of the pre-defined connection set (CiA 301).
 FUNCTIONS = {
     0x000: "nmt",
@@ -52,6 +62,7 @@ FUNCTIONS = {
 }
 
 
+@functools.cache  # a pure function of the COB-ID, called for every frame sent and received
 def function_of(can_id: int) -> str:
     """The CANopen function of a COB-ID of the pre-defined connection set.
 
@@ -152,6 +163,14 @@ class NodeNetwork(canopen.Network):
         processes. Without it, real time: the wall clock, and a thread for each periodic frame.
     on_frame : callable, optional
         Called with every frame sent (a :class:`can.Logger`, say).
+    accept : callable, optional
+        Judges each frame received: None to take it, else why it is rejected.
+    clock : callable, optional
+        The node's clock, for :attr:`last_read_s` (default ``env.now``, or ``time.monotonic``).
+    wall : callable, optional
+        The clock the frames' arrival stamps are in, for :attr:`lag_s` (default ``env.now`` in
+        simulated time, where frames arrive when drained; ``time.time`` in real time, python-can's
+        stamps being seconds since the epoch).
 
     Notes
     -----
@@ -168,8 +187,21 @@ class NodeNetwork(canopen.Network):
         env: simpy.Environment | None = None,
         on_frame: Callable[[can.Message], None] | None = None,
         accept: Callable[[can.Message], str | None] | None = None,
+        clock: Callable[[], float] | None = None,
+        wall: Callable[[], float] | None = None,
     ) -> None:
         super().__init__(bus)
+        if clock is None:
+            clock = time.monotonic if env is None else (lambda: float(env.now))
+        if wall is None:
+            wall = time.time if env is None else (lambda: float(env.now))
+        self.clock, self.wall = clock, wall
+        #: How late the newest frame of the last batch was read, s (0 while unknown).
+        self.lag_s = 0.0
+        #: The newest arrival (the bus's stamp; its drain's time in simulated time) of a frame read.
+        self.newest_arrival_s = -math.inf
+        #: When, on :attr:`clock`, the node last read a frame.
+        self.last_read_s = -math.inf
         self.env = env
         self.on_frame = on_frame
         self.accept = accept
@@ -198,7 +230,8 @@ class NodeNetwork(canopen.Network):
         )
         with self.send_lock:
             self.bus.send(msg)
-        self.check()
+        if self.notifier is not None:  # canopen's check: a receiving thread's error, in real time
+            self.check()
         kind = function_of(can_id)
         self.sent[kind] = self.sent.get(kind, 0) + 1
         self.log_frame(msg)
@@ -229,7 +262,13 @@ class NodeNetwork(canopen.Network):
         it, else the reason it is rejected (counted, not delivered).
         """
         accept = accept if accept is not None else self.accept
+        self.last_read_s = self.clock()
+        newest = self.newest_arrival_s
         for arrival, msg in frames:
+            if arrival is None:
+                arrival = now
+            if arrival > newest:
+                newest = self.newest_arrival_s = arrival
             if msg.is_extended_id or msg.is_fd or msg.is_remote_frame or msg.is_error_frame:
                 self.reject("wrong_format")
                 continue
@@ -239,7 +278,11 @@ class NodeNetwork(canopen.Network):
                 continue
             kind = function_of(msg.arbitration_id)
             self.received[kind] = self.received.get(kind, 0) + 1
-            self.notify(msg.arbitration_id, bytearray(msg.data), now if arrival is None else arrival)
+            self.notify(msg.arbitration_id, bytearray(msg.data), arrival)
+        if frames and newest > -math.inf:
+            lag = self.wall() - newest
+            if abs(lag) < STAMP_PLAUSIBLE_S:  # else the interface stamps on a clock of its own
+                self.lag_s = lag
 
 
 class _CheckedListener(can.Listener):
