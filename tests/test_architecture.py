@@ -181,14 +181,26 @@ def profile_names_in(path: Path) -> list[str]:
     from pulsectl.canbus.profiles import PROFILES
 
     tree = ast.parse(path.read_text(encoding="utf-8"))
-    own_name = set()  # the sub-command's name given to add_parser: that node alone is let pass
-    for call in ast.walk(tree):
-        if (
-            isinstance(call, ast.Call)
-            and isinstance(call.func, ast.Attribute)
-            and call.func.attr == "add_parser"
+    # The sub-command's own name is let pass where it names the sub-command: given to add_parser,
+    # to summary() (its help line), or as a key of the COMMANDS table of pulsectl.commands.
+    own_name = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and (
+            (isinstance(node.func, ast.Attribute) and node.func.attr == "add_parser")
+            or (isinstance(node.func, ast.Name) and node.func.id == "summary")
         ):
-            own_name.update(id(a) for a in call.args[:1])
+            own_name.update(id(a) for a in node.args[:1])
+        targets = (
+            node.targets
+            if isinstance(node, ast.Assign)
+            else [node.target]
+            if isinstance(node, ast.AnnAssign)
+            else []
+        )
+        if any(isinstance(t, ast.Name) and t.id == "COMMANDS" for t in targets) and isinstance(
+            node.value, ast.Dict
+        ):
+            own_name.update(id(k) for k in node.value.keys)
     hits = [
         (node.lineno, node.col_offset, node.value)
         for node in ast.walk(tree)
@@ -212,8 +224,14 @@ def test_the_profile_check_can_fail(tmp_path):
     source = tmp_path / "cmd.py"
     source.write_text(
         'sub.add_parser("dbc")\nif args.profile == "cia402":\n    pass\nchoices = ("dbc", "cia402")\n'
+        'help = summary("dbc")\nCOMMANDS = {"dbc": 1}\nOTHER = {"dbc": 1}\n'
     )
-    assert profile_names_in(source) == ["cmd.py:2 'cia402'", "cmd.py:4 'dbc'", "cmd.py:4 'cia402'"]
+    assert profile_names_in(source) == [
+        "cmd.py:2 'cia402'",
+        "cmd.py:4 'dbc'",
+        "cmd.py:4 'cia402'",
+        "cmd.py:7 'dbc'",
+    ]
 
 
 def test_no_capability_is_probed_on_a_controller_or_a_link():

@@ -118,7 +118,7 @@ def fault_stop(stats: dict) -> str | None:
     >>> fault_stop({"stop_reason_name": "drive_silent", "alarm": "none"})
     'stop reason drive_silent'
     >>> fault_stop({"drive_faults": [{"t_s": 1.5, "code": 1}]})
-    'the drive tripped 1 time(s), first at 1.500 s (code 1)'
+    'the drive tripped 1 time(s), first at 1.500 s (code 0x0001)'
     >>> fault_stop({"stop_reason_name": "none", "alarm": "discharge_falling", "drive_faults": []}) is None
     True
     """
@@ -131,7 +131,7 @@ def fault_stop(stats: dict) -> str | None:
     trips = stats.get("drive_faults") or []
     if trips:
         first = trips[0]
-        return f"the drive tripped {len(trips)} time(s), first at {first['t_s']:.3f} s (code {first['code']})"
+        return f"the drive tripped {len(trips)} time(s), first at {first['t_s']:.3f} s (code 0x{int(first['code']):04X})"
     if stats.get("power_state") == "fault":
         return f"the drive is in fault (error code 0x{int(stats.get('error_code') or 0):04X})"
     return None

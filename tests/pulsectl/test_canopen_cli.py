@@ -156,7 +156,8 @@ def test_the_controller_command_commissions_the_drive_command_as_cia402_master(c
     # which its exit status says (EXIT_FAULT_STOP), as a test rig's script would see it.
     assert not runner.is_alive() and result["code"] == EXIT_FAULT_STOP
     captured = capsys.readouterr()
-    assert "pulsectl plant: safe stop: the drive is in fault (error code 0x8130)" in captured.err
+    assert "pulsectl plant: safe stop: the drive tripped" in captured.err
+    assert "(code 0x8130)" in captured.err
     out = captured.out
     stats = json.loads(out[out.index("{") : out.rindex("}") + 1])
     late = f"max lateness: master {stats['max_lateness_s']} s"

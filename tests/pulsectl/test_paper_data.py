@@ -138,7 +138,7 @@ def test_the_shipped_calibrated_scenario_is_what_the_report_writes_now(section):
         "\n".join(line for line in fresh_text.splitlines() if line.startswith("#")), "\n".join(header)
     )
     std_errors = {(m[1], m[2]): _number(m[3]) for m in map(FITTED_LINE.match, header) if m}
-    assert len(std_errors) == 3, header  # d_eff, the volume below the gap, k_inf (§6)
+    assert len(std_errors) == 2, header  # d_eff and k_inf; the volume held at the frustum (§6)
     fresh, shipped = tomllib.loads(fresh_text), tomllib.loads(shipped_text)
     assert fresh.keys() == shipped.keys()
     for name, table in shipped.items():

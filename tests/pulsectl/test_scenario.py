@@ -55,17 +55,18 @@ def load_with(tmp_path: Path, base: dict, overrides: dict) -> object:
 # --------------------------------------------------------------------------- the shipped files
 
 
-def test_sixteen_scenarios_are_shipped():
-    """Rig A: 4 gaps, the 3 s ramp, uncertain-plant, shear-test and truth cases; rig B: 4 gaps x 2
-    outlets (Table 1)."""
+def test_seventeen_scenarios_are_shipped():
+    """Rig A: 4 gaps, the 3 s ramp, uncertain-plant, shear-test, truth and adaptive cases; rig B: 4
+    gaps x 2 outlets (Table 1)."""
     names = {p.name for p in SHIPPED}
-    assert len(names) == 16
+    assert len(names) == 17
     assert {
         "rig_a_gap40.toml",
         "rig_a_gap160_ramps3s.toml",
         "rig_a_gap160_ramps3s_uncertain.toml",
         "rig_a_gap160_shear_test.toml",
         "rig_a_gap160_truth.toml",
+        "rig_a_gap160_adaptive.toml",
         "rig_b_gap325_outlet323.toml",
     } <= names
 
