@@ -131,7 +131,8 @@ def fault_stop(stats: dict) -> str | None:
     trips = stats.get("drive_faults") or []
     if trips:
         first = trips[0]
-        return f"the drive tripped {len(trips)} time(s), first at {first['t_s']:.3f} s (code 0x{int(first['code']):04X})"
+        when, code = first["t_s"], int(first["code"])
+        return f"the drive tripped {len(trips)} time(s), first at {when:.3f} s (code 0x{code:04X})"
     if stats.get("power_state") == "fault":
         return f"the drive is in fault (error code 0x{int(stats.get('error_code') or 0):04X})"
     return None

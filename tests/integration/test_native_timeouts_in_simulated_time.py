@@ -13,10 +13,10 @@ test_canopen_reactions.py (heartbeat loss, RPDO deadline).
 
 from __future__ import annotations
 
-from pulsectl.canbus.simbus import simulated_bus_pair
 from pulsectl.canbus.faults import parse_fault
 from pulsectl.canbus.loop import CanLoop
 from pulsectl.canbus.nodes import FAULT_COMMAND_TIMEOUT
+from pulsectl.canbus.simbus import simulated_bus_pair
 from pulsectl.scenario.load import load_scenario
 from pulsectl.simulation.run import Simulation
 
