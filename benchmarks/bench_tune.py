@@ -35,10 +35,10 @@ import numpy as np
 if importlib.util.find_spec("pulsectl") is None:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _goals import Goal
+from _goals import Goal, paired_ratio, paired_rounds
 
 import pulsectl.analysis.tuning
-from pulsectl.analysis.cycles import RampCycleMap, evaluate_schedules, plant_cycles
+from pulsectl.analysis.cycles import RampCycleMap, evaluate_elements, evaluate_schedules, plant_cycles
 from pulsectl.analysis.parallel import PoolRunner, SerialRunner
 from pulsectl.analysis.tuning import ScheduleEvaluator
 from pulsectl.analysis.uncertainty import sample_inputs, sample_parameters
@@ -65,6 +65,12 @@ def best_of(repeat: int, fn):
         out = fn()
         times.append(time.perf_counter() - start)
     return min(times), out
+
+
+def timed(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
 
 
 def grid(n: int, t33: float, t34: float) -> tuple[np.ndarray, np.ndarray]:
@@ -153,6 +159,25 @@ def main(argv: list[str] | None = None) -> int:
         f"closed form / plant: {rate_inst / rate_plant:,.0f}x"
     )
     print(f"   ramp map and plant agree on {len(plant)} schedules (status, cycles, max Ψ to 1e-9): {agree}")
+    # tune --method plant: the sample's schedules as one grid share its FlowModel (tables, memoised
+    # flows and balance frequencies); the baseline is each schedule with a FlowModel of its own.
+    times = paired_rounds(
+        {
+            "alone": lambda: timed(lambda: [plant_cycles(ramp_inputs, t_op[i], t_idle[i]) for i in idx]),
+            "shared": lambda: timed(
+                lambda: evaluate_elements(
+                    [ramp_inputs], np.zeros(idx.size), t_op[idx], t_idle[idx], method="plant"
+                )
+            ),
+        },
+        args.repeat,
+    )
+    shared = evaluate_elements([ramp_inputs], np.zeros(idx.size), t_op[idx], t_idle[idx], method="plant")
+    same = all(float(p.max_psi) == shared.max_psi[k] for k, p in enumerate(plant))
+    print(
+        f"   plant grid, one FlowModel shared by the {idx.size} schedules / one each: "
+        f"{paired_ratio(times['alone'], times['shared']).text('x', 2)} faster; same max Ψ: {same}"
+    )
 
     # 2. the Monte Carlo, in-process and on pools of 1 and 2
     s = parse_scenario(apply_overrides(ramps.raw, UNCERTAINTY), source="bench")
@@ -193,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"   1 worker {times[1]:.2f} s, 2 workers {times[2]:.2f} s: speed-up {times[1] / times[2]:.2f}x")
     if not agree:
         print("FAIL: the ramp cycle map and the plant disagree", file=sys.stderr)
+        return 1
+    if not same:
+        print("FAIL: the plant grid with a shared FlowModel changed an answer", file=sys.stderr)
         return 1
     if args.check_goals and not goal.met:
         return 1

@@ -202,6 +202,9 @@ class HopperPlant:
         The event budget: :class:`EventBudgetError` once the plant has emitted more than
         ``max_events``, or (past RATE_GRACE_EVENTS) more than ``max_event_rate_hz`` per
         simulated second on average. Defaults :data:`MAX_EVENTS`, :data:`MAX_EVENT_RATE_HZ`.
+    flows : FlowModel, optional
+        The flows of ``config`` (``flow_model_of(config)``, built where not given): plants of
+        one config may share one, and its tables and memos with it.
 
     Notes
     -----
@@ -221,13 +224,16 @@ class HopperPlant:
         event_sink: Callable[[PlantEvent], None] | None = None,
         max_events: int = MAX_EVENTS,
         max_event_rate_hz: float = MAX_EVENT_RATE_HZ,
+        flows: FlowModel | None = None,
     ) -> None:
         self.env = env
         self.max_events = max_events
         self.max_event_rate_hz = max_event_rate_hz
         self.event_count = 0
         self.config = config
-        self.flows = flow_model_of(config)
+        # A FlowModel holds only what the config fixes (flows, opening frequencies, tables, memos):
+        # plants of one config may share one and its tables, built once (tune's grid on the plant).
+        self.flows = flows if flows is not None else flow_model_of(config)
         self.capacity_kg = self.flows.capacity_kg
         self.record = record
         self.on_event = on_event

@@ -43,6 +43,7 @@ import simpy
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
+from plant_model.flows import FlowModel
 from plant_model.plant import PSI_TOL, HopperPlant, PlantConfig, PlantInputs
 from pulsectl.control.controller import PulseController
 from pulsectl.control.link import InProcessLink, control_loop
@@ -666,6 +667,7 @@ def plant_cycles(
     *,
     psi_max: float = 0.8,
     max_cycles: int = MAX_PLANT_CYCLES,
+    flows: FlowModel | None = None,
 ) -> CycleResult:
     """Cycles of one schedule on the event-driven plant, from start-up to steady cycling.
 
@@ -674,7 +676,8 @@ def plant_cycles(
     :class:`~pulsectl.control.controller.PulseController` through the in-process link,
     in a SimPy environment, one period at a time. Stops once Ψ at the start of a
     period and the period's peak repeat within :data:`REPEAT_TOL`, or after
-    ``max_cycles``.
+    ``max_cycles``. ``flows``: ``inputs.flow_model()``, given to share it (its tables, its
+    memoised flows and balance frequencies) between the schedules of one set of inputs.
 
     Returns
     -------
@@ -684,7 +687,7 @@ def plant_cycles(
     _check_psi_max(psi_max)
     t_op, t_idle = float(t_op_s), float(t_idle_s)
     _check_times(np.array(t_op), np.array(t_idle))
-    flows = inputs.flow_model()
+    flows = flows if flows is not None else inputs.flow_model()
     period = t_op + t_idle
     # Enough powder that the silo cannot run empty within max_cycles.
     fill = 10.0 * (flows.flows_at(inputs.drive.frequency_hz)[0] + 1.0) * period * (max_cycles + 2) + 1e3
@@ -699,7 +702,7 @@ def plant_cycles(
         psi_max=psi_max,
     )
     env = simpy.Environment()
-    plant = HopperPlant(env, config, record=False)
+    plant = HopperPlant(env, config, record=False, flows=flows)
     controller = PulseController(
         "schedule", frequency_hz=inputs.drive.frequency_hz, t_op_s=t_op, t_idle_s=t_idle
     )
@@ -787,8 +790,18 @@ def evaluate_elements(
     t_idle = np.asarray(t_idle_s, dtype=float).ravel()
     if method == "plant":
         cycles = max_cycles or MAX_PLANT_CYCLES
+        # One FlowModel per sample, shared by its schedules: what repeats across the grid is the
+        # flows' tables and the memoised flows and balance frequencies, not the cycles themselves
+        # (each schedule's start-up transient is its own).
+        flows: dict[int, FlowModel] = {}
+
+        def flows_of(i: int) -> FlowModel:
+            if i not in flows:
+                flows[i] = samples[i].flow_model()
+            return flows[i]
+
         results = [
-            plant_cycles(samples[int(i)], float(a), float(b), psi_max=psi_max, max_cycles=cycles)
+            plant_cycles(samples[int(i)], a, b, psi_max=psi_max, max_cycles=cycles, flows=flows_of(int(i)))
             for i, a, b in zip(index, t_op, t_idle, strict=True)
         ]
         return _stack(results, t_op, t_idle, psi_max)

@@ -194,6 +194,30 @@ def test_ramp_map_agrees_with_the_event_driven_plant_at_3_s_ramps(rig_a_ramps, t
     assert_allclose(a.mean_throughput_kg_s[0], b.mean_throughput_kg_s, rtol=1e-9)
 
 
+def test_the_plants_of_a_grid_share_one_flow_model_and_give_each_schedule_its_own_answer(
+    rig_a_ramps, monkeypatch
+):
+    """tune --method plant: the schedules of one sample share its FlowModel (tables, memoised flows
+    and balance frequencies). Oracle: each schedule on a plant of its own, with a FlowModel of its
+    own, in the reverse order (so no memo filled by a neighbour is used): the same floats."""
+    inputs = plant_inputs(rig_a_ramps)
+    t_op, t_idle = np.array([19.6, 2.0, 21.0, 10.0]), np.array([59.8, 30.0, 59.8, 1.5])
+    import plant_model.plant
+
+    built = []
+    flow_model_of = plant_model.plant.flow_model_of
+    monkeypatch.setattr(plant_model.plant, "flow_model_of", lambda c: built.append(c) or flow_model_of(c))
+    grid = evaluate_schedules([inputs], t_op, t_idle, method="plant")  # shape (1, 4): one sample
+    assert len(built) == 1  # one FlowModel for the four schedules
+    monkeypatch.undo()
+    for k in reversed(range(len(t_op))):
+        alone = plant_cycles(inputs, t_op[k], t_idle[k])
+        assert str(grid.status[0, k]) == str(alone.status)
+        assert int(grid.cycles[0, k]) == int(alone.cycles)
+        assert grid.max_psi[0, k] == alone.max_psi
+        np.testing.assert_array_equal(grid.mean_throughput_kg_s[0, k], alone.mean_throughput_kg_s)
+
+
 def test_knife_edge_of_validation_md(rig_a_ramps):
     """3 s ramps: 19.6 s peaks near Ψ 0.77; 21 s creeps up cycle by cycle to full; 30 s fills at once."""
     inputs = plant_inputs(rig_a_ramps)
