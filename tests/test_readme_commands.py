@@ -4,15 +4,21 @@ The README once told users ``python -m can.player runs/rig_a.blf -i socketcan -c
 which python-can 4.6 refuses (its options come before the file). Here every ``pulsectl``
 command of the README goes through the real parser, and the replay and decode commands run
 on a log this test writes, with python-can's in-process ``virtual`` interface in place of
-SocketCAN (no kernel CAN here).
+SocketCAN (no kernel CAN here). The two-process commands (a python-can-remote server on
+loopback, ``pulsectl plant`` and ``pulsectl controller`` as its clients) are checked against
+each other in the default suite and run as written, on a free port, by a slow test.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import re
 import shlex
+import socket
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -21,6 +27,7 @@ import pytest
 
 from pulsectl.canbus.codec import MessageCodec, dbc_text
 from pulsectl.cli import build_parser
+from pulsectl.commands.options import EXIT_FAULT_STOP
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
@@ -171,3 +178,135 @@ def test_the_readme_fmu_walk_through_runs(tmp_path):
     script = "\n".join(line[4:] for line in lines[start : end + 1]).replace('"runs/', f'"{tmp_path}/runs/')
     exec(compile(script, "README.md", "exec"), {})
     assert (tmp_path / "runs" / "rig_a_fmu.png").stat().st_size > 0
+
+
+def two_process_commands() -> tuple[list[str], list[str], list[str]]:
+    """The README's server, plant and controller commands of the two-process run, as words."""
+    (server,) = shell_lines("python -m can_remote ")
+    nodes = {
+        node: [c for c in shell_lines("pulsectl ") if f" {node} " in c and " -i remote " in c]
+        for node in ("plant", "controller")
+    }
+    assert [len(v) for v in nodes.values()] == [1, 1], nodes
+    return shlex.split(server), shlex.split(nodes["plant"][0]), shlex.split(nodes["controller"][0])
+
+
+def option(words: list[str], flag: str) -> str:
+    return words[words.index(flag) + 1]
+
+
+def test_the_readme_two_process_commands_meet_on_one_loopback_server():
+    """The nodes' ``-c ws://HOST:PORT/`` is the server's ``-H``/``-p``, and the server binds loopback only."""
+    server, plant, controller = two_process_commands()
+    assert server[:3] == ["python", "-m", "can_remote"]
+    assert option(server, "-i") == "virtual" and option(server, "-H") == "127.0.0.1"
+    url = f"ws://127.0.0.1:{int(option(server, '-p'))}/"
+    for words in (plant, controller):
+        assert option(words, "-i") == "remote" and option(words, "-c") == url, words
+    # The plant outlives the controller: the README's exit status 3 needs the plant's trip.
+    durations = [shlex.split(option(w, "--duration")) for w in (plant, controller)]
+    minutes = [float(n) for n, unit in durations if unit == "min"]
+    assert len(minutes) == 2 and minutes[0] > minutes[1], durations
+
+
+def free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_the_readme_two_process_run_works_as_written(tmp_path):
+    """Server, plant and controller as the README writes them (a free port, a fresh channel, runs/ in a
+    temporary folder, shorter durations): every command the controller sent reaches the plant, the
+    controller ends on its --duration (or, on a machine too loaded for the DBC's 60/100 ms timeouts, in a
+    safe stop it names), and the plant, which outlives it, trips on the command timeout and exits 3."""
+    pytest.importorskip("can_remote", reason="no python-can-remote here (pip install python-can-remote)")
+    import cantools
+
+    startup_s = float(os.environ.get("PULSECTL_TEST_STARTUP_S", "7"))
+    controller_s = 6.0
+    plant_s = controller_s + 4 * startup_s
+    server, plant, controller = two_process_commands()
+    port, channel = str(free_loopback_port()), f"readme-{uuid.uuid4().hex[:12]}"
+    readme_port = option(server, "-p")
+
+    def here(words: list[str], duration_s: float | None = None) -> list[str]:
+        out = [w.replace(f":{readme_port}/", f":{port}/") for w in words]
+        out = [str(tmp_path / w) if w.startswith("runs/") else w for w in out]
+        if duration_s is not None:
+            out[out.index("--duration") + 1] = f"{duration_s} s"
+        return out
+
+    server_argv = here(server)
+    server_argv[server_argv.index("-p") + 1] = port
+    server_argv[server_argv.index("-c") + 1] = channel
+    procs: list[subprocess.Popen] = []
+    paths = [str(ROOT), os.environ.get("PYTHONPATH")]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in paths if p))
+
+    def start(argv: list[str], name: str) -> subprocess.Popen:
+        with (tmp_path / f"{name}.out").open("wb") as out, (tmp_path / f"{name}.err").open("wb") as err:
+            proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err, cwd=ROOT, env=env)
+        procs.append(proc)
+        return proc
+
+    def text(name: str) -> str:
+        return (tmp_path / name).read_text(encoding="utf-8", errors="replace")
+
+    drive_status = cantools.database.load_string(dbc_text(), database_format="dbc").get_message_by_name(
+        "DriveStatus"
+    )
+    try:
+        srv = start([sys.executable, *server_argv[1:]], "server")
+        deadline = time.monotonic() + 30.0
+        while True:
+            assert srv.poll() is None, f"the server exited with {srv.returncode}: {text('server.err')}"
+            try:
+                socket.create_connection(("127.0.0.1", int(port)), timeout=0.2).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "the server accepted no connection in 30 s"
+                time.sleep(0.05)
+        plant_proc = start([sys.executable, "-m", "pulsectl", *here(plant, plant_s)[1:]], "plant")
+        url = f"ws://127.0.0.1:{port}/"
+        monitor = can.Bus(interface="remote", channel=url, ignore_config=True)
+        try:
+            deadline = time.monotonic() + max(30.0, 5 * startup_s)
+            while True:
+                assert plant_proc.poll() is None, f"the plant exited early: {text('plant.err')}"
+                assert time.monotonic() < deadline, "the plant sent no DriveStatus (PULSECTL_TEST_STARTUP_S)"
+                msg = monitor.recv(timeout=0.2)
+                if msg is not None and msg.arbitration_id == drive_status.frame_id:
+                    break
+        finally:
+            monitor.shutdown()
+        ctl = start([sys.executable, "-m", "pulsectl", *here(controller, controller_s)[1:]], "controller")
+        ctl_code = ctl.wait(timeout=controller_s + 10 * startup_s + 60.0)
+        if plant_proc.poll() is not None:
+            pytest.fail(f"the plant's {plant_s} s ended before the controller did (PULSECTL_TEST_STARTUP_S)")
+        plant_code = plant_proc.wait(timeout=plant_s + 60.0)
+    finally:
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(timeout=10)
+
+    plant_err, ctl_err = text("plant.err"), text("controller.err")
+    assert plant_code == EXIT_FAULT_STOP, f"plant exited {plant_code}:\n{plant_err[-2000:]}"
+    assert "safe stop: the drive tripped" in plant_err and "(code 1)" in plant_err, plant_err[-2000:]
+    stats = json.loads(text("controller.out"))
+    if ctl_code == 0:
+        assert stats["status"] == "until" and stats["stop_reason_name"] == "none", stats
+    else:  # the DBC's 60/100 ms timeouts missed on a loaded scheduler: a safe stop, said so
+        assert ctl_code == EXIT_FAULT_STOP and "safe stop" in ctl_err, (ctl_code, ctl_err[-2000:])
+    (log,) = [w for w in here(plant) if w.endswith(".blf")]
+    drive_command = cantools.database.load_string(dbc_text(), database_format="dbc").get_message_by_name(
+        "DriveCommand"
+    )
+    received = [m for m in can.LogReader(log) if m.arbitration_id == drive_command.frame_id]
+    assert stats["sent"]["DriveCommand"] == len(received) > 0.8 * controller_s / 0.02
