@@ -7,6 +7,7 @@ these tests read every file ``git ls-files`` lists.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -107,3 +108,41 @@ def test_docs_model_md_writes_out_the_equations_the_code_numbers():
     for groups in re.findall(r"\(Eq\. (\d+)\)|^\| (\d+)(?:, (\d+))? \|", text, re.M):
         written |= {int(g) for g in groups if g}
     assert sorted(used - written) == []
+
+
+def test_every_relative_link_of_the_markdown_files_lands():
+    """Each ``[text](path)`` and ``![alt](path)`` of a tracked Markdown file names a tracked file or
+    folder, and its ``#anchor`` (``(#anchor)`` alone: the same file) a heading of that file."""
+    files = tracked_text_files()
+    markdown = {name: text for name, text in files.items() if name.endswith(".md")}
+    tracked_dirs = {str(Path(name).parent) for name in files}
+    names = set(files) | {
+        line.decode()
+        for line in subprocess.run(
+            ["git", "ls-files", "-z", "*.png"], cwd=ROOT, capture_output=True, check=True, timeout=60
+        ).stdout.split(b"\0")
+        if line
+    }
+
+    def anchors(name: str) -> set[str]:
+        fenced, out = False, set()
+        for line in markdown[name].splitlines():
+            fenced ^= line.startswith("```")
+            if not fenced and re.match(r"^#{1,6} ", line):
+                out.add(slug(line.lstrip("#")))
+        return out
+
+    links, broken = 0, []
+    for name, text in markdown.items():
+        for target in re.findall(r"\]\(([^)\s]+)\)", text):
+            if re.match(r"^[a-z][a-z0-9+.-]*:", target):  # https:, mailto: ...
+                continue
+            links += 1
+            path, _, anchor = target.partition("#")
+            resolved = name if not path else os.path.normpath(os.path.join(os.path.dirname(name), path))
+            if resolved not in names and resolved.rstrip("/") not in tracked_dirs:
+                broken.append(f"{name}: {target} (no such file)")
+            elif anchor and resolved in markdown and anchor not in anchors(resolved):
+                broken.append(f"{name}: {target} (no such heading)")
+    assert links >= 5
+    assert broken == []
