@@ -298,7 +298,8 @@ def test_the_readme_two_process_run_works_as_written(tmp_path):
 
     plant_err, ctl_err = text("plant.err"), text("controller.err")
     assert plant_code == EXIT_FAULT_STOP, f"plant exited {plant_code}:\n{plant_err[-2000:]}"
-    assert "safe stop: the drive tripped" in plant_err and "(code 1)" in plant_err, plant_err[-2000:]
+    # DS_FaultCode 1: no valid DriveCommand within the command timeout.
+    assert "safe stop: the drive tripped" in plant_err and "(code 0x0001)" in plant_err, plant_err[-2000:]
     stats = json.loads(text("controller.out"))
     if ctl_code == 0:
         assert stats["status"] == "until" and stats["stop_reason_name"] == "none", stats
