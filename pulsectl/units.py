@@ -219,3 +219,155 @@ def _name_of(root: pint.Unit) -> str:
     if root.dimensionless:
         return "a pure number"
     return f"a quantity of dimension {root.dimensionality}"
+
+
+# --------------------------------------------------------------------------- values shown to an engineer
+
+#: The units a value is printed in, by symbol, each as the number of it in one SI unit
+#: (``pulsectl design``'s units: mm, mm/s, ms, kg/s, t/h, m², m³; µm for a particle's size,
+#: % for a ratio). :func:`format_si` is the one place an SI float becomes such text.
+PER_SI: dict[str, float] = {
+    "µm": 1e6,
+    "mm": 1e3,
+    "m": 1.0,
+    "mm/s": 1e3,
+    "m/s": 1.0,
+    "m²": 1.0,
+    "m³": 1.0,
+    "ms": 1e3,
+    "s": 1.0,
+    "h": 1.0 / 3600.0,
+    "kg": 1.0,
+    "kg/s": 1.0,
+    "t/h": 3.6,
+    "Hz": 1.0,
+    "Pa": 1.0,
+    "°": 180.0 / math.pi,
+    "kg/m³": 1.0,
+    "Pa·s": 1.0,
+    "kg·m": 1.0,
+    "%": 100.0,
+    "": 1.0,
+}
+
+#: The unit a quantity of each dimension of :data:`DIMENSIONS` is printed in.
+SHOWN_UNITS: dict[str, str] = {
+    "length": "mm",
+    "angle": "°",
+    "time": "s",
+    "mass": "kg",
+    "pressure": "Pa",
+    "velocity": "m/s",
+    "volume": "m³",
+    "density": "kg/m³",
+    "viscosity": "Pa·s",
+    "frequency": "Hz",
+    "static_moment": "kg·m",
+}
+#: Lengths below this (SI, m) are printed in µm: a particle's size, not a hopper's.
+FINE_LENGTH_M = 1e-4
+
+#: The SI suffix of a column or key name (``gap_width_m``) and the unit its values are printed in,
+#: longest suffix first; a name with none of them is a pure number.
+_SUFFIX_UNITS = (
+    ("_kg_m3", "kg/m³"),
+    ("_kg_s", "kg/s"),
+    ("_m_s", "mm/s"),
+    ("_m2", "m²"),
+    ("_m3", "m³"),
+    ("_hz", "Hz"),
+    ("_pa", "Pa"),
+    ("_kg", "kg"),
+    ("_s", "s"),
+    ("_m", "mm"),
+)
+
+
+def shown_unit(dimension: str, typical_si: float | None = None) -> str:
+    """The unit a quantity of ``dimension`` is printed in; ``""`` for a pure number.
+
+    ``typical_si`` picks µm for a length below :data:`FINE_LENGTH_M` (a table chooses one unit
+    for a column from its nominal value, so that every row of it reads in the same unit).
+
+    >>> shown_unit("length", 33e-6), shown_unit("length", 0.16), shown_unit("volume"), shown_unit("number")
+    ('µm', 'mm', 'm³', '')
+    """
+    unit = SHOWN_UNITS.get(dimension, "")
+    if unit == "mm" and typical_si is not None and abs(typical_si) < FINE_LENGTH_M:
+        return "µm"
+    return unit
+
+
+def dimension_of(si_unit: str) -> str:
+    """The dimension of :data:`DIMENSIONS` whose SI unit is ``si_unit``; ``"number"`` for any other.
+
+    >>> dimension_of("m^3"), dimension_of("rad"), dimension_of("")
+    ('volume', 'angle', 'number')
+    """
+    return next((name for name, d in DIMENSIONS.items() if d.si_unit == si_unit), "number")
+
+
+def column_unit(name: str) -> str:
+    """The unit the values of an SI-suffixed column are printed in: ``gap_velocity_m_s`` -> mm/s.
+
+    >>> column_unit("outlet_mass_flow_kg_s"), column_unit("gap_width_m"), column_unit("level_psi")
+    ('kg/s', 'mm', '')
+    """
+    return split_column(name)[1]
+
+
+def split_column(name: str) -> tuple[str, str]:
+    """An SI-suffixed column's name without its suffix, and the unit its values are printed in.
+
+    >>> split_column("gap_velocity_m_s"), split_column("bridged")
+    (('gap_velocity', 'mm/s'), ('bridged', ''))
+    """
+    for suffix, unit in _SUFFIX_UNITS:
+        if name.endswith(suffix) and len(name) > len(suffix):
+            return name[: -len(suffix)], unit
+    return name, ""
+
+
+def in_unit(si_value: float, unit: str) -> float:
+    """An SI value in ``unit``, a key of :data:`PER_SI`: ``in_unit(4.5e-05, "µm")`` is 45."""
+    return si_value * PER_SI[unit]
+
+
+def format_si(si_value: float, unit: str, spec: str = ".4g") -> str:
+    """An SI value written in ``unit`` (a key of :data:`PER_SI`), its number formatted by ``spec``.
+
+    >>> format_si(4.48936e-05, "µm", ".2f"), format_si(0.16, "mm", ".1f"), format_si(0.975, "%", ".1f")
+    ('44.89 µm', '160.0 mm', '97.5 %')
+    >>> format_si(0.0615, "")
+    '0.0615'
+    """
+    number = format(in_unit(si_value, unit), spec)
+    return f"{number} {unit}" if unit else number
+
+
+def column_spec(typical: float, significant: int = 4) -> str:
+    """A fixed-point format giving ``typical`` (in the printed unit) ``significant`` digits, so
+    that every row of a table's column has the same decimals.
+
+    >>> column_spec(33.0), column_spec(1.0), column_spec(0.0444), column_spec(0.0)
+    ('.2f', '.3f', '.5f', '.4f')
+    """
+    if not math.isfinite(typical) or typical == 0.0:
+        return f".{significant}f"
+    return f".{max(0, significant - 1 - math.floor(math.log10(abs(typical))))}f"
+
+
+def si_suffix(dimension: str) -> str:
+    """The suffix naming the SI unit of ``dimension`` in a CSV column: ``_m``, ``_m3``, ``_kg_m3``, ``_m_s``;
+    ``""`` for a pure number. Sweep's ``hopper.gap_width_m`` and truths' ``permeation_size_m`` use it.
+
+    >>> si_suffix("length"), si_suffix("volume"), si_suffix("velocity"), si_suffix("number")
+    ('_m', '_m3', '_m_s', '')
+    """
+    return unit_suffix(DIMENSIONS[dimension].si_unit) if dimension in DIMENSIONS else ""
+
+
+def unit_suffix(si_unit: str) -> str:
+    """The suffix of a column of values in ``si_unit`` (a :class:`Dimension`'s ``si_unit``): ``kg/m^3`` ->
+    ``_kg_m3``; ``""`` for no unit."""
+    return "_" + si_unit.replace("^", "").replace("/", "_").replace("*", "") if si_unit else ""

@@ -82,11 +82,7 @@ class Variation:
     @property
     def si_column(self) -> str:
         """The CSV column of the SI values: ``hopper.gap_width_m``, ``powder.porosity``."""
-        return (
-            f"{self.key}_{self.unit.replace('^', '').replace('/', '_').replace('*', '')}"
-            if self.unit
-            else self.key
-        )
+        return self.key + units.unit_suffix(self.unit)
 
 
 def parse_vary(text: str) -> Variation:

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from pulsectl import units
 from pulsectl.analysis.parallel import Interrupted, Runner
 from pulsectl.analysis.uncertainty import ParameterSamples, sample_parameters
 from pulsectl.errors import ScenarioError
@@ -123,7 +124,9 @@ class TruthBatch:
         }
 
     def csv_columns(self) -> list[str]:
-        return ["truth", *self.draws.names, *TruthRow.COLUMNS]
+        """``truth``, the drawn parameters named with their SI unit (``permeation_size_m``,
+        ``volume_below_gap_m3``, ``k_inf``: :func:`parameter_column`), then :attr:`TruthRow.COLUMNS`."""
+        return ["truth", *(parameter_column(n) for n in self.draws.names), *TruthRow.COLUMNS]
 
     def csv_rows(self) -> list[list[Any]]:
         return [
@@ -150,6 +153,15 @@ def _spread(x: np.ndarray) -> dict[str, float | None]:
         "p95": float(np.percentile(x, 95)),
         "max": float(np.max(x)),
     }
+
+
+def parameter_column(name: str) -> str:
+    """The CSV column of an uncertain parameter's SI values: its name and its unit's suffix.
+
+    >>> parameter_column("permeation_size"), parameter_column("v_c"), parameter_column("k_inf")
+    ('permeation_size_m', 'v_c_m_s', 'k_inf')
+    """
+    return name + units.si_suffix(UNCERTAIN_PARAMETERS[name].kind)
 
 
 def draw_truths(scenario: Scenario, n: int, *, seed: int | None = None) -> ParameterSamples:
@@ -270,23 +282,36 @@ def simulate_truths(
 
 
 def format_truths(batch: TruthBatch, files: Sequence[Any] = ()) -> str:
-    """The table of ``simulate --truths``: one line a truth, then the counts."""
-    names = batch.draws.names
-    head = " ".join(f"{n[:16]:>16}" for n in names)
-    sc, draws = batch.scenario, batch.draws
+    """The table of ``simulate --truths``: one line a truth, then the counts.
+
+    Under the header a row of units: the drawn parameters in an engineer's unit
+    (:func:`pulsectl.units.shown_unit` of the nominal value: d_eff in µm, the amplitude in mm,
+    the volume in m³), the flows in kg/s and their ratio in %; truths.csv and --json keep SI.
+    """
+    names, draws = batch.draws.names, batch.draws
+    shown = [units.shown_unit(UNCERTAIN_PARAMETERS[n].kind, draws.nominal[j]) for j, n in enumerate(names)]
+    specs = [units.column_spec(units.in_unit(draws.nominal[j], u)) for j, u in enumerate(shown)]
+    widths = [max(len(n), 9) for n in names]
+    head = " ".join(f"{n:>{w}}" for n, w in zip(names, widths, strict=True))
+    unit_row = " ".join(f"{u:>{w}}" for u, w in zip(shown, widths, strict=True))
+    sc = batch.scenario
     lines = [
         f"{sc.name}  ({sc.source}): {len(batch.rows)} truths drawn from [uncertainty] "
         f"(seed {draws.seed}, {draws.distribution}), controller: {sc.control.mode} on the nominal design",
         "",
         f"truth {head}   max Ψ  Ψ cyc≥3  within  throughput  true ṁ_II  ratio",
+        f"{'':5} {unit_row}  {'':6}  {'':7}  {'':6}  {'kg/s':>10}  {'kg/s':>9}  {'%':>5}",
     ]
     for r in batch.rows:
-        values = " ".join(f"{r.parameters[n]:>16.6g}" for n in names)
+        values = " ".join(
+            f"{format(units.in_unit(r.parameters[n], u), spec):>{w}}"
+            for n, u, spec, w in zip(names, shown, specs, widths, strict=True)
+        )
         later = "-" if r.max_psi_from_cycle_3 is None else f"{r.max_psi_from_cycle_3:.4f}"
-        ratio = "-" if r.throughput_ratio is None else f"{r.throughput_ratio:.3f}"
+        ratio = "-" if r.throughput_ratio is None else format(units.in_unit(r.throughput_ratio, "%"), ".1f")
         lines.append(
             f"{r.index:5d} {values}  {r.max_psi:.4f}  {later:>7}  {'yes' if r.within_psi_max else 'NO':>6}"
-            f"  {r.mean_throughput_kg_s:8.4f}  {r.true_outlet_mass_flow_kg_s:9.4f}  {ratio:>5}"
+            f"  {r.mean_throughput_kg_s:10.4f}  {r.true_outlet_mass_flow_kg_s:9.4f}  {ratio:>5}"
         )
     s = batch.summary()
     mp, tr = s["max_psi"], s["throughput_ratio"]
@@ -296,8 +321,9 @@ def format_truths(batch: TruthBatch, files: Sequence[Any] = ()) -> str:
         f"max Ψ            mean {mp['mean']:.4f}, p95 {mp['p95']:.4f}, max {mp['max']:.4f}",
     ]
     if tr["mean"] is not None:
+        pct = {k: units.format_si(tr[k], "%", ".1f") for k in ("mean", "p5", "min")}
         lines.append(
-            f"throughput/ṁ_II  mean {tr['mean']:.4f}, p5 {tr['p5']:.4f}, min {tr['min']:.4f} "
+            f"throughput/ṁ_II  mean {pct['mean']}, p5 {pct['p5']}, min {pct['min']} "
             "(the true ṁ_II of each truth)"
         )
     for i, path in enumerate(files):

@@ -8,7 +8,9 @@ import os
 import sys
 from pathlib import Path
 
+from pulsectl import units
 from pulsectl.analysis.calibration import (
+    KINDS,
     LOSSES,
     CalibrationResult,
     calibrate,
@@ -164,15 +166,26 @@ class ProgressBar:
 
 
 def format_calibration(r: CalibrationResult, written: str | None) -> str:
-    """The table of ``pulsectl calibrate``: fitted keys, standard errors, residuals, warnings."""
+    """The table of ``pulsectl calibrate``: fitted keys, standard errors, residuals, warnings.
+
+    Values are printed in an engineer's unit (:func:`pulsectl.units.shown_unit` of the key's
+    dimension and its initial value: d_eff in µm, a width in mm, a volume in m³); ``--json`` and
+    calibration.json keep SI.
+    """
+    shown = [units.shown_unit(units.dimension_of(k.unit), r.initial[i]) for i, k in enumerate(r.keys)]
+
+    def number(x: float, i: int, spec: str = ".6g") -> str:
+        return format(units.in_unit(x, shown[i]), spec)
+
     lines = [f"{r.scenario.source.split(' with ')[0]}: {r.evaluations} model evaluations", ""]
     lines.append(f"{'key':28} {'initial':>14} {'fitted':>14} {'std error':>12}  unit")
     for i, k in enumerate(r.keys):
         if r.bound_of(i) is not None:
             se = "at bound"
         else:
-            se = "-" if r.std_errors is None else f"{r.std_errors[i]:.4g}"
-        lines.append(f"{k.key:28} {r.initial[i]:>14.6g} {r.values[i]:>14.6g} {se:>12}  {k.unit}")
+            se = "-" if r.std_errors is None else number(r.std_errors[i], i, ".4g")
+        initial, fitted = number(r.initial[i], i), number(r.values[i], i)
+        lines.append(f"{k.key:28} {initial:>14} {fitted:>14} {se:>12}  {shown[i]}".rstrip())
     if r.correlation is not None and len(r.keys) > 1:
         lines += ["", "correlation (in --fit order; - where a key has no standard error):"]
         lines += [
@@ -180,8 +193,8 @@ def format_calibration(r: CalibrationResult, written: str | None) -> str:
             for row in r.correlation
         ]
     profiled = [
-        f"  {k.key}: [{iv['low']:.6g}, {iv['high']:.6g}] {k.unit}".rstrip()
-        for k, iv in zip(r.keys, r.intervals or [], strict=False)
+        f"  {k.key}: [{number(iv['low'], i)}, {number(iv['high'], i)}] {shown[i]}".rstrip()
+        for i, (k, iv) in enumerate(zip(r.keys, r.intervals or [], strict=False))
         if iv["method"] == "profile likelihood"
     ]
     if profiled:
@@ -190,11 +203,18 @@ def format_calibration(r: CalibrationResult, written: str | None) -> str:
             "95 % intervals by profile likelihood (the cost is not quadratic within ±2 SE):",
             *profiled,
         ]
-    lines += ["", "residuals (fitted − measured, in the measured unit):"]
+    lines += ["", "residuals (fitted − measured):"]
     for res in r.residuals:
-        line = f"  {res['file']}: {res['kind']}, {res['n']} rows, {res['column']} rms {res['rms']:.4g}"
+        unit = KINDS[res["kind"]].misfit_unit(res["column"])
+        line = (
+            f"  {res['file']}: {res['kind']}, {res['n']} rows, {res['column']} rms "
+            f"{units.format_si(res['rms'], unit)}"
+        )
         if res.get("noise_from") in ("stated", "scatter") and res.get("reduced_chi2") is not None:
-            line += f" (noise {res['noise']:.4g} {res['noise_from']}, reduced χ² {res['reduced_chi2']:.3g})"
+            line += (
+                f" (noise {units.format_si(res['noise'], unit)} {res['noise_from']}, "
+                f"reduced χ² {res['reduced_chi2']:.3g})"
+            )
         lines.append(line)
     lines += ["", f"identifiable: {'yes' if r.identifiable else 'no'}"]
     lines += [f"WARNING: {w}" for w in r.warnings]

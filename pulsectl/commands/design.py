@@ -14,6 +14,7 @@ from pulsectl.commands.options import load_checked
 from pulsectl.files import dumps_json
 from pulsectl.scenario.adapters import design_scenario
 from pulsectl.scenario.settings import Scenario
+from pulsectl.units import format_si
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -64,12 +65,13 @@ def format_design(scenario: Scenario, d: HopperDesign) -> str:
     rows: list[str] = [
         f"{scenario.name}  ({scenario.source})",
         "",
-        f"vibration        {drive.frequency_hz:g} Hz x {drive.amplitude_m * 1e3:g} mm -> "
+        f"vibration        {format_si(drive.frequency_hz, 'Hz', 'g')} x "
+        f"{format_si(drive.amplitude_m, 'mm', 'g')} -> "
         f"v_peak {d.peak_velocity_m_s:.3f} m/s, {accel_g:.2f} g",
         "                 (f and A act on b_min only through v_peak = 2π·f·A; the acceleration does "
         "not enter)",
-        f"b_min at rest    wedge (gap) {d.b_min_rest_wedge_m * 1e3:.0f} mm, "
-        f"cone (outlet) {d.b_min_rest_cone_m * 1e3:.0f} mm",
+        f"b_min at rest    wedge (gap) {format_si(d.b_min_rest_wedge_m, 'mm', '.0f')}, "
+        f"cone (outlet) {format_si(d.b_min_rest_cone_m, 'mm', '.0f')}",
         *_jenike_rows(d),
         *_shear_test_rows(scenario),
         "",
@@ -80,19 +82,20 @@ def format_design(scenario: Scenario, d: HopperDesign) -> str:
         return f"{label:18}{fmt(attr(d.gap)):>16}{fmt(attr(d.outlet)):>18}"
 
     def mm(x: float) -> str:
-        return f"{x * 1e3:.1f} mm"
+        return format_si(x, "mm", ".1f")
 
     rows += [
         line("width", mm, lambda b: b.width_m),
         line("b_min vibrated", mm, lambda b: b.b_min_m),
-        line("area", lambda x: f"{x:.4f} m²", lambda b: b.area_m2),
-        line("v_st", lambda x: f"{x * 1e3:.2f} mm/s", lambda b: b.velocity_m_s),
-        line("t76", lambda x: "bridges" if x is None else f"{x * 1e3:.2f} ms", lambda b: b.t76_s),
-        line("mass flow", lambda x: f"{x:.3f} kg/s", lambda b: b.mass_flow_kg_s),
+        line("area", lambda x: format_si(x, "m²", ".4f"), lambda b: b.area_m2),
+        line("v_st", lambda x: format_si(x, "mm/s", ".2f"), lambda b: b.velocity_m_s),
+        line("t76", lambda x: "bridges" if x is None else format_si(x, "ms", ".2f"), lambda b: b.t76_s),
+        line("mass flow", lambda x: format_si(x, "kg/s", ".3f"), lambda b: b.mass_flow_kg_s),
         line("Re (Eq. 10)", lambda x: f"{x:.3g}", lambda b: b.reynolds),
         line("regime", lambda x: x or "-", lambda b: b.regime_dict()["regime"]),
         "",
-        f"volume below gap {d.hopper_volume_m3:.4f} m³ ({full_kg:.1f} kg full)",
+        f"volume below gap {format_si(d.hopper_volume_m3, 'm³', '.4f')} "
+        f"({format_si(full_kg, 'kg', '.1f')} full)",
     ]
     if not d.bridges_at_rest["gap"]:
         rest = d.gap_at_rest
@@ -132,7 +135,8 @@ def format_design(scenario: Scenario, d: HopperDesign) -> str:
         rows.append("mean throughput  not given: the closed form does not hold (warnings below)")
     else:
         rows.append(
-            f"mean throughput  {d.mean_throughput_kg_s:.3f} kg/s ({d.mean_throughput_kg_s * 3.6:.2f} t/h)"
+            f"mean throughput  {format_si(d.mean_throughput_kg_s, 'kg/s', '.3f')} "
+            f"({format_si(d.mean_throughput_kg_s, 't/h', '.2f')})"
         )
     if d.mean_throughput_kg_s is None:
         rows.append(f"silo ({d.silo_fill_volume_m3:g} m³)    time to empty not given (simulate gives it)")

@@ -422,6 +422,39 @@ def test_shipped_example_data_give_back_the_hidden_values(capsys):
         assert abs(p[key]["value"] - truth) < 3 * p[key]["std_error"], (key, p[key])
 
 
+def test_the_table_prints_an_engineers_units_and_the_json_stays_si(capsys):
+    """The README's fit: d_eff in µm (the JSON's metres × 1e6), the volume in m³, each residual in
+    its column's unit (gap velocity in mm/s: the JSON's rms in m/s × 1e3), to the printed digits."""
+    data = ROOT / "scenarios" / "data"
+    argv = ["calibrate", str(RIG_A), "--data", str(data / "rig_a_steady_flows.csv")]
+    argv += ["--data", str(data / "rig_a_cycle_times.csv"), "--no-progress"]
+    argv += ["--fit", "powder.permeation_size,hopper.volume_below_gap"]
+    assert main([*argv, "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert main(argv) == 0
+    table = capsys.readouterr().out
+    rows = {
+        line.split()[0]: line.split()
+        for line in table.splitlines()
+        if line.startswith(("powder.", "hopper."))
+    }
+    for key, unit, factor in (("powder.permeation_size", "µm", 1e6), ("hopper.volume_below_gap", "m³", 1.0)):
+        p = payload["parameters"][key]
+        _, initial, fitted, se, shown = rows[key]
+        assert shown == unit and p["unit"] in ("m", "m^3")  # the JSON names the SI unit
+        assert float(fitted) == pytest.approx(p["value"] * factor, rel=5e-6)  # 6 digits
+        assert float(initial) == pytest.approx(p["initial"] * factor, rel=5e-6)
+        assert float(se) == pytest.approx(p["std_error"] * factor, rel=5e-4)  # 4 digits
+    assert "e-05" not in table  # no SI float of a particle size is left
+    for res in payload["residuals"]:
+        unit, factor = {"gap_velocity_m_s": ("mm/s", 1e3), "outlet_mass_flow_kg_s": ("kg/s", 1.0)}.get(
+            res["column"], ("s", 1.0)
+        )
+        (line,) = [x for x in table.splitlines() if f"{res['column']} rms" in x]
+        number, printed_unit = line.split(" rms ")[1].split()[:2]
+        assert printed_unit == unit and float(number) == pytest.approx(res["rms"] * factor, rel=5e-4)
+
+
 def test_a_level_probe_with_the_drive_edges_gives_the_volume_below_gap(rig_a):
     """Load cells plus level_psi (σ 0.01) and drive_on: V_hopper = 0.030 m³ back within 3 σ."""
     fixed = parse_scenario(apply_overrides(rig_a.raw, {"control.t_op": "10 s", "control.t_idle": "20 s"}))

@@ -90,7 +90,9 @@ def test_the_users_fit_at_a_bound_warns_and_reports_no_std_error(tmp_path, capsy
     assert main(argv) == 0
     table = capsys.readouterr().out
     (row,) = [x for x in table.splitlines() if x.startswith("powder.permeation_size")]
-    assert row.split()[-2:] == ["bound", "m"] and "at bound" in row
+    fields = row.split()  # key, initial, fitted, "at bound", unit: d_eff in µm, the JSON in m
+    assert fields[-2:] == ["bound", "µm"] and "at bound" in row
+    assert float(fields[2]) == pytest.approx(p["value"] * 1e6, rel=1e-5)  # printed to 6 digits
     assert "identifiable: no" in table and f"WARNING: {warning}" in table
     assert "nan" not in table
 
@@ -196,6 +198,7 @@ def test_readme_and_help_show_what_the_user_sees(rig_a, shipped, capsys):
 
 def test_a_ctrl_c_whose_best_point_is_at_a_bound_says_so(rig_a, shipped):
     """Interrupted once the first stage has reached 40 µm: the best point is at it, the warning says so."""
+
     def stop(n, cost):
         if n == 30:
             raise KeyboardInterrupt

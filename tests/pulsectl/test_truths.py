@@ -178,13 +178,33 @@ def test_the_cli_prints_the_table_and_writes_the_files(tmp_path, capsys, monkeyp
     assert "keep max Ψ <= 0.8" in text
     with open(out / "truths.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 4 and "permeation_size" in rows[0] and "throughput_ratio" in rows[0]
+    assert len(rows) == 4 and "throughput_ratio" in rows[0]
     saved = json.loads((out / "truths.json").read_text())
     assert saved["summary"]["truths"] == 4 and saved["summary"]["seed"] == 2
     assert main([*argv, "--seed", "2", "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)  # strict JSON
     assert printed == saved
     assert [r["max_psi"] for r in printed["truths"]] == [float(r["max_psi"]) for r in rows]
+    # The CSV names each drawn parameter with its SI unit and holds the JSON's SI value.
+    columns = {"permeation_size": "permeation_size_m", "k_inf": "k_inf", "v_c": "v_c_m_s"}
+    columns |= {"volume_below_gap": "volume_below_gap_m3", "amplitude": "amplitude_m"}
+    assert list(rows[0])[1:6] == list(columns.values())
+    for row, truth in zip(rows, printed["truths"], strict=True):
+        for name, column in columns.items():
+            assert float(row[column]) == truth["parameters"][name]
+    # The table: a row of units under the header, each value the SI one in it to the printed digits.
+    lines = text.splitlines()
+    (i,) = [n for n, line in enumerate(lines) if line.startswith("truth ")]
+    units_row = lines[i + 1].split()
+    assert units_row == ["µm", "m/s", "m³", "mm", "kg/s", "kg/s", "%"]  # k_inf and Ψ are pure numbers
+    factors = {"permeation_size": 1e6, "k_inf": 1.0, "v_c": 1.0, "volume_below_gap": 1.0, "amplitude": 1e3}
+    for line, truth in zip(lines[i + 2 : i + 6], printed["truths"], strict=True):
+        cells = line.split()
+        assert int(cells[0]) == truth["index"]
+        for cell, (name, factor) in zip(cells[1:6], factors.items(), strict=True):
+            digits = len(cell.partition(".")[2])
+            assert float(cell) == pytest.approx(truth["parameters"][name] * factor, abs=0.51 * 10**-digits)
+        assert float(cells[-1]) == pytest.approx(truth["throughput_ratio"] * 100, abs=0.051)  # %
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from pulsectl import units
 from pulsectl.analysis.calibration.errors import CalibrationError
 from pulsectl.analysis.calibration.model import row_model, trace_model
 from pulsectl.analysis.calibration.uncertainty import scatter_sigma
@@ -108,15 +109,24 @@ class DataKind:
     required: ClassVar[tuple[str, ...]]
     measured: ClassVar[tuple[str, ...]]
     optional: ClassVar[tuple[str, ...]] = ()
-    #: The column a plot puts on its x axis, and its label.
+    #: The column a plot puts on its x axis, and its name there (the unit is the column's, :meth:`unit`).
     x_column: ClassVar[str] = "gap_width_m"
-    x_label: ClassVar[str] = "gap width (m)"
+    x_label: ClassVar[str] = "gap width"
     #: A trace is drawn as a line, rows as points.
     line_plot: ClassVar[bool] = False
     #: Rows in time order: their residuals may be correlated (:func:`.uncertainty.autocorrelation_time`).
     ordered: ClassVar[bool] = False
     #: A penalty, not a measurement with a noise: no goodness of fit, no inflation.
     penalty: ClassVar[bool] = False
+
+    def unit(self, column: str) -> str:
+        """The unit a column's values are printed and plotted in (:func:`pulsectl.units.column_unit`
+        of its SI suffix: ``gap_velocity_m_s`` in mm/s); ``""`` for a pure number."""
+        return units.column_unit(column)
+
+    def misfit_unit(self, column: str) -> str:
+        """The unit a column's misfit (:meth:`misfit`, SI) is printed in: the column's own."""
+        return self.unit(column)
 
     def features(self, ds) -> set[str]:
         """What this data set offers an identifiability advice: its kind, and optional columns it has."""
@@ -178,7 +188,7 @@ class LoadCellTrace(DataKind):
     measured = ("load_cell_mass_kg", "level_psi")
     optional = ("drive_on", "level_psi")
     x_column = "t_s"
-    x_label = "t (s)"
+    x_label = "t"
     line_plot = True
     ordered = True
 
@@ -256,6 +266,10 @@ class Bridging(_Rows):
     def sigma(self, ds, column: str) -> tuple[np.ndarray, str]:
         s = ds.sigma("gap_width_m")
         return (s if s is not None else np.full(ds.n, BRIDGING_SCALE_M)), "penalty"
+
+    def misfit_unit(self, column: str) -> str:
+        """A length: the misfit is the margin on the wrong side of b_min (:meth:`misfit`), not 0/1."""
+        return units.column_unit("gap_width_m")
 
     def _sign(self, ds) -> np.ndarray:
         return np.where(ds.columns["bridged"] == 1, 1.0, -1.0)
