@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from pulsectl import units
 from pulsectl.analysis.calibration.kinds import KINDS
 from pulsectl.analysis.calibration.result import CalibrationResult
 from pulsectl.files import dumps_toml, new_figure, save_png
@@ -72,21 +73,48 @@ def calibration_figure(result: CalibrationResult):
     for j, s in enumerate(result.series):
         top, bottom = axes[0][j], axes[1][j]
         kind = KINDS[s["kind"]]
-        line, xlabel = kind.line_plot, kind.x_label
+        line = kind.line_plot
+        x_unit, y_unit = kind.unit(kind.x_column), kind.unit(s["column"])
+        x = units.in_unit(np.asarray(s["x"], dtype=float), x_unit)
+        measured = units.in_unit(np.asarray(s["measured"], dtype=float), y_unit)
+        fitted = units.in_unit(np.asarray(s["fitted"], dtype=float), y_unit)
+        xlabel, ylabel = _label(kind.x_label, x_unit), _label(units.split_column(s["column"])[0], y_unit)
         if line:
-            top.plot(s["x"], s["measured"], ".", ms=2, label="measured")
-            top.plot(s["x"], s["fitted"], "-", label="fitted")
+            top.plot(x, measured, ".", ms=2, label="measured")
+            top.plot(x, fitted, "-", label="fitted")
         else:
-            top.plot(s["x"], s["measured"], "o", label="measured")
-            top.plot(s["x"], s["fitted"], "x", label="fitted")
+            top.plot(x, measured, "o", label="measured")
+            top.plot(x, fitted, "x", label="fitted")
         top.set_title(f"{os.path.basename(s['file'])}: {s['column']}", fontsize=8)
         top.set_xlabel(xlabel)
+        top.set_ylabel(ylabel)
         top.legend(fontsize=7)
-        bottom.plot(s["x"], np.asarray(s["fitted"]) - np.asarray(s["measured"]), "." if line else "o", ms=3)
+        bottom.plot(x, fitted - measured, "." if line else "o", ms=3)
         bottom.axhline(0.0, color="k", lw=0.5)
         bottom.set_xlabel(xlabel)
-        bottom.set_ylabel("fitted − measured")
+        bottom.set_ylabel(_label("fitted − measured", y_unit))
+        for ax in (top, bottom):
+            _readable_ticks(ax, x)
     return fig
+
+
+def _label(name: str, unit: str) -> str:
+    return f"{name} ({unit})" if unit else name
+
+
+def _readable_ticks(ax, x: np.ndarray) -> None:
+    """Ticks whose labels do not run together: plain numbers, at most five a side, and where a panel
+    has a single x value (one gap width), a window of ±10 % around it instead of matplotlib's ±1e-5."""
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=5))
+    ax.yaxis.set_major_locator(MaxNLocator(nbins=6))
+    ax.ticklabel_format(axis="both", style="plain", useOffset=False)
+    finite = x[np.isfinite(x)]
+    if finite.size and np.ptp(finite) == 0.0:
+        middle = float(finite[0])
+        half = 0.1 * abs(middle) or 1.0
+        ax.set_xlim(middle - half, middle + half)
 
 
 __all__ = ["calibrated_toml", "calibration_figure", "plot_calibration"]
