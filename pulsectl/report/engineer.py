@@ -26,6 +26,7 @@ import numpy as np
 
 from pulsectl import __version__
 from pulsectl.errors import PulsectlError
+from pulsectl.units import format_si
 
 __all__ = ["SECTIONS", "ReportError", "build_report", "calibration_sources"]
 
@@ -91,11 +92,11 @@ def _table(head: Sequence[str], rows: Sequence[Sequence[Any]], cls: str = "") ->
 
 
 def _mm(x: float | None) -> str:
-    return "—" if x is None or not np.isfinite(x) else f"{x * 1e3:.1f} mm"
+    return "—" if x is None or not np.isfinite(x) else format_si(x, "mm", ".1f")
 
 
 def _flow(x: float) -> str:
-    return f"{x:.3f} kg/s ({x * 3.6:.2f} t/h)"
+    return f"{format_si(x, 'kg/s', '.3f')} ({format_si(x, 't/h', '.2f')})"
 
 
 def _time(x: float | None) -> str:
@@ -139,9 +140,9 @@ def _bottleneck_rows(d: Mapping[str, Any]) -> list[list[str]]:
         ["width", *both(lambda b, r: _mm(b["width_m"]))],
         ["b_min vibrated", *both(lambda b, r: _mm(b["b_min_m"]))],
         ["bridges vibrated", *both(lambda b, r: "yes" if b["bridges"] else "no")],
-        ["area", *both(lambda b, r: f"{b['area_m2']:.4f} m²")],
-        ["v_st", *both(lambda b, r: f"{b['velocity_m_s'] * 1e3:.2f} mm/s")],
-        ["t76", *both(lambda b, r: f"{b['t76_s'] * 1e3:.2f} ms")],
+        ["area", *both(lambda b, r: format_si(b["area_m2"], "m²", ".4f"))],
+        ["v_st", *both(lambda b, r: format_si(b["velocity_m_s"], "mm/s", ".2f"))],
+        ["t76", *both(lambda b, r: format_si(b["t76_s"], "ms", ".2f"))],
         ["mass flow", *both(lambda b, r: _flow(b["mass_flow_kg_s"]))],
         ["Reynolds (Eq. 10)", *both(lambda b, r: f"{r['reynolds']:.3g}" if "reynolds" in r else "—")],
         ["regime", *both(lambda b, r: r.get("regime", "—"))],
