@@ -128,6 +128,11 @@ class DataKind:
         """The unit a column's misfit (:meth:`misfit`, SI) is printed in: the column's own."""
         return self.unit(column)
 
+    def axis_label(self, column: str) -> str:
+        """A plot's label of a measured column: its name without the SI suffix, and its unit."""
+        unit = self.unit(column)
+        return f"{units.split_column(column)[0]} ({unit})" if unit else column
+
     def features(self, ds) -> set[str]:
         """What this data set offers an identifiability advice: its kind, and optional columns it has."""
         return {self.name} | {c for c in self.optional if c in ds.columns}
@@ -270,6 +275,9 @@ class Bridging(_Rows):
     def misfit_unit(self, column: str) -> str:
         """A length: the misfit is the margin on the wrong side of b_min (:meth:`misfit`), not 0/1."""
         return units.column_unit("gap_width_m")
+
+    def axis_label(self, column: str) -> str:
+        return "bridged (1 yes, 0 no)"
 
     def _sign(self, ds) -> np.ndarray:
         return np.where(ds.columns["bridged"] == 1, 1.0, -1.0)

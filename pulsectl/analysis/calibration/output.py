@@ -78,7 +78,7 @@ def calibration_figure(result: CalibrationResult):
         x = units.in_unit(np.asarray(s["x"], dtype=float), x_unit)
         measured = units.in_unit(np.asarray(s["measured"], dtype=float), y_unit)
         fitted = units.in_unit(np.asarray(s["fitted"], dtype=float), y_unit)
-        xlabel, ylabel = _label(kind.x_label, x_unit), _label(units.split_column(s["column"])[0], y_unit)
+        xlabel, ylabel = _label(kind.x_label, x_unit), kind.axis_label(s["column"])
         if line:
             top.plot(x, measured, ".", ms=2, label="measured")
             top.plot(x, fitted, "-", label="fitted")
