@@ -13,9 +13,12 @@ value is set. The state is plain values (:meth:`PlantStepper.snapshot`), seriali
 
 from __future__ import annotations
 
+import atexit
+import ctypes
 import json
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
@@ -48,6 +51,7 @@ class HopperSlave(Fmi2Slave):
         info = json.loads((resources / BUILD_INFO).read_text(encoding="utf-8"))
         self.scenario = load_scenario(resources / info["scenario_file"])
         self.modelName = info["model_identifier"]
+        _release_python_state_before_exit(resources, self.modelName)
         self.version = __version__
         self.description = f"pulsectl hopper plant of {info['source']}: {self.scenario.name}"
         design = design_scenario(self.scenario)
@@ -225,6 +229,46 @@ class HopperSlave(Fmi2Slave):
                 stepper.restore(state["stepper"])
         except (KeyError, TypeError, ValueError) as exc:
             self._refuse("state", f"the FMU state cannot be restored ({type(exc).__name__}: {exc})")
+
+
+#: The FMU binaries whose pythonfmu interpreter state is released at this interpreter's exit.
+_RELEASED_AT_EXIT: dict[str, ctypes.CDLL] = {}
+
+
+def _release_python_state_before_exit(resources: Path, model_identifier: str) -> None:
+    """Have pythonfmu's Linux binary drop its interpreter state at this Python's exit, not after.
+
+    pythonfmu 0.7.0's binary (src/pythonfmu/PySlaveInstance.cpp) keeps a namespace-scope
+    ``std::shared_ptr<PyState> pyState`` (line 667) and resets it twice at process exit: its static
+    destructor (registered with ``__cxa_atexit``) frees the PyState block but leaves the pointer in
+    ``pyState``; then ``__attribute__((destructor)) onLibraryUnload`` (line 722) calls
+    ``finalizePythonInterpreter`` (line 693), whose ``pyState = nullptr`` decrements the use count
+    of the freed block (a ``lock xadd`` 8 bytes into it, where glibc keeps a free chunk's ``bk``
+    link or its tcache key), so the process aborts now and then at exit, in a later ``free``
+    ("corrupted double-linked list", exit -6), depending on which bin the block went to.
+    The order would be harmless at ``dlclose``, but the binary is never unloaded: its libstdc++
+    STB_GNU_UNIQUE symbols make it NODELETE, so FMPy's ``freeLibrary`` leaves it for ``exit``.
+    Calling the binary's exported ``finalizePythonInterpreter`` ourselves from an ``atexit`` hook,
+    while ``pyState`` is still alive, empties it; both exit-time resets then do nothing. Where Python
+    was started by pythonfmu itself (a C importer), the hook runs inside that reset, on the
+    interpreter's thread, after the use count has already dropped: it only empties ``pyState``.
+    Windows (DllMain runs before the DLL's static destructors) and a binary not loaded from
+    ``binaries/linux64`` (RTLD_NOLOAD finds nothing: we never load a second copy) are left alone.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    library = os.path.normpath(resources / ".." / "binaries" / "linux64" / f"{model_identifier}.so")
+    if library in _RELEASED_AT_EXIT:
+        return
+    try:
+        binary = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
+        finalize = binary.finalizePythonInterpreter
+    except (OSError, AttributeError):  # not loaded from there, or not pythonfmu's binary
+        return
+    finalize.restype = None
+    finalize.argtypes = []
+    _RELEASED_AT_EXIT[library] = binary
+    atexit.register(finalize)
 
 
 def _resource_path(resources: str | None) -> str:

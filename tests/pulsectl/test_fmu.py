@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -470,3 +471,78 @@ def test_running_an_fmu_needs_no_pythonfmu_installed(fmus, tmp_path):
         load_scenario(ROOT / "scenarios" / "rig_a_gap160.toml").initial_mass_kg
     )
     assert Path(where).parent.parent.name == "resources"  # the FMU's own copy
+
+
+#: What a child Python prints of pythonfmu's ``(anonymous namespace)::pyState`` (a
+#: ``std::shared_ptr<PyState>``: the object's pointer, then its control block's) in the binary of an
+#: FMU unzipped at argv[1]: once after simulating, once from the last atexit hook (registered first).
+#: The addresses come from the binary's own symbol table (.symtab, pythonfmu ships it unstripped),
+#: placed by the exported fmi2GetVersion's run-time address.
+_PYSTATE_PROBE = r"""
+import atexit, ctypes, os, struct, sys
+
+def symbols(path, names):
+    data = open(path, "rb").read()
+    shoff, = struct.unpack_from("<Q", data, 0x28)
+    shentsize, shnum = struct.unpack_from("<HH", data, 0x3A)
+    sections = [struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize) for i in range(shnum)]
+    found = {}
+    for _, kind, _, _, offset, size, link, _, _, entsize in sections:
+        if kind != 2:  # SHT_SYMTAB
+            continue
+        strtab = sections[link][4]
+        for at in range(offset, offset + size, entsize):
+            name_at, _, _, _, value, _ = struct.unpack_from("<IBBHQQ", data, at)
+            name = data[strtab + name_at:data.index(b"\0", strtab + name_at)].decode()
+            if name in names:
+                found[name] = value
+    return found
+
+unzipped = sys.argv[1]
+[library] = [os.path.join(unzipped, "binaries", "linux64", n)
+             for n in os.listdir(os.path.join(unzipped, "binaries", "linux64"))]
+PYSTATE = "_ZN12_GLOBAL__N_17pyStateE"
+where = symbols(library, {PYSTATE, "fmi2GetVersion"})
+
+def show(when):
+    binary = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
+    base = ctypes.cast(binary.fmi2GetVersion, ctypes.c_void_p).value - where["fmi2GetVersion"]
+    pointer, block = (ctypes.c_void_p.from_address(base + where[PYSTATE] + 8 * i).value or 0 for i in (0, 1))
+    uses = ctypes.c_int.from_address(block + 8).value if block else 0
+    print(when, pointer, block, uses, flush=True)
+
+if PYSTATE in where:
+    atexit.register(show, "exit")
+from fmpy import simulate_fmu
+simulate_fmu(unzipped, stop_time=2.0, output_interval=1.0)
+if PYSTATE in where:
+    show("used")
+else:
+    print("no", PYSTATE, "in", library)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the Linux binary's exit order")
+def test_the_fmu_binary_holds_no_python_state_past_the_interpreters_exit(fmus, tmp_path):
+    """pythonfmu 0.7.0's Linux binary resets its ``std::shared_ptr<PyState> pyState`` twice at exit:
+    its static destructor frees the block (leaving the pointer), then its ``__attribute__((destructor))``
+    ``finalizePythonInterpreter`` decrements the freed block's use count: a write into freed memory,
+    fatal about once in 20 runs ("corrupted double-linked list", exit -6). Both are no-ops only where
+    ``pyState`` is already empty when those C exit handlers start, i.e. by the last Python atexit hook.
+    Oracle: the child reads ``pyState`` through the binary's own symbol table: in use (an object 16 bytes
+    into its make_shared block, one owner) after the run, empty at the end of Python's life."""
+    import subprocess
+
+    unzipped = extract(fmus["rig_a_gap160"], unzipdir=str(tmp_path / "unzipped"))
+    done = subprocess.run(
+        [sys.executable, "-c", _PYSTATE_PROBE, unzipped], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = dict((line.split()[0], line.split()[1:]) for line in done.stdout.splitlines())
+    assert "no" not in lines, f"not pythonfmu 0.7's binary, re-check the slave's exit workaround: {lines}"
+    pointer, block, uses = map(int, lines["used"])
+    assert block != 0 and pointer == block + 16 and uses == 1  # the probe reads the live shared_ptr
+    assert list(map(int, lines["exit"])) == [0, 0, 0], (
+        "pythonfmu's pyState outlives the interpreter: exit frees it, then finalizePythonInterpreter "
+        "writes into the freed block (PySlaveInstance.cpp, onLibraryUnload)"
+    )
