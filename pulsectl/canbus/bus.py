@@ -244,8 +244,68 @@ def simulated_bus_pair() -> Iterator[tuple[can.BusABC, can.BusABC]]:
         b.shutdown()
 
 
-def open_log(path: str | None) -> can.Listener | None:
-    """A python-can logger for ``--can-log`` (BLF or ASC by the file's extension), or None."""
+#: Most wall-clock seconds a ``--can-log`` holds frames in memory before they reach the file.
+LOG_FLUSH_PERIOD_S = 1.0
+
+
+class LogWriteError(PulsectlError, OSError):
+    """``--can-log`` could not be written (a full disk, an I/O error): one line naming the file."""
+
+
+class FlushingLog(can.Listener):
+    """A python-can log writer that puts what it holds into the file at least every ``period_s``.
+
+    python-can's ``BLFWriter`` keeps frames in memory until a log container of 128 kB of
+    uncompressed data is full (hours of a node's traffic), and the file object buffers what it
+    writes, so a killed logger left a BLF of 0 bytes. Here, on the first frame at least
+    ``period_s`` (wall clock) after the last flush, the writer's open container is written out
+    whole (``BLFWriter._flush``, its own step when a container is full) and the file flushed:
+    a logger killed at any moment leaves the header and every container up to about
+    ``period_s`` before, which :func:`read_log` decodes (saying the header was never completed).
+    An ASC writer's file is flushed the same way. A write error (ENOSPC) is one
+    :class:`LogWriteError` naming ``--can-log`` and the file.
+    """
+
+    def __init__(self, writer: can.Listener, path: str, period_s: float = LOG_FLUSH_PERIOD_S) -> None:
+        self.writer = writer
+        self.path = path
+        self.period_s = period_s
+        self._last = time.monotonic()
+
+    def _error(self, exc: OSError) -> LogWriteError:
+        return LogWriteError(f"--can-log {self.path}: cannot write: {exc.strerror or exc}")
+
+    def on_message_received(self, msg: can.Message) -> None:
+        try:
+            self.writer.on_message_received(msg)
+            now = time.monotonic()
+            if now - self._last >= self.period_s:
+                self._last = now
+                self.flush()
+        except OSError as exc:
+            raise self._error(exc) from exc
+
+    def flush(self) -> None:
+        """Write out the open container (BLF) and flush the file."""
+        container = getattr(self.writer, "_flush", None)
+        if isinstance(self.writer, can.BLFWriter) and container is not None:
+            container()
+        file = getattr(self.writer, "file", None)
+        if file is not None and not file.closed:
+            file.flush()
+
+    def stop(self) -> None:
+        try:
+            self.writer.stop()
+        except OSError as exc:
+            raise self._error(exc) from exc
+
+
+def open_log(path: str | None) -> FlushingLog | None:
+    """A python-can logger for ``--can-log`` (BLF or ASC by the file's extension), or None.
+
+    It flushes at least every :data:`LOG_FLUSH_PERIOD_S` (:class:`FlushingLog`).
+    """
     if not path:
         return None
     suffix = Path(path).suffix.lower()
@@ -253,7 +313,9 @@ def open_log(path: str | None) -> can.Listener | None:
         raise BusOpenError(f"--can-log must end in {' or '.join(LOG_SUFFIXES)}, got {path!r}")
     try:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        return can.Logger(path)
+        log = FlushingLog(can.Logger(path), path)
+        log.flush()  # the header now: a logger killed before its first period leaves a valid, empty BLF
+        return log
     except OSError as exc:
         raise BusOpenError(f"--can-log: cannot write {path}: {exc.strerror or exc}") from exc
 

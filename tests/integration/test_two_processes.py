@@ -853,3 +853,33 @@ def test_a_node_signalled_twice_still_writes_its_statistics_and_a_whole_log(spaw
         [sys.executable, "-m", "pulsectl", "decode", str(blf)], capture_output=True, text=True, env=node_env()
     )
     assert result.returncode == 0 and "warning" not in result.stderr, result.stderr
+
+
+def test_a_killed_node_leaves_a_can_log_that_decodes_up_to_where_it_stopped(spawn, remote_server, tmp_path):
+    """SIGKILL (no clean-up at all) a few seconds into a plant node's run: its BLF holds the frames
+    up to about one flush period (1 s) before the kill and decodes (python-can's BLFWriter alone
+    left 0 bytes even after 40 s). Oracle: the node sends DriveStatus and HopperSensors every
+    20 ms and 100 ms, so 3 s of it is well over 10 frames of both."""
+    scenario = ROOT / "scenarios" / "rig_a_gap160.toml"
+    blf, out, err = tmp_path / "plant.blf", tmp_path / "plant.json", tmp_path / "plant.stderr"
+    argv = [sys.executable, "-m", "pulsectl", "plant", str(scenario), "-i", "remote", "-c", remote_server]
+    argv += ["--duration", "1e9 s", "--json", "--can-log", str(blf)]
+    with out.open("wb") as o, err.open("wb") as e:
+        plant = spawn(argv, stdout=o, stderr=e, env=node_env())
+    monitor = can.Bus(interface="remote", channel=remote_server, ignore_config=True)
+    try:
+        wait_for_first(monitor, DRIVE_STATUS, plant, err, max(30.0, 5 * STARTUP_BUDGET_S))
+    finally:
+        monitor.shutdown()
+    time.sleep(3.0)
+    plant.send_signal(signal.SIGKILL)
+    assert plant.wait(timeout=30.0) == -signal.SIGKILL
+    frames = read_blf(blf)
+    ids = [f.id for f in frames]
+    assert ids.count(DRIVE_STATUS) > 10 and ids.count(HOPPER_SENSORS) > 10
+    result = subprocess.run(
+        [sys.executable, "-m", "pulsectl", "decode", str(blf)], capture_output=True, text=True, env=node_env()
+    )
+    # It decodes, saying the header was never completed (a killed logger cannot write it).
+    assert result.returncode == 0 and result.stdout.count("DriveStatus") > 10, result.stderr
+    assert "Traceback" not in result.stderr

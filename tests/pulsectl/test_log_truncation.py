@@ -234,3 +234,47 @@ def test_calibrate_can_log_lists_a_cut_or_unfinished_log_in_its_warnings(capsys,
         assert len(mine) == 1 and missing in mine[0], warnings
         n = int(mine[0].split(", ")[1].split()[0])
         assert 0 < n < len(frames)
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc"])
+def test_the_can_log_writer_puts_its_frames_on_disk_while_it_runs(tmp_path, suffix):
+    """``--can-log``'s writer (period 0: a flush on every frame) has every frame so far on disk
+    while it is still open, as a killed node leaves it: python-can's BLFWriter alone holds 128 kB
+    in memory (0 bytes on disk after 40 s of a node). Oracle: the frames given, in order."""
+    from pulsectl.canbus.bus import open_log
+
+    path = tmp_path / f"open{suffix}"
+    log = open_log(str(path))
+    log.period_s = 0.0
+    frames = messages(25)
+
+    def relative(keys):  # an unclosed BLF header has no start time: times count from the first frame
+        return [(round(k[0] - keys[0][0], 6), *k[1:]) for k in keys]
+
+    for i, m in enumerate(frames, start=1):
+        log(m)
+        got, _ = read(path)
+        assert relative(got) == relative([key(f) for f in frames[:i]])
+    log.stop()
+    got, warnings = read(path)
+    assert relative(got) == relative([key(f) for f in frames]) and warnings == []
+
+
+def test_a_full_disk_under_the_can_log_is_one_line_naming_the_option_and_file(tmp_path, monkeypatch):
+    """ENOSPC while the log writes: a LogWriteError naming --can-log and the file, no bare Errno."""
+    import errno
+
+    from pulsectl.canbus.bus import LogWriteError, open_log
+
+    path = tmp_path / "full.blf"
+    log = open_log(str(path))
+    log.period_s = 0.0
+
+    def full(*_args):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(log.writer.file, "write", full)
+    with pytest.raises(LogWriteError) as exc:
+        log(messages(1)[0])
+    text = str(exc.value)
+    assert text == f"--can-log {path}: cannot write: No space left on device" and "\n" not in text
