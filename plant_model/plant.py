@@ -32,6 +32,7 @@ import simpy
 from scipy.optimize import brentq
 
 from plant_model.errors import EventBudgetError, ModelError
+from plant_model.faults import SPIKES_PER_READING, PlantFault
 from plant_model.flows import FlowModel, flow_model_of
 from plant_model.hopper import HopperGeometry
 from plant_model.materials import AIR, Fluid, Powder
@@ -79,6 +80,8 @@ class PlantConfig:
     psi_max: float = 0.8
     initial_psi: float = 0.0
     watch_levels: tuple[float, ...] = ()
+    #: Faults of the sensors and the drive (:mod:`plant_model.faults`).
+    faults: tuple[PlantFault, ...] = ()
 
     def __post_init__(self) -> None:
         if self.outlet_when_idle not in OUTLET_IDLE_BEHAVIOURS:
@@ -94,6 +97,16 @@ class PlantConfig:
         for level in self.watch_levels:
             if not 0.0 < level < 1.0:
                 raise ModelError(f"watch levels must be in (0, 1), got {level!r}")
+        n_switches = len(self.sensors.level_switches)
+        for f in self.faults:
+            i = f.switch_index()
+            missing = n_switches == 0 or (i is not None and i >= n_switches)
+            if f.target.startswith("level_switch") and missing:
+                raise ModelError(
+                    f"{f.target}: the plant has {n_switches} level switch(es); the fault would never apply"
+                )
+            if f.target == "hopper_load_cells" and not self.sensors.hopper_load_cells:
+                raise ModelError("hopper_load_cells: the plant weighs no hopper; the fault would never apply")
 
     def inputs(self) -> PlantInputs:
         """What the flows of this plant depend on (:class:`PlantInputs`)."""
@@ -238,6 +251,12 @@ class HopperPlant:
         self._switches = [config.initial_psi >= x - PSI_TOL for x in config.sensors.level_switches]
         # The hopper's load cells draw from a stream of their own: adding them leaves the others' draws.
         self._hopper_rng = np.random.default_rng([config.sensors.seed, 1])
+        # Faults (plant_model.faults): their draws from a third stream, each one's next edge (its
+        # start, a flicker's turn, its end: an event), the readings held by the stuck ones.
+        self.faults = config.faults
+        self._fault_rng = np.random.default_rng([config.sensors.seed, 2])
+        self._fault_edges = [f.start_s for f in self.faults]
+        self._held: dict[int, float] = {}
         levels = {config.psi_max, *config.sensors.level_switches, *config.watch_levels}
         self._levels = sorted(x for x in levels if 0.0 < x < 1.0)
         # Inventory and time of the state.
@@ -348,7 +367,7 @@ class HopperPlant:
         if changed:
             self._row("")  # the state just before the edge, so the trace steps where the drive does
         self.run_requested, self.commanded_hz = bool(run), f_cmd
-        self._set_target(f_cmd if (run and not self.fault) else 0.0)
+        self._set_target(self._drive_target())
         if changed:
             self._emit("command", run=bool(run), frequency_hz=f_cmd)
         self._poke()
@@ -382,20 +401,27 @@ class HopperPlant:
         """
         self._advance(self.env.now)
         s = self.config.sensors
-        mass = _reading(self.silo_kg + self.hopper_kg, s.mass_noise_kg, s.mass_resolution_kg, self._rng)
+        mass = _reading(
+            self._faulty_mass("load_cells", self.silo_kg + self.hopper_kg),
+            s.mass_noise_kg,
+            s.mass_resolution_kg,
+            self._rng,
+        )
+        mass = self._faulty_reading("load_cells", mass)
         level = None
         if s.level_probe:
             level = min(max(_reading(self.psi, s.level_noise, s.level_resolution, self._rng), 0.0), 1.0)
         hopper = self.weigh_hopper()
         psi = self.psi
+        switches = tuple(
+            psi > x + PSI_TOL or (psi >= x - PSI_TOL and covered)
+            for x, covered in zip(s.level_switches, self._switches, strict=True)
+        )
         return Observation(
             time_s=self.t_s,
             mass_kg=max(mass, 0.0),
             level_psi=level,
-            switches=tuple(
-                psi > x + PSI_TOL or (psi >= x - PSI_TOL and covered)
-                for x, covered in zip(s.level_switches, self._switches, strict=True)
-            ),
+            switches=self._faulty_switches(switches) if self.faults else switches,
             drive_state=self.drive_state,
             frequency_hz=self.frequency_hz,
             drive_fault=self.fault,
@@ -409,9 +435,80 @@ class HopperPlant:
             return None
         self._advance(self.env.now)
         reading = _reading(
-            self.hopper_kg, s.hopper_mass_noise_kg, s.hopper_mass_resolution_kg, self._hopper_rng
+            self._faulty_mass("hopper_load_cells", self.hopper_kg),
+            s.hopper_mass_noise_kg,
+            s.hopper_mass_resolution_kg,
+            self._hopper_rng,
         )
-        return max(reading, 0.0)
+        return max(self._faulty_reading("hopper_load_cells", reading), 0.0)
+
+    # -- faults (plant_model.faults) ---------------------------------------------------
+
+    def _active(self, target: str, kinds: tuple[str, ...] | None = None):
+        t = self.t_s
+        for i, f in enumerate(self.faults):
+            if f.target == target and f.active(t) and (kinds is None or f.kind in kinds):
+                yield i, f
+
+    def _faulty_mass(self, target: str, true_kg: float) -> float:
+        """What faulty load cells measure of ``true_kg`` before their own noise and resolution."""
+        if not self.faults:
+            return true_kg
+        value = true_kg
+        for _, f in self._active(target, ("gain",)):
+            value *= float(f.value)  # type: ignore[arg-type]
+        for _, f in self._active(target, ("offset", "drift")):
+            value += float(f.value) * ((self.t_s - f.start_s) if f.kind == "drift" else 1.0)  # type: ignore[arg-type]
+        return value
+
+    def _faulty_reading(self, target: str, reading: float) -> float:
+        """A reading with a fault's noise and spikes added, or the one a stuck fault holds."""
+        if not self.faults:
+            return reading
+        for _, f in self._active(target, ("noise",)):
+            reading += float(self._fault_rng.normal(0.0, float(f.value)))  # type: ignore[arg-type]
+        for _, f in self._active(target, ("spikes",)):
+            u = float(self._fault_rng.random())
+            if u < SPIKES_PER_READING:
+                reading += float(f.value) * (1.0 if u < 0.5 * SPIKES_PER_READING else -1.0)  # type: ignore[arg-type]
+        for i, _ in self._active(target, ("stuck",)):
+            return self._held.setdefault(i, reading)
+        return reading
+
+    def _faulty_switches(self, switches: tuple[bool, ...]) -> tuple[bool, ...]:
+        out = list(switches)
+        t = self.t_s
+        for f in self.faults:
+            if not (f.target.startswith("level_switch") and f.active(t)):
+                continue
+            i = f.switch_index()
+            if f.kind == "flicker":
+                state = math.floor((t - f.start_s) / f.period_s + 1e-9) % 2 == 0
+            else:
+                state = f.kind == "stuck_on"
+            for j in range(len(out)) if i is None else (i,):
+                out[j] = state
+        return tuple(out)
+
+    def _drive_target(self) -> float:
+        """The frequency the drive goes to: the command's, unless a trip or a drive fault says otherwise."""
+        if self.fault:
+            return 0.0  # a latched trip stops it, faulty or not
+        want = self.commanded_hz if self.run_requested else 0.0
+        if not self.faults:
+            return want
+        kinds = {f.kind for _, f in self._active("drive")}
+        if "no_start" in kinds and self.frequency_hz == 0.0 and self.target_hz == 0.0:
+            want = 0.0
+        if "no_stop" in kinds and want < self.target_hz:
+            want = self.target_hz
+        return want
+
+    def _ramp_factor(self) -> float:
+        factor = 1.0
+        for _, f in self._active("drive", ("slow_ramp",)):
+            factor *= float(f.value)  # type: ignore[arg-type]
+        return factor
 
     def drive_status(self) -> tuple[str, float, int]:
         """What the drive reports of itself now: (state, frequency in Hz, fault code).
@@ -528,17 +625,18 @@ class HopperPlant:
 
     def _set_target(self, target_hz: float) -> None:
         d = self.config.drive
+        slow = self._ramp_factor() if self.faults else 1.0
         self.target_hz = target_hz
         if target_hz > self.frequency_hz:
             if d.ramp_up_s == 0.0:
                 self.frequency_hz, self.rate_hz_s = target_hz, 0.0
             else:
-                self.rate_hz_s = d.frequency_hz / d.ramp_up_s
+                self.rate_hz_s = d.frequency_hz / (d.ramp_up_s * slow)
         elif target_hz < self.frequency_hz:
             if d.ramp_down_s == 0.0:
                 self.frequency_hz, self.rate_hz_s = target_hz, 0.0
             else:
-                self.rate_hz_s = -d.frequency_hz / d.ramp_down_s
+                self.rate_hz_s = -d.frequency_hz / (d.ramp_down_s * slow)
         else:
             self.rate_hz_s = 0.0
 
@@ -708,6 +806,9 @@ class HopperPlant:
         exposing = psi > psi_max + PSI_TOL or (psi >= psi_max - PSI_TOL and regime == "filling")
         if c.model == "step" and not self.consolidated and vibrating and exposing:
             best.append((now + max(c.exposure_time_s - self.exposure_s, 0.0), "consolidated", None))
+        if self.faults:
+            i = int(np.argmin(self._fault_edges))
+            best.append((max(self._fault_edges[i], now), "fault_edge", i))
         return min(best, key=lambda e: e[0])
 
     def _psi_after(self, tau: float) -> float:
@@ -805,6 +906,14 @@ class HopperPlant:
         elif kind in ("gap_opens", "gap_closes", "outlet_opens", "outlet_closes"):
             self.frequency_hz = data  # exactly at the opening, so it is not found again
             self._emit(kind, frequency_hz=self.frequency_hz)
+        elif kind == "fault_edge":
+            f = self.faults[data]
+            t = self._fault_edges[data]
+            phase = "start" if t == f.start_s else "end" if t >= f.end_s else "turn"
+            self._fault_edges[data] = f.edges_after(t)
+            if f.target == "drive":
+                self._set_target(self._drive_target())
+            self._emit("plant_fault", target=f.target, fault=f.kind, phase=phase)
         elif kind == "balance":
             # Exactly at the crossing, so it is not found again: late in a long run the clock's
             # resolution (3.6e-12 s at 9 h) may be coarser than the step to it, and time alone

@@ -1,6 +1,8 @@
 """Every file pulsectl writes, written whole or not at all: text, strict JSON, CSV, PNG figures.
 
 - :func:`atomic_write`: a temporary file beside the target, renamed over it on success;
+- :class:`FileSet`: the several files of one ``--out DIR`` (tune, calibrate, sweep, truths),
+  staged beside DIR and swapped in whole, so that DIR holds the old set or the new one;
 - :func:`jsonable` and :func:`dumps_json`: strict JSON (no NaN or Infinity tokens, no -0.0);
 - :func:`dumps_toml`: a scenario table as TOML text (a calibrated scenario, test files);
 - :func:`write_csv`: a table with a header, floats at full precision;
@@ -19,14 +21,19 @@ import json
 import math
 import os
 import re
+import secrets
+import shutil
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
+from pulsectl.errors import OutputError
+
 __all__ = [
+    "FileSet",
     "atomic_write",
     "dumps_json",
     "dumps_toml",
@@ -148,27 +155,162 @@ def write_csv(path: str | os.PathLike[str], columns: Sequence[str], rows: Sequen
             w.writerow([cell(x) for x in row])
 
 
-def remove_others(folder: Path, names: Sequence[str], written: Sequence[Path]) -> None:
-    """Remove the files ``names`` in ``folder`` that this run did not write (``written``).
+#: The hidden directories of a :class:`FileSet`: ``.DIR.pulsectl-set-new.PID.TOKEN`` (and ``-old``).
+_SET_HIDDEN = re.compile(
+    r"^\.(?P<name>.+)\.pulsectl-set-(?P<kind>new|old)\.(?P<pid>\d+)\.(?P<token>[0-9a-f]+)$"
+)
+#: Tokens of the sets this process has open (their hidden directories are no leftovers).
+_OPEN_SETS: set[str] = set()
 
-    An output set is one run's: a run that writes part of its set (interrupted, or a file it has
-    nothing for) must not leave an earlier run's other files beside it, where they would read as
-    this run's.
 
-    >>> import pathlib, shutil, tempfile
-    >>> d = pathlib.Path(tempfile.mkdtemp())
-    >>> for name in ("a.csv", "a.json", "notes.txt"):
-    ...     _ = (d / name).write_text("earlier")
-    >>> remove_others(d, ["a.csv", "a.json", "a.png"], [d / "a.csv"])
-    >>> sorted(p.name for p in d.iterdir())
-    ['a.csv', 'notes.txt']
-    >>> shutil.rmtree(d)
+def _set_in_use(pid: int, token: str) -> bool:
+    if pid == os.getpid():
+        return f"{pid}.{token}" in _OPEN_SETS
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # exists, owned by someone else
+    return True
+
+
+class FileSet:
+    """The files one command writes into ``--out DIR``, staged beside DIR and swapped in whole.
+
+    Each file is written (whole, :func:`atomic_write`) into a staging directory beside DIR on the
+    same file system, ``.DIR.pulsectl-set-new.PID.TOKEN``; :meth:`commit` then hard-links into it
+    whatever else DIR holds (a user's notes: not this command's ``names``) and swaps it in with
+    two renames, DIR to ``.DIR.pulsectl-set-old.PID.TOKEN`` and the staging directory to DIR, as
+    ``simulate --out`` swaps its set (:mod:`pulsectl.simulation.outputs`). DIR therefore holds the
+    earlier set or this one, each whole, whenever the process is killed; never a new grid beside
+    an old heatmap. Between the two renames DIR is missing and both sets are whole under their
+    hidden names: the next set opened on DIR renames the old one back and removes every leftover
+    of its naming whose process is gone (no stray ``.tmp`` stays).
+
+    A file of the set that this run does not write is absent afterwards (an interrupted tuning
+    keeps only its grid). DIR may hold other files, not other directories (they cannot be linked).
+    Every error is one :class:`~pulsectl.errors.OutputError` naming ``option``, DIR and the file.
     """
-    keep = {Path(p).name for p in written}
-    for name in names:
-        if name not in keep:
-            with contextlib.suppress(FileNotFoundError):
-                (folder / name).unlink()
+
+    def __init__(
+        self, out_dir: str | os.PathLike[str], names: Sequence[str], *, option: str = "--out"
+    ) -> None:
+        self.option = option
+        self.shown = os.fspath(out_dir)
+        self.path = Path(self.shown)
+        self.names = tuple(names)
+        self._target = Path(os.path.realpath(self.shown))
+        self.written: list[Path] = []
+        self._committed = False
+        if self._target.is_dir():
+            with self.errors("list it"):
+                folders = sorted(p.name for p in self._target.iterdir() if p.is_dir() and p.name not in names)
+            if folders:
+                raise OutputError(
+                    f"{option} {self.shown}: holds the directory {folders[0]!r}; a run swaps in its files "
+                    "with the directory's other files, not its directories: give a new or empty one"
+                )
+        with self.errors("make its parent directory"):
+            self._target.parent.mkdir(parents=True, exist_ok=True)
+        self.recover()
+        self._token = f"{os.getpid()}.{secrets.token_hex(4)}"
+        _OPEN_SETS.add(self._token)
+        self.staging = self._hidden("new")
+        self._old = self._hidden("old")
+        with self.errors("make a directory beside it"):
+            self.staging.mkdir(mode=0o777)
+
+    def _hidden(self, kind: str) -> Path:
+        return self._target.parent / f".{self._target.name}.pulsectl-set-{kind}.{self._token}"
+
+    @contextlib.contextmanager
+    def errors(self, action: str) -> Iterator[None]:
+        """OSError (ENOSPC, EACCES) as one line: ``--out DIR: cannot ACTION: reason``."""
+        try:
+            yield
+        except OutputError:
+            raise
+        except OSError as exc:
+            reason = exc.strerror or str(exc) or type(exc).__name__
+            raise OutputError(f"{self.option} {self.shown}: cannot {action}: {reason}") from exc
+
+    def recover(self) -> None:
+        """Finish what an earlier, killed run on DIR left: roll back a half-done swap, remove leftovers."""
+        found = []
+        with contextlib.suppress(OSError):
+            for p in self._target.parent.iterdir():
+                m = _SET_HIDDEN.match(p.name)
+                if m and m["name"] == self._target.name and not _set_in_use(int(m["pid"]), m["token"]):
+                    found.append((m["kind"], p))
+        if not self._target.exists():
+            olds = sorted((p for kind, p in found if kind == "old"), key=lambda p: p.stat().st_mtime)
+            if olds:
+                with self.errors("restore the earlier run's files"):
+                    os.rename(olds[-1], self._target)
+                found = [(k, p) for k, p in found if p != olds[-1]]
+        for _, p in found:
+            shutil.rmtree(p, ignore_errors=True)
+
+    def write(self, name: str, writer: Callable[[Path], None]) -> Path:
+        """``writer(path)`` writes the file ``name`` into the staging directory; returns DIR/name.
+
+        A writer that writes nothing there (a figure with nothing to draw) adds no file to the set.
+        """
+        if name not in self.names:
+            raise ValueError(f"{name!r} is not a file of this set {self.names}")
+        with self.errors(f"write {name}"):
+            writer(self.staging / name)
+        shown = self.path / name
+        if shown not in self.written and (self.staging / name).exists():
+            self.written.append(shown)
+        return shown
+
+    def write_text(self, name: str, text: str) -> Path:
+        """The text file ``name``, whole."""
+
+        def write(path: Path) -> None:
+            with atomic_write(path) as f:
+                f.write(text)
+
+        return self.write(name, write)
+
+    def commit(self) -> list[Path]:
+        """Swap the staged files in for DIR (with DIR's other files); returns the files written."""
+        with self.errors("write its files"):
+            fsync_directory(self.staging, strict=True)
+        with self.errors("replace it"):
+            if self._target.exists():
+                for p in self._target.iterdir():
+                    if p.name not in self.names and not (self.staging / p.name).exists():
+                        if p.is_symlink():
+                            os.symlink(os.readlink(p), self.staging / p.name)
+                        else:
+                            os.link(p, self.staging / p.name)
+                os.rename(self._target, self._old)
+            # The window: DIR is missing, both sets are whole (see recover()).
+            os.rename(self.staging, self._target)
+            self._committed = True
+        fsync_directory(self._target.parent)
+        shutil.rmtree(self._old, ignore_errors=True)  # what stays (an I/O error) the next run removes
+        _OPEN_SETS.discard(self._token)
+        return list(self.written)
+
+    def abort(self) -> None:
+        """Remove the staging directory; DIR keeps its earlier set."""
+        if not self._committed:
+            if not self._target.exists() and self._old.exists():
+                with contextlib.suppress(OSError):
+                    os.rename(self._old, self._target)  # stopped between the two renames: roll back
+            shutil.rmtree(self.staging, ignore_errors=True)
+        _OPEN_SETS.discard(self._token)
+
+    def __enter__(self) -> FileSet:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if not self._committed:
+            self.abort()
 
 
 def new_figure(size: tuple[float, float]):

@@ -11,6 +11,11 @@ of the node's clock:
 - ``DriveCommand:corrupt_crc@30`` flip the CRC from 30 s on;
 - ``DriveCommand:wrong_length`` send one byte short.
 
+The plant's own faults (a sensor that lies, a drive that does not obey: :mod:`plant_model.faults`)
+have the same grammar with a target of the plant in place of MESSAGE, ``load_cells:drift=-0.333@300``,
+``level_switch:stuck_off@0``, ``drive:no_stop@120``; :func:`parse_plant_fault` reads them, and
+``--fault`` takes both (:func:`split_faults`: a DBC message's name, or a target of the plant).
+
 MESSAGE is a message of the DBC (the names come from the loaded database, never re-typed);
 a node's ``--fault`` must name a message that node sends. Anything else, and an unknown
 KIND or a VALUE out of its range, is a one-line :class:`FaultSpecError` naming the option
@@ -27,6 +32,8 @@ import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from plant_model.errors import ModelError
+from plant_model.faults import PlantFault, target_kinds, targets
 from pulsectl.errors import PulsectlError, ScenarioError
 
 KINDS = ("drop", "cycle", "delay", "freeze_counter", "corrupt_crc", "wrong_length")
@@ -131,6 +138,56 @@ def parse_fault(text: str, *, where: str = "--fault", sent_by: tuple[str, ...] |
     if not end > start:
         raise FaultSpecError(f"{where}: fault end must be after its start, got {text!r}")
     return Fault(m["message"], kind, value, start, end)
+
+
+def parse_plant_fault(text: str, *, where: str = "--fault") -> PlantFault:
+    """Read ``TARGET:KIND[=VALUE][@START[-END]]``, a fault of the plant (:mod:`plant_model.faults`).
+
+    A one-line :class:`FaultSpecError` naming ``where`` and the text, and the rule broken.
+
+    >>> parse_plant_fault("load_cells:drift=-0.333@300")
+    PlantFault(target='load_cells', kind='drift', value=-0.333, start_s=300.0, end_s=inf)
+    >>> parse_plant_fault("drive:no_stop=2")
+    Traceback (most recent call last):
+    ...
+    pulsectl.canbus.faults.FaultSpecError: --fault: no_stop takes no value, got 'drive:no_stop=2'
+    """
+    m = _PATTERN.match(text.strip())
+    if m is None:
+        raise FaultSpecError(f"{where}: a fault is TARGET:KIND[=VALUE][@START[-END]], got {text!r}")
+    target, kind = m["message"], m["kind"]
+    if target_kinds(target) is None:
+        raise FaultSpecError(f"{where}: {_unknown('the target', target, targets())} in {text!r}")
+    try:
+        value = float(m["value"]) if m["value"] is not None else None
+        start = float(m["start"]) if m["start"] else 0.0
+        end = float(m["end"]) if m["end"] else math.inf
+    except ValueError:
+        raise FaultSpecError(
+            f"{where}: fault value and times must be numbers (SI units, times in s), got {text!r}"
+        ) from None
+    try:
+        return PlantFault(target, kind, value, start, end)
+    except ModelError as exc:
+        raise FaultSpecError(f"{where}: {exc}, in {text!r}") from None
+
+
+def is_plant_target(text: str) -> bool:
+    """Whether a fault's text names a target of the plant rather than a DBC message."""
+    return target_kinds(text.strip().partition(":")[0]) is not None
+
+
+def split_faults(
+    texts: Iterable[str], *, where: str = "--fault", sent_by: tuple[str, ...] | None = None
+) -> tuple[list[PlantFault], list[Fault]]:
+    """``--fault`` texts as (the plant's faults, the CAN faults), each parsed by its grammar."""
+    plant, can = [], []
+    for text in texts:
+        if is_plant_target(text):
+            plant.append(parse_plant_fault(text, where=where))
+        else:
+            can.append(parse_fault(text, where=where, sent_by=sent_by))
+    return plant, can
 
 
 def scenario_faults(scenario) -> list[Fault]:

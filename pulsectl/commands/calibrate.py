@@ -20,8 +20,7 @@ from pulsectl.analysis.calibration import (
 )
 from pulsectl.canbus.trace import read_sensor_trace
 from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option, signals_held
-from pulsectl.errors import OutputError
-from pulsectl.files import atomic_write, dumps_json, save_png
+from pulsectl.files import FileSet, dumps_json, save_png
 
 #: Files written into --out.
 FILE_NAMES = {"scenario": "calibrated.toml", "result": "calibration.json", "plot": "calibration.png"}
@@ -113,23 +112,20 @@ def run(args: argparse.Namespace) -> int:
 
 
 def write_outputs(out: Path, result: CalibrationResult, data_files: list[str]) -> None:
-    """calibrated.toml, calibration.json and calibration.png, each written whole or not at all.
+    """calibrated.toml, calibration.json and calibration.png: the three whole, or the earlier set.
 
-    All three are made before the first is written, so a failure to make one writes none, and
-    SIGINT/SIGTERM are held while they are written, so a Ctrl-C never leaves a mixed set.
+    All three are made before the first is written, so a failure to make one writes none; they
+    are staged beside ``--out`` and swapped in together (:class:`~pulsectl.files.FileSet`), so a
+    SIGKILL or a full disk leaves the earlier set, and SIGINT/SIGTERM are held meanwhile.
     """
     scenario_text = calibrated_toml(result, data_files)
     payload = dumps_json(result.to_dict(os.fspath(out / FILE_NAMES["scenario"])), indent=2) + "\n"
     figure = calibration_figure(result)
-    try:
-        with signals_held():  # a Ctrl-C lands before the first file or after the last
-            with atomic_write(out / FILE_NAMES["scenario"]) as f:
-                f.write(scenario_text)
-            with atomic_write(out / FILE_NAMES["result"]) as f:
-                f.write(payload)
-            save_png(figure, out / FILE_NAMES["plot"])
-    except OSError as exc:
-        raise OutputError(f"--out {out}: cannot write: {exc.strerror or exc}") from exc
+    with FileSet(out, list(FILE_NAMES.values())) as files, signals_held():
+        files.write_text(FILE_NAMES["scenario"], scenario_text)
+        files.write_text(FILE_NAMES["result"], payload)
+        files.write(FILE_NAMES["plot"], lambda p: save_png(figure, p))
+        files.commit()
 
 
 class ProgressBar:

@@ -9,7 +9,7 @@ from pulsectl.canbus.bus import add_bus_arguments, open_bus, open_log
 from pulsectl.canbus.canopen.drive import run_cia402_plant_node
 from pulsectl.canbus.canopen.loop import DEFAULT_DRIVE_NODE_ID
 from pulsectl.canbus.canopen.master import MASTER_NODE_ID, make_master
-from pulsectl.canbus.faults import parse_fault
+from pulsectl.canbus.faults import split_faults
 from pulsectl.canbus.realtime import run_controller_node, run_plant_node
 from pulsectl.commands.options import (
     EXIT_INTERRUPTED,
@@ -17,6 +17,7 @@ from pulsectl.commands.options import (
     node_id_option,
     signals_held,
     time_option,
+    with_plant_faults,
 )
 from pulsectl.errors import OptionError
 from pulsectl.files import dumps_json
@@ -97,9 +98,11 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_checked(args.scenario)
     duration = time_option("--duration", args.duration)
     report_every = time_option("--report-every", args.report_every)
-    faults = [
-        parse_fault(f, where=f"pulsectl {args.node} --fault", sent_by=NODES[args.node][2]) for f in args.fault
-    ]
+    where = f"pulsectl {args.node} --fault"
+    plant_faults, faults = split_faults(args.fault, where=where, sent_by=NODES[args.node][2])
+    if plant_faults and args.node != "plant":
+        raise OptionError(f"{where}: {plant_faults[0].target} is the plant's; give it to pulsectl plant")
+    scenario = with_plant_faults(scenario, plant_faults, where)
     runner = NODES[args.node][0]
     cia402 = getattr(args, "profile", "dbc") == "cia402"
     for flag in ("--node-id", "--drive-node-id"):
@@ -111,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
             )
     if cia402:
         if faults:
-            raise OptionError("--fault acts on DBC messages; it does not apply with --profile cia402")
+            raise OptionError("--fault on a DBC message does not apply with --profile cia402")
         if args.node == "plant":
             node_id = node_id_option(args.node_id or str(DEFAULT_DRIVE_NODE_ID))
         else:

@@ -44,6 +44,34 @@ def load_checked(path: str) -> Scenario:
     return scenario
 
 
+def with_plant_faults(scenario, faults, where: str = "--fault"):
+    """``scenario`` with the plant's faults of ``--fault`` added to its ``[faults] plant``.
+
+    A fault on a sensor the plant does not have (a fourth level switch, an unweighed hopper) is a
+    one-line :class:`OptionError`: it would never apply.
+    """
+    import dataclasses
+
+    from pulsectl.scenario.settings import FaultSettings
+
+    if not faults:
+        return scenario
+    n = len(scenario.sensors.level_switches)
+    for f in faults:
+        index = f.switch_index()
+        if f.target.startswith("level_switch") and (n == 0 or (index is not None and index >= n)):
+            raise OptionError(
+                f"{where} {f.target}:{f.kind}: the scenario's [sensors] level_switches has {n} switch(es), "
+                "so the fault would never apply"
+            )
+        if f.target == "hopper_load_cells" and not scenario.sensors.hopper_load_cells:
+            raise OptionError(
+                f"{where} {f.target}:{f.kind}: the scenario's [sensors] hopper_load_cells is false, "
+                "so the fault would never apply"
+            )
+    return dataclasses.replace(scenario, faults=FaultSettings(plant=(*scenario.faults.plant, *faults)))
+
+
 def out_dir_option(text: str | None) -> Path | None:
     """``--out DIR`` of ``tune``, ``sweep``, ``calibrate`` and ``simulate --truths``, made with its
     parents; None without the option. An empty name, a file or a folder that cannot be made is one

@@ -30,7 +30,7 @@ from pulsectl.analysis.parallel import SerialRunner, make_runner
 from pulsectl.analysis.truths import format_truths, simulate_truths
 from pulsectl.canbus.bus import open_log, simulated_bus_pair
 from pulsectl.canbus.canopen.loop import Cia402Loop
-from pulsectl.canbus.faults import parse_fault
+from pulsectl.canbus.faults import split_faults
 from pulsectl.canbus.loop import CanLoop
 from pulsectl.commands.options import (
     EXIT_ERROR,
@@ -40,9 +40,10 @@ from pulsectl.commands.options import (
     out_dir_option,
     signals_held,
     time_option,
+    with_plant_faults,
 )
 from pulsectl.errors import OptionError
-from pulsectl.files import atomic_write, dumps_json, remove_others, write_csv
+from pulsectl.files import FileSet, dumps_json, write_csv
 from pulsectl.scenario.settings import Scenario
 from pulsectl.simulation.outputs import OutputSet, PlotStopped
 from pulsectl.simulation.run import STATUSES, Loop, Simulation, SimulationResult
@@ -136,11 +137,12 @@ def run(args: argparse.Namespace) -> int:
         return run_truths(args, until_s)
     scenario = load_checked(args.scenario)
     progress = not args.no_progress and sys.stderr.isatty()
-    if args.bus == "inprocess" and (args.can_log or args.fault or args.profile != "dbc"):
-        raise OptionError("--can-log, --fault and --profile need --bus virtual")
-    if args.profile == "cia402" and args.fault:
-        raise OptionError("--fault acts on DBC messages; it does not apply with --profile cia402")
-    faults = [parse_fault(f) for f in args.fault]
+    plant_faults, faults = split_faults(args.fault)
+    scenario = with_plant_faults(scenario, plant_faults)  # the plant's own: in every loop and profile
+    if args.bus == "inprocess" and (args.can_log or faults or args.profile != "dbc"):
+        raise OptionError("--can-log, --fault on a DBC message and --profile need --bus virtual")
+    if args.profile == "cia402" and faults:
+        raise OptionError("--fault on a DBC message does not apply with --profile cia402")
     if args.out and args.can_log and _inside(args.can_log, args.out):
         raise OptionError(
             f"--can-log {args.can_log} must not be inside --out {args.out}, which a run replaces"
@@ -207,20 +209,22 @@ def run_truths(args: argparse.Namespace, until_s: float | None) -> int:
     scenario = load_checked(args.scenario)
     out = out_dir_option(args.out)
     small = args.truths < SMALL_BATCH and args.workers is None and not args.scheduler
-    with SerialRunner() if small else make_runner(args.workers, args.scheduler) as runner:
-        batch = simulate_truths(scenario, args.truths, runner=runner, seed=args.seed, until_s=until_s)
-    files = []
-    if out is not None:
-        # Both files of this batch, or a Ctrl-C before either; interrupted, the table of the
-        # truths that finished (as sweep keeps its points).
-        with signals_held():
-            write_csv(out / TRUTH_FILES["table"], batch.csv_columns(), batch.csv_rows())
-            files.append(out / TRUTH_FILES["table"])
-            if batch.status == "ok":
-                with atomic_write(out / TRUTH_FILES["result"]) as f:
-                    f.write(dumps_json(batch.to_dict(), indent=2) + "\n")
-                files.append(out / TRUTH_FILES["result"])
-            remove_others(out, list(TRUTH_FILES.values()), files)
+    files: list[Path] = []
+    with contextlib.ExitStack() as stack:
+        # Staged beside --out from the start (a bad --out fails now), swapped in whole at the end.
+        staged = stack.enter_context(FileSet(out, list(TRUTH_FILES.values()))) if out is not None else None
+        with SerialRunner() if small else make_runner(args.workers, args.scheduler) as runner:
+            batch = simulate_truths(scenario, args.truths, runner=runner, seed=args.seed, until_s=until_s)
+        if staged is not None:
+            # Both files of this batch, or the earlier set (a Ctrl-C, a SIGKILL); interrupted, the
+            # table of the truths that finished (as sweep keeps its points).
+            with signals_held():
+                staged.write(
+                    TRUTH_FILES["table"], lambda p: write_csv(p, batch.csv_columns(), batch.csv_rows())
+                )
+                if batch.status == "ok":
+                    staged.write_text(TRUTH_FILES["result"], dumps_json(batch.to_dict(), indent=2) + "\n")
+                files = staged.commit()
     if batch.status == "interrupted":
         return interrupted((len(batch.rows), len(batch.draws), "truths", files[0]) if files else None)
     if args.json:

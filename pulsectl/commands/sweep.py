@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -16,7 +17,7 @@ from pulsectl.commands.options import (
     out_dir_option,
     signals_held,
 )
-from pulsectl.files import atomic_write, dumps_json, remove_others, write_csv
+from pulsectl.files import FileSet, dumps_json, write_csv
 
 #: Files written into --out.
 FILE_NAMES = {"table": "sweep.csv", "plot": "sweep.png", "result": "sweep.json"}
@@ -59,21 +60,20 @@ def run(args: argparse.Namespace) -> int:
     n_points = len(parsed[0])
     out = out_dir_option(args.out)
     small = n_points < SMALL_POINTS and args.workers is None and not args.scheduler
-    with SerialRunner() if small else make_runner(args.workers, args.scheduler) as runner:
-        result = sweep(scenario, variations, runner=runner, parsed=parsed)
-        where = runner.describe()
     written: list[Path] = []
-    if out is not None:
-        with signals_held():  # the table, plot and JSON of this sweep, or a Ctrl-C before them
-            write_csv(out / FILE_NAMES["table"], result.columns, result.csv_rows())
-            written.append(out / FILE_NAMES["table"])
-            if result.status == "ok":
-                if plot_sweep(out / FILE_NAMES["plot"], result):
-                    written.append(out / FILE_NAMES["plot"])
-                with atomic_write(out / FILE_NAMES["result"]) as f:
-                    f.write(dumps_json(result.to_dict(), indent=2) + "\n")
-                written.append(out / FILE_NAMES["result"])
-            remove_others(out, list(FILE_NAMES.values()), written)
+    with contextlib.ExitStack() as stack:
+        # Staged beside --out from the start (a bad --out fails now), swapped in whole at the end.
+        files = stack.enter_context(FileSet(out, list(FILE_NAMES.values()))) if out is not None else None
+        with SerialRunner() if small else make_runner(args.workers, args.scheduler) as runner:
+            result = sweep(scenario, variations, runner=runner, parsed=parsed)
+            where = runner.describe()
+        if files is not None:
+            with signals_held():  # the table, plot and JSON of this sweep, or the earlier set
+                files.write(FILE_NAMES["table"], lambda p: write_csv(p, result.columns, result.csv_rows()))
+                if result.status == "ok":
+                    files.write(FILE_NAMES["plot"], lambda p: plot_sweep(p, result))  # none: nothing to draw
+                    files.write_text(FILE_NAMES["result"], dumps_json(result.to_dict(), indent=2) + "\n")
+                written = files.commit()
     if result.status == "interrupted":
         return interrupted((result.done, len(result.rows), "points", written[0]) if written else None)
     if args.json:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -19,7 +20,7 @@ from pulsectl.commands.options import (
     time_option,
 )
 from pulsectl.errors import OptionError
-from pulsectl.files import atomic_write, dumps_json, remove_others, write_csv
+from pulsectl.files import FileSet, dumps_json, write_csv
 
 #: Files written into --out.
 FILE_NAMES = {"grid": "tune_grid.csv", "heatmap": "tune_heatmap.png", "result": "tune.json"}
@@ -95,14 +96,14 @@ def run(args: argparse.Namespace) -> int:
     out = out_dir_option(args.out)
     runner = SerialRunner() if (small and args.workers is None and not args.scheduler) else None
     runner = runner or make_runner(args.workers, args.scheduler)
-    written: list[Path] = []
+    # The set of this tuning, staged beside --out and swapped in whole (a SIGKILL leaves the old set).
+    files = FileSet(out, list(FILE_NAMES.values())) if out is not None else None
+    with files if files is not None else contextlib.nullcontext(), runner:
 
-    def write_grid(grid: GridResult) -> None:
-        if out is not None:
-            write_csv(out / FILE_NAMES["grid"], GridResult.CSV_COLUMNS, grid.rows())
-            written.append(out / FILE_NAMES["grid"])
+        def write_grid(grid: GridResult) -> None:
+            if files is not None:
+                files.write(FILE_NAMES["grid"], lambda p: write_csv(p, GridResult.CSV_COLUMNS, grid.rows()))
 
-    with runner:
         try:
             result = tune_schedule(
                 scenario,
@@ -117,22 +118,20 @@ def run(args: argparse.Namespace) -> int:
             )
         except Interrupted as exc:
             grid = exc.results[0]
-            if out is not None and isinstance(grid, GridResult):
+            if files is not None and isinstance(grid, GridResult):
                 with signals_held():
-                    write_csv(out / FILE_NAMES["grid"], GridResult.CSV_COLUMNS, grid.rows())
-                    remove_others(out, list(FILE_NAMES.values()), [out / FILE_NAMES["grid"]])
+                    write_grid(grid)
+                    files.commit()
                 done = int(grid.done.sum())
                 return interrupted((done, grid.done.size, "grid points", out / FILE_NAMES["grid"]))
             return interrupted()
-    if out is not None:
-        with signals_held():  # the heatmap and JSON of this tuning, or a Ctrl-C before them
-            if result.grid is not None:
-                plot_tune_heatmap(out / FILE_NAMES["heatmap"], result)
-                written.append(out / FILE_NAMES["heatmap"])
-            with atomic_write(out / FILE_NAMES["result"]) as f:
-                f.write(dumps_json(result.to_dict(), indent=2) + "\n")
-            written.append(out / FILE_NAMES["result"])
-            remove_others(out, list(FILE_NAMES.values()), written)
+        if files is not None:
+            with signals_held():  # the heatmap and JSON of this tuning, or a Ctrl-C before them
+                if result.grid is not None:
+                    files.write(FILE_NAMES["heatmap"], lambda p: plot_tune_heatmap(p, result))
+                files.write_text(FILE_NAMES["result"], dumps_json(result.to_dict(), indent=2) + "\n")
+                files.commit()
+    written = [] if files is None else files.written
     if args.json:
         sys.stdout.write(dumps_json(result.to_dict(), indent=2) + "\n")
     else:

@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from plant_model.design import HopperDesign, design_hopper
+from plant_model.faults import PlantFault
 from plant_model.plant import PlantConfig, PlantInputs
 from pulsectl.control.adaptive import AdaptiveController, AdaptiveSettings, NominalModel
 from pulsectl.control.controller import PulseController
@@ -54,11 +55,14 @@ def true_design(scenario: Scenario) -> HopperDesign | None:
 
 
 def plant_config(scenario: Scenario, *, watch_levels: tuple[float, ...] = ()) -> PlantConfig:
-    """The simulated plant of a scenario: built from :func:`plant_scenario`, the truth where given."""
-    return _plant_config_of(plant_scenario(scenario), watch_levels)
+    """The simulated plant of a scenario: built from :func:`plant_scenario`, the truth where given,
+    with the scenario's ``[faults] plant`` (the user's test, not the powder: the nominal file's)."""
+    return _plant_config_of(plant_scenario(scenario), watch_levels, scenario.faults.plant)
 
 
-def _plant_config_of(s: Scenario, watch_levels: tuple[float, ...] = ()) -> PlantConfig:
+def _plant_config_of(
+    s: Scenario, watch_levels: tuple[float, ...] = (), faults: tuple[PlantFault, ...] = ()
+) -> PlantConfig:
     return PlantConfig(
         hopper=s.hopper,
         powder=s.powder,
@@ -71,6 +75,7 @@ def _plant_config_of(s: Scenario, watch_levels: tuple[float, ...] = ()) -> Plant
         consolidation=s.consolidation,
         psi_max=s.control.psi_max,
         watch_levels=watch_levels,
+        faults=faults,
     )
 
 

@@ -258,7 +258,25 @@ def _parse_tables(
     _check_arch_free(parsed["powder"], fields)
     _check_computable(parsed, fields)
     _check_level_mode(parsed["control"], parsed["sensors"])
+    _check_faults(source, fields)
     return root, fields
+
+
+def _check_faults(source: str, fields: dict[str, object]) -> None:
+    """A fault of ``[faults] plant`` on a sensor the plant does not have would never apply."""
+    faults, sensors = fields.get("faults"), fields.get("sensors")
+    if faults is None or sensors is None:
+        return
+    n = len(sensors.level_switches)
+    for i, f in enumerate(faults.plant):
+        index = f.switch_index()
+        if f.target.startswith("level_switch") and (n == 0 or (index is not None and index >= n)):
+            rule = f"[sensors] level_switches has {n} switch(es), so the fault would never apply"
+        elif f.target == "hopper_load_cells" and not sensors.hopper_load_cells:
+            rule = "[sensors] hopper_load_cells is false, so the fault would never apply"
+        else:
+            continue
+        raise ScenarioError(f"{source}: [faults] plant[{i}]: {rule}, got {f.target!r}")
 
 
 def apply_overrides(data: dict, overrides: Mapping[str, object], *, source: str = "<overrides>") -> dict:

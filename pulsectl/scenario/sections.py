@@ -69,6 +69,7 @@ from pulsectl.scenario.settings import (
     UNCERTAIN_PARAMETERS,
     CanSettings,
     ControlSettings,
+    FaultSettings,
     ParameterSpread,
     SimulationSettings,
     UncertaintySettings,
@@ -235,6 +236,20 @@ _DERIVED_BY_SHEAR_TEST = {
     "stationary_friction_angle": "stationary_friction_angle_rad",
     "tensile_strength": "tensile_strength_pa",
 }
+
+
+def _build_faults(v: SectionValues) -> dict[str, object]:
+    """``[faults] plant``: each text in the grammar of :func:`pulsectl.canbus.faults.parse_plant_fault`."""
+    from pulsectl.canbus.faults import FaultSpecError, parse_plant_fault
+
+    try:
+        plant = tuple(
+            parse_plant_fault(text, where=f"{v.source}: [faults] plant[{i}]")
+            for i, text in enumerate(v["plant"])
+        )
+    except FaultSpecError as exc:
+        raise ScenarioError(str(exc)) from None
+    return {"faults": FaultSettings(plant=plant)}
 
 
 def _check_shear_test(v: SectionValues) -> None:
@@ -587,6 +602,11 @@ SECTIONS: dict[str, Section] = {
                 fault_seed=v["fault_seed"],
             )
         },
+    ),
+    "faults": Section(
+        keys={"plant": Key(TEXT, many=True, default=[], example='"level_switch:stuck_off@600"')},
+        required=False,
+        build=_build_faults,
     ),
     "simulation": Section(
         keys={

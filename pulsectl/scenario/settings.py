@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+from plant_model.faults import PlantFault
 from plant_model.hopper import HopperGeometry
 from plant_model.materials import Fluid, Powder
 from plant_model.settings import (
@@ -130,6 +131,13 @@ class CanSettings:
 
 
 @dataclass(frozen=True)
+class FaultSettings:
+    """``[faults]``: the plant's own faults to inject (:mod:`plant_model.faults`), parsed."""
+
+    plant: tuple[PlantFault, ...] = ()
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One silo, vibrating hopper, powder, drive and controller, in SI units (see :func:`load_scenario`).
 
@@ -154,6 +162,7 @@ class Scenario:
     raw: dict = field(default_factory=dict, repr=False, compare=False)
     uncertainty: UncertaintySettings | None = None
     can: CanSettings = field(default_factory=CanSettings)
+    faults: FaultSettings = field(default_factory=FaultSettings)
     #: φ_i, φ_st and σ0 fitted to [powder.shear_test], which ``powder`` holds; None without one.
     shear_test: YieldLocusFit | None = None
     #: The plant's own scenario where ``[truth]`` overrides keys for the plant alone (the simulated

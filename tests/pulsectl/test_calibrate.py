@@ -484,8 +484,9 @@ def test_a_ctrl_c_while_the_set_is_written_lands_after_its_last_file(
     steady_csv, tmp_path, monkeypatch, capsys
 ):
     """SIGINT between calibrated.toml and calibration.png: held, so the set is this fit's, whole."""
-    (command,) = [m for m in COMMANDS if m.__name__.endswith(".calibrate")]
-    real = command.atomic_write
+    import pulsectl.files
+
+    real = pulsectl.files.atomic_write
     sent = []
 
     def interrupting(path, **kwargs):
@@ -494,11 +495,11 @@ def test_a_ctrl_c_while_the_set_is_written_lands_after_its_last_file(
             os.kill(os.getpid(), signal.SIGINT)
         return real(path, **kwargs)
 
-    monkeypatch.setattr(command, "atomic_write", interrupting)
+    monkeypatch.setattr(pulsectl.files, "atomic_write", interrupting)
     out = tmp_path / "held"
     argv = ["calibrate", str(RIG_A), "--data", str(steady_csv), "--fit", "powder.permeation_size"]
     assert main([*argv, "--out", str(out), "--no-progress"]) == EXIT_INTERRUPTED
-    assert sent == [out / "calibrated.toml"]
+    assert [p.name for p in sent] == ["calibrated.toml"]  # staged beside --out, swapped in whole
     assert "interrupted" in capsys.readouterr().err
     payload = json.loads((out / "calibration.json").read_text())
     assert (out / "calibration.png").read_bytes()[:4] == b"\x89PNG"
