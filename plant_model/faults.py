@@ -61,6 +61,12 @@ DEFAULT_FLICKER_S = 1.0
 #: Share of a load cell's readings that a ``spikes`` fault throws off.
 SPIKES_PER_READING = 0.05
 _SWITCH = re.compile(r"^level_switch_(?P<n>[1-9]\d*)$")
+#: The grammar of every fault, the plant's and the CAN nodes' (:mod:`pulsectl.canbus.faults`):
+#: ``NAME:KIND[=VALUE][@START[-END]]``, NAME a target of the plant or a message of the DBC.
+FAULT_PATTERN = re.compile(
+    r"^(?P<message>[A-Za-z_]\w*):(?P<kind>[a-z_]+)(?:=(?P<value>[^@]+))?"
+    r"(?:@(?P<start>[0-9.eE+]+)(?:-(?P<end>[0-9.eE+]+))?)?$"
+)
 
 
 def target_kinds(target: str) -> tuple[str, ...] | None:
@@ -136,6 +142,34 @@ class PlantFault:
             k = math.floor((t_s - self.start_s) / self.period_s) + 1
             return min(self.start_s + k * self.period_s, self.end_s)
         return self.end_s if t_s < self.end_s else math.inf
+
+
+def parse(text: str) -> PlantFault:
+    """``TARGET:KIND[=VALUE][@START[-END]]`` as a :class:`PlantFault`; :class:`ModelError` saying the rule.
+
+    >>> parse("load_cells:drift=-0.333@300")
+    PlantFault(target='load_cells', kind='drift', value=-0.333, start_s=300.0, end_s=inf)
+    >>> parse("drive:no_stop=2")
+    Traceback (most recent call last):
+    ...
+    plant_model.errors.ModelError: no_stop takes no value, got 2.0; in 'drive:no_stop=2'
+    """
+    m = FAULT_PATTERN.match(text.strip())
+    if m is None:
+        raise ModelError(f"a fault is TARGET:KIND[=VALUE][@START[-END]], got {text!r}")
+    target, kind = m["message"], m["kind"]
+    if target_kinds(target) is None:
+        raise ModelError(f"the target must be one of {', '.join(targets())}, got {text!r}")
+    try:
+        value = float(m["value"]) if m["value"] is not None else None
+        start = float(m["start"]) if m["start"] else 0.0
+        end = float(m["end"]) if m["end"] else math.inf
+    except ValueError:
+        raise ModelError(f"fault value and times must be numbers (SI, times in s), got {text!r}") from None
+    try:
+        return PlantFault(target, kind, value, start, end)
+    except ModelError as exc:
+        raise ModelError(f"{exc}; in {text!r}") from None
 
 
 def targets() -> tuple[str, ...]:

@@ -82,6 +82,7 @@ SMALL_RUNS = {
     "bench_tune.py": ["--grid", "3", "--plant-sample", "2", "--plant-pool", "2", "--repeat", "1"],
     "bench_calibrate.py": ["--rows", "5"],
     "bench_adaptive.py": ["--truths", "2", "--horizon", "200", "--workers", "1"],
+    "bench_faults.py": ["--quick", "--workers", "1"],
 }
 
 

@@ -28,21 +28,18 @@ import difflib
 import functools
 import math
 import random
-import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from plant_model import faults as plant_faults
 from plant_model.errors import ModelError
-from plant_model.faults import PlantFault, target_kinds, targets
+from plant_model.faults import FAULT_PATTERN, PlantFault, target_kinds
 from pulsectl.errors import PulsectlError, ScenarioError
 
 KINDS = ("drop", "cycle", "delay", "freeze_counter", "corrupt_crc", "wrong_length")
 #: What each kind's VALUE is; a kind not listed takes none.
 VALUES = {"drop": "a probability in [0, 1]", "cycle": "a time > 0 in s", "delay": "a time > 0 in s"}
-_PATTERN = re.compile(
-    r"^(?P<message>[A-Za-z_]\w*):(?P<kind>[a-z_]+)(?:=(?P<value>[^@]+))?"
-    r"(?:@(?P<start>[0-9.eE+]+)(?:-(?P<end>[0-9.eE+]+))?)?$"
-)
+_PATTERN = FAULT_PATTERN  # one grammar for the CAN faults and the plant's
 
 
 class FaultSpecError(PulsectlError, ValueError):
@@ -141,35 +138,19 @@ def parse_fault(text: str, *, where: str = "--fault", sent_by: tuple[str, ...] |
 
 
 def parse_plant_fault(text: str, *, where: str = "--fault") -> PlantFault:
-    """Read ``TARGET:KIND[=VALUE][@START[-END]]``, a fault of the plant (:mod:`plant_model.faults`).
+    """Read ``TARGET:KIND[=VALUE][@START[-END]]``, a fault of the plant (:func:`plant_model.faults.parse`).
 
-    A one-line :class:`FaultSpecError` naming ``where`` and the text, and the rule broken.
+    A one-line :class:`FaultSpecError` naming ``where``, the rule broken and the text.
 
-    >>> parse_plant_fault("load_cells:drift=-0.333@300")
-    PlantFault(target='load_cells', kind='drift', value=-0.333, start_s=300.0, end_s=inf)
-    >>> parse_plant_fault("drive:no_stop=2")
+    >>> parse_plant_fault("drive:slow_ramp=1", where="-f")
     Traceback (most recent call last):
     ...
-    pulsectl.canbus.faults.FaultSpecError: --fault: no_stop takes no value, got 'drive:no_stop=2'
+    pulsectl.canbus.faults.FaultSpecError: -f: slow_ramp takes a factor > 1, got 1.0; in 'drive:slow_ramp=1'
     """
-    m = _PATTERN.match(text.strip())
-    if m is None:
-        raise FaultSpecError(f"{where}: a fault is TARGET:KIND[=VALUE][@START[-END]], got {text!r}")
-    target, kind = m["message"], m["kind"]
-    if target_kinds(target) is None:
-        raise FaultSpecError(f"{where}: {_unknown('the target', target, targets())} in {text!r}")
     try:
-        value = float(m["value"]) if m["value"] is not None else None
-        start = float(m["start"]) if m["start"] else 0.0
-        end = float(m["end"]) if m["end"] else math.inf
-    except ValueError:
-        raise FaultSpecError(
-            f"{where}: fault value and times must be numbers (SI units, times in s), got {text!r}"
-        ) from None
-    try:
-        return PlantFault(target, kind, value, start, end)
+        return plant_faults.parse(text)
     except ModelError as exc:
-        raise FaultSpecError(f"{where}: {exc}, in {text!r}") from None
+        raise FaultSpecError(f"{where}: {exc}") from None
 
 
 def is_plant_target(text: str) -> bool:

@@ -44,6 +44,23 @@ Detections (:attr:`AdaptiveController.alarm`, one of :data:`ALARMS`)
   cycles measured (consolidation). Reported; the controller keeps pulsing on the new ṁ_II.
 - ``sensors_stale``: no load-cell reading (an observation without one, or none at all): the
   drive stops until readings come back.
+
+Plausibility of the sensors and the drive against the model (issue 19): each stops the drive
+for good and names the sensor in :attr:`AdaptiveController.reason`.
+
+- ``level_switch_implausible``: the switch has not risen by the latest time the model allows for a
+  fill from empty to it (the switch mass at +2σ over the net inflow at α − 2σ, plus the ramp-up and
+  :data:`~pulsectl.control.controller.DRIVE_SLACK_S`); it rose with the drive at rest (the gap
+  passes nothing then: only a switch that lies can rise); it changed more than
+  :data:`MAX_SWITCH_EDGES` times in a flat window (flicker); or it stayed on at rest while the
+  load cells fell by more than the volume holds (+2σ).
+- ``load_cells_implausible``: a reading moved between two samples by more than the outlet can
+  take out (its ṁ_II bound, the nominal's at +3 initial uncertainties) or rose, each beyond 10σ
+  of the cells' noise (a step, a spike, a change of gain or noise); after the learning cycles the
+  outflow rose above the learned one by twice the falling threshold, or the mass rose (a drift);
+  or the cells did not fall while the switch showed the volume discharging (stuck).
+- ``drive_not_obeying``: :class:`~pulsectl.control.controller.DriveWatch`: running after a stop,
+  or not at speed after a run, beyond the set ramp plus slack.
 """
 
 from __future__ import annotations
@@ -55,11 +72,26 @@ from typing import Any
 
 import numpy as np
 
-from pulsectl.control.controller import TIME_TOL_S, DriveCommand
+from pulsectl.control.controller import DRIVE_SLACK_S, TIME_TOL_S, DriveCommand, DriveWatch
 from pulsectl.errors import ControllerError
 
 #: What the controller reports it detected (CS_Alarm on the bus).
-ALARMS = ("none", "outlet_bridged", "discharge_falling", "gap_not_opening", "sensors_stale")
+ALARMS = (
+    "none",
+    "outlet_bridged",
+    "discharge_falling",
+    "gap_not_opening",
+    "sensors_stale",
+    "level_switch_implausible",
+    "load_cells_implausible",
+    "drive_not_obeying",
+)
+#: More switch edges than this within a flat window: a flickering switch.
+MAX_SWITCH_EDGES = 4
+#: A load-cell step beyond this many standard deviations of their noise is no flow.
+STEP_SIGMAS = 10.0
+#: This many samples in a row of one reading, from cells whose noise exceeds their resolution: stuck.
+FROZEN_SAMPLES = 10
 #: Step of the predicted trajectories (s).
 _PREDICT_DT_S = 0.02
 
@@ -314,6 +346,17 @@ class AdaptiveController:
         self._drain: list[tuple[float, float]] = []  # load-cell samples since the rise, while learning
         self._rise_s: float | None = None  # the learning cycle's first rise
         self._cycle: dict[str, Any] = {}
+        # Plausibility (issue 19): the drive, the switch's edges, the load cells' steps.
+        self._drive_watch = DriveWatch(nominal.ramp_up_s, nominal.ramp_down_s)
+        self._edges: deque[float] = deque()
+        self._rest_since_s: float | None = None
+        self._on_at_rest: float | None = None  # load-cell reading when the switch was on at rest
+        self._rise_mass: float | None = None
+        self._last_sample: tuple[float, float] | None = None
+        self._high_samples = 0
+        self._same_samples = 0
+        self._operation_since_s = 0.0
+        self._start_content_kg = 0.0
 
     # -- the contract -----------------------------------------------------------
 
@@ -321,7 +364,9 @@ class AdaptiveController:
     def next_deadline_s(self) -> float | None:
         """When the controller next wants to be called: its phase end or its next load-cell sample."""
         if self._halted or self._next_sample_s is None:
-            return self._phase_end_s if math.isfinite(self._phase_end_s) else None
+            watch = self._drive_watch.deadline_s() if not self._halted else None
+            end = min(self._phase_end_s, math.inf if watch is None else watch)
+            return end if math.isfinite(end) else None
         return min(self._phase_end_s, self._next_sample_s)
 
     def time_to_switch_s(self, now_s: float) -> float | None:
@@ -340,6 +385,7 @@ class AdaptiveController:
         self._last_now_s = now_s
         before = self.command
         self._step(now_s, observation)
+        self._drive_watch.note(now_s, self.command)
         return self.command if self.command != before else None
 
     def status(self) -> dict[str, Any]:
@@ -371,10 +417,18 @@ class AdaptiveController:
             self.alarm = "none"
             self._resume(now, obs)
         self._track_drive(now, obs)
+        why = self._drive_watch.check(now, float(obs.frequency_hz))
+        if why is not None:
+            self._alarm("drive_not_obeying", why)
+            return
         sampled = self._sample(now, mass)
+        if self._halted:
+            return
         switch = bool(obs.switches[self._switch_index]) if self._switch_index < len(obs.switches) else False
         rise, fall = switch and not self._switch, self._switch and not switch
         self._switch = switch
+        if self._switch_implausible(now, mass, rise, fall, sampled):
+            return
         # Edges are timed when the sensors were read (over CAN, the HopperSensors frame's time; in
         # process, the crossing itself: a switch reads as its last crossing left it).
         read_s = min(float(getattr(obs, "time_s", now)), now)
@@ -422,6 +476,8 @@ class AdaptiveController:
             self._next_sample_s = math.ceil(now / s.sample_period_s - TIME_TOL_S) * s.sample_period_s
         if now < self._next_sample_s - TIME_TOL_S:
             return False
+        if self._cells_implausible(now, mass):
+            return True
         self._filter.update(now, mass)
         self._window.append((now, mass))
         if self._learning and self._rise_s is not None:
@@ -552,7 +608,12 @@ class AdaptiveController:
     # -- phases ---------------------------------------------------------------------------------
 
     def _operate(self, now: float, reason: str) -> None:
+        planned_low = not (self._learning or self._from_empty or self._weighed) and self._fall is not None
+        self._start_content_kg = (
+            self.settings.psi_low * self.switch_mass_kg / self.switch_psi if planned_low else 0.0
+        )
         self._close_cycle(now)
+        self._operation_since_s = now
         self.phase = "operation"
         self.cycles += 1
         self.reason = reason
@@ -626,6 +687,163 @@ class AdaptiveController:
         else:
             self._cycle = {}
             self._operate(now, "sensors fresh again: below the switch, running")
+
+    # -- plausibility (issue 19) -----------------------------------------------------------------
+
+    def _alarm(self, alarm: str, reason: str) -> None:
+        self.alarm = alarm
+        self._halt(reason)
+
+    def _noise_kg(self) -> float:
+        return max(math.sqrt(self._filter.r), 0.05)
+
+    def _outflow_bound_kg_s(self) -> float:
+        """The most the outlet can take out: the nominal ṁ_II at +3 initial uncertainties, or the learned."""
+        u = self.settings.initial_uncertainty
+        return max(self.nominal.outlet_flow_kg_s, self._outlet_ref_kg_s or 0.0) * (1.0 + 3.0 * u)
+
+    def _cells_implausible(self, now: float, mass: float) -> bool:
+        """A load-cell sample that no flow explains (a step, a spike, a drift): alarm, True."""
+        last, self._last_sample = self._last_sample, (now, mass)
+        n = self.nominal
+        self._same_samples = self._same_samples + 1 if last is not None and mass == last[1] else 0
+        if n.mass_noise_kg > n.mass_resolution_kg and self._same_samples >= FROZEN_SAMPLES:
+            # Noisy cells give one reading twice in a row about once in 15 samples: ten is a frozen ADC.
+            self._alarm(
+                "load_cells_implausible",
+                f"load cells implausible: {self._same_samples + 1} readings of exactly {mass:.3f} kg, where "
+                f"their noise is {n.mass_noise_kg:g} kg (stuck); drive stopped",
+            )
+            return True
+        if last is not None and now > last[0]:
+            dt, step = now - last[0], mass - last[1]
+            band = STEP_SIGMAS * self._noise_kg()
+            if step > band or step < -self._outflow_bound_kg_s() * dt - band:
+                self._alarm(
+                    "load_cells_implausible",
+                    f"load cells implausible: the reading moved {step:+.2f} kg in {dt:.2f} s, beyond what "
+                    f"the outlet ({self._outflow_bound_kg_s():.3f} kg/s at most) and the cells' noise "
+                    "explain; drive stopped",
+                )
+                return True
+        ref = self._outlet_ref_kg_s
+        q2 = self.nominal.outlet_flow_kg_s
+        settled = self._filter.x is not None and self._filter.rate_std_kg_s < 0.1 * q2
+        rate = self._filter.rate_kg_s
+        high = settled and (
+            rate > 0.2 * self.nominal.outlet_flow_kg_s
+            or (
+                ref is not None
+                and not self._learning
+                and -rate > (1.0 + 2.0 * self.settings.falling_threshold) * ref
+            )
+        )
+        self._high_samples = self._high_samples + 1 if high else 0
+        if self._high_samples >= 10:
+            self._alarm(
+                "load_cells_implausible",
+                f"load cells implausible: they change at {rate:+.3f} kg/s, which no outflow gives (learned "
+                f"ṁ_II {ref or self.nominal.outlet_flow_kg_s:.3f} kg/s): a drift; drive stopped",
+            )
+            return True
+        return False
+
+    def _switch_implausible(self, now: float, mass: float, rise: bool, fall: bool, sampled: bool) -> bool:
+        """The level switch against the model (see the module): alarm and True where it lies."""
+        s = self.settings
+        if rise or fall:
+            self._edges.append(now)
+        while self._edges and self._edges[0] < now - s.flat_window_s:
+            self._edges.popleft()
+        at_rest = self._f_hz == 0.0
+        if not at_rest:
+            self._rest_since_s = None
+        elif self._rest_since_s is None:
+            self._rest_since_s = now
+        why = None
+        if len(self._edges) > MAX_SWITCH_EDGES:
+            why = f"{len(self._edges)} edges in {s.flat_window_s:g} s (flicker)"
+        elif (
+            rise
+            and self._rest_since_s is not None
+            and now - self._rest_since_s > DRIVE_SLACK_S
+            and float(self.nominal.gap_flow(0.0)) == 0.0
+        ):
+            why = "it rose with the drive at rest, when the gap passes nothing"
+        elif fall and self.phase == "operation" and self._f_hz >= 0.9 * self.frequency_hz and self._filling():
+            why = "it fell while the drive ran at speed and the model has the volume filling"
+        elif fall and self.phase == "idle" and now < self._earliest_fall_s():
+            why = (
+                f"it fell {self._earliest_fall_s() - now:.1f} s before the predicted peak can have drained "
+                "to it"
+            )
+        elif self.phase == "operation" and not self._switch and self._cycle.get("t_rise_s") is None:
+            deadline = self._operation_since_s + self._max_fill_s()
+            if now >= deadline:
+                late = now - self._operation_since_s
+                why = f"not risen {late:.1f} s into operation, later than a fill from empty may take"
+        if rise:
+            self._rise_mass = mass
+        if self._switch and at_rest and sampled:
+            if self._on_at_rest is None:
+                self._on_at_rest = mass
+            capacity = self.switch_mass_kg / self.switch_psi
+            sm, _ = self._sigmas()
+            if self._on_at_rest - mass > capacity * (1.0 + 2.0 * sm) + STEP_SIGMAS * self._noise_kg():
+                why = "on at rest while the load cells fell by more than the volume holds (stuck on)"
+        elif not (self._switch and at_rest):
+            self._on_at_rest = None
+        if fall and self._rise_mass is not None and self._switched_on_s(now) >= 3.0 * s.sample_period_s:
+            drop, span = self._rise_mass - mass, self._switched_on_s(now)
+            if drop < 0.25 * self.nominal.outlet_flow_kg_s * span - STEP_SIGMAS * self._noise_kg():
+                self._alarm(
+                    "load_cells_implausible",
+                    f"load cells implausible: they fell {drop:.2f} kg in the {span:.1f} s the switch showed "
+                    "the volume discharging (stuck?); drive stopped",
+                )
+                return True
+        if why is None:
+            return False
+        self._alarm("level_switch_implausible", f"level switch implausible: {why}; drive stopped")
+        return True
+
+    def _switched_on_s(self, now: float) -> float:
+        rise = self._cycle.get("t_rise_s")
+        if self._rise is not None:
+            return now - self._rise[0]
+        return 0.0 if rise is None else now - rise
+
+    def _filling(self) -> bool:
+        """The model has the volume gaining at full speed (α·ṁ_I − ṁ_II > 0 beyond 2σ of α)."""
+        _, sa = self._sigmas()
+        return self.alpha * (1.0 - 2.0 * sa) * self.nominal.full_gap_flow_kg_s > self.outlet_flow_kg_s
+
+    def _earliest_fall_s(self) -> float:
+        """The earliest the switch may fall after this cycle's stop: the predicted peak, less its
+        margin (3σ, at least ``margin``), drained at 1.2·ṁ_II; -inf where the cycle predicted none."""
+        c = self._cycle
+        if self._learning or "t_stop_s" not in c or "predicted_peak_psi" not in c:
+            return -math.inf
+        capacity = self.switch_mass_kg / self.switch_psi
+        slack = max(3.0 * c["peak_sigma_psi"], self.settings.margin) * capacity
+        above = c["predicted_peak_psi"] * capacity - self.switch_mass_kg - slack
+        return c["t_stop_s"] + max(above, 0.0) / (1.2 * self.outlet_flow_kg_s)
+
+    @property
+    def switch_deadline_s(self) -> float:
+        """How long after a start the switch must have risen, on the present estimates (s)."""
+        return self._max_fill_s()
+
+    def _max_fill_s(self) -> float:
+        """The latest a fill from empty to the switch may take (the module's bound), s."""
+        sm, sa = self._sigmas()
+        n = self.nominal
+        net = self.alpha * (1.0 - 2.0 * sa) * n.full_gap_flow_kg_s - self.outlet_flow_kg_s
+        if net <= 0.0:
+            return math.inf
+        # From the content the start was planned at (psi_low after a fall; empty when learning).
+        fill = self.switch_mass_kg * (1.0 + 2.0 * sm) - self._start_content_kg * (1.0 - 2.0 * sm)
+        return max(fill, 0.0) / net + n.ramp_up_s + DRIVE_SLACK_S
 
     # -- detections -----------------------------------------------------------------------------
 

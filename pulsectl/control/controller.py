@@ -39,6 +39,67 @@ SENSOR_MODES = ("level", "adaptive")
 PHASES = ("operation", "idle", "stopped")
 #: A phase end within this many seconds counts as reached (guards float round-off of the caller's clock).
 TIME_TOL_S = 1e-9
+#: Slack on a drive's set ramp before it counts as not obeying: the sensors' period over CAN (0.1 s),
+#: the status frame's 20 ms and a real-time node's lateness, with room to spare.
+DRIVE_SLACK_S = 2.0
+#: Share of the commanded frequency a running drive must reach by its ramp time plus the slack.
+DRIVE_SPEED_SHARE = 0.9
+#: Level mode on switches: more edges than this within SWITCH_EDGE_WINDOW_S is a flickering switch
+#: (a healthy cycle on rig A with 3 s ramps takes well over 10 s: two edges).
+MAX_SWITCH_EDGES = 8
+SWITCH_EDGE_WINDOW_S = 20.0
+
+
+class DriveWatch:
+    """Whether the drive obeys: stopped within its ramp-down, at speed within its ramp-up, plus slack.
+
+    :meth:`note` is told each command as it is decided; :meth:`check` gives a reason (the
+    controller's alarm ``drive_not_obeying``) where the drive reports a frequency > 0 later than
+    ``ramp_down_s`` + :data:`DRIVE_SLACK_S` after a stop, or below :data:`DRIVE_SPEED_SHARE` of
+    the command later than ``ramp_up_s`` + the slack after a run (a drive that does not start or
+    ramps slower than set). :meth:`deadline_s` is when the present command must show, until a
+    check at or after it has seen it shown.
+    """
+
+    def __init__(self, ramp_up_s: float, ramp_down_s: float) -> None:
+        self.ramp_up_s, self.ramp_down_s = ramp_up_s, ramp_down_s
+        self._key: tuple[bool, float] | None = None
+        self._command: DriveCommand | None = None
+        self._since_s = 0.0
+        self._shown = False
+
+    def note(self, now_s: float, command: DriveCommand) -> None:
+        """The command the controller has now (a change restarts the watch)."""
+        key = (command.run, command.frequency_hz if command.run else 0.0)
+        if key != self._key:
+            self._key, self._command, self._since_s, self._shown = key, command, now_s, False
+
+    def deadline_s(self) -> float | None:
+        """When the present command must show on the drive; None once a check has seen it shown."""
+        if self._command is None or self._shown:
+            return None
+        ramp = self.ramp_up_s if self._command.run else self.ramp_down_s
+        return self._since_s + ramp + DRIVE_SLACK_S
+
+    def check(self, now_s: float, frequency_hz: float) -> str | None:
+        """A reason where the drive disobeys the noted command at ``now_s``, else None."""
+        command, deadline = self._command, self.deadline_s()
+        if command is None or deadline is None or now_s < deadline - TIME_TOL_S:
+            return None
+        if not math.isfinite(frequency_hz):
+            return None
+        if not command.run and frequency_hz > 0.0:
+            return (
+                f"drive not obeying: running at {frequency_hz:.2f} Hz {now_s - self._since_s:.1f} s after "
+                f"a stop (ramp-down {self.ramp_down_s:g} s); stop commanded"
+            )
+        if command.run and frequency_hz < DRIVE_SPEED_SHARE * command.frequency_hz:
+            return (
+                f"drive not obeying: {frequency_hz:.2f} Hz {now_s - self._since_s:.1f} s after a run at "
+                f"{command.frequency_hz:g} Hz (ramp-up {self.ramp_up_s:g} s); drive stopped"
+            )
+        self._shown = True
+        return None
 
 
 class Observed(Protocol):
@@ -100,6 +161,8 @@ class PulseController:
         psi_high: float = 0.8,
         psi_low: float = 0.1,
         level_switches: tuple[float, ...] | None = None,
+        ramps_s: tuple[float, float] | None = None,
+        max_operation_s: float | None = None,
     ) -> None:
         if mode not in PULSE_MODES:
             raise ControllerError(f"mode must be one of {PULSE_MODES}, got {mode!r}")
@@ -127,8 +190,16 @@ class PulseController:
         self.phase = "stopped"
         self.cycles = 0
         self.reason = "not started"
-        #: What the controller detected (the adaptive controller's alarms); always "none" here.
+        #: What the controller detected, one of the adaptive controller's alarms: here a drive that
+        #: does not obey (with ``ramps_s``) or, in level mode, a switch that does not rise in time.
         self.alarm = "none"
+        #: ``ramps_s`` (up, down): watch that the drive obeys (:class:`DriveWatch`); None: not watched.
+        self.drive_watch = None if ramps_s is None else DriveWatch(*ramps_s)
+        #: Level mode: the longest operation a healthy plant needs to cover the high switch; None: no limit.
+        self.max_operation_s = max_operation_s
+        self._operation_since_s = 0.0
+        self._switch_edges: list[float] = []
+        self._last_switches: tuple[bool, ...] | None = None
         self.command: DriveCommand = DriveCommand(False, self.frequency_hz)
         self._started = False
         self._phase_end_s = math.inf
@@ -137,7 +208,16 @@ class PulseController:
     @property
     def next_deadline_s(self) -> float | None:
         """When the controller next wants to be called, whatever it observes (None: only on news)."""
-        return self._phase_end_s if math.isfinite(self._phase_end_s) else None
+        times = [self._phase_end_s]
+        if self.drive_watch is not None and self.alarm == "none":
+            times.append(self.drive_watch.deadline_s() or math.inf)
+        if self._level_guarded() and self.phase == "operation":
+            times.append(self._operation_since_s + self.max_operation_s)  # type: ignore[operator]
+        end = min(times)
+        return end if math.isfinite(end) else None
+
+    def _level_guarded(self) -> bool:
+        return self.mode == "level" and self.max_operation_s is not None and self.alarm == "none"
 
     def time_to_switch_s(self, now_s: float) -> float | None:
         """Seconds to the next scheduled switch, None where none is scheduled."""
@@ -150,7 +230,9 @@ class PulseController:
             raise ControllerError(f"time must not run backwards: {now_s!r} after {self._last_now_s!r}")
         self._last_now_s = now_s
         before = self.command
-        if observation is not None and observation.drive_fault:
+        if self._guard(now_s, observation):
+            pass
+        elif observation is not None and observation.drive_fault:
             if self.phase != "stopped" or not self._started:
                 self._stop(f"drive fault {observation.drive_fault}: pulsing stopped")
         elif not self._started:
@@ -166,6 +248,8 @@ class PulseController:
                 self._idle(math.inf, f"level {level:.3f} >= psi_high {self.psi_high:g}")
             elif self.phase == "idle" and level <= self.psi_low:
                 self._operate(now_s, math.inf, f"level {level:.3f} <= psi_low {self.psi_low:g}")
+        if self.drive_watch is not None:
+            self.drive_watch.note(now_s, self.command)
         return self.command if self.command != before else None
 
     def stop(self, reason: str) -> DriveCommand:
@@ -173,12 +257,50 @@ class PulseController:
         self._stop(reason)
         return self.command
 
+    def _guard(self, now_s: float, observation: Observed | None) -> bool:
+        """The plausibility checks: a drive that does not obey, a level switch that never rises.
+
+        Either stops the pulsing for good and sets :attr:`alarm` (True: nothing else to decide).
+        """
+        if self.alarm != "none":
+            return True
+        if self.drive_watch is not None and observation is not None:
+            why = self.drive_watch.check(now_s, getattr(observation, "frequency_hz", math.nan))
+            if why is not None:
+                self.alarm = "drive_not_obeying"
+                self._stop(why)
+                return True
+        if (
+            self._level_guarded()
+            and self.phase == "operation"
+            and now_s >= self._operation_since_s + self.max_operation_s - TIME_TOL_S  # type: ignore[operator]
+        ):
+            self.alarm = "level_switch_implausible"
+            self._stop(
+                f"level switch implausible: not covered after {now_s - self._operation_since_s:.1f} s of "
+                f"operation, more than the {self.max_operation_s:.1f} s a fill from empty may take; "
+                "drive stopped"
+            )
+            return True
+        return False
+
     # -- phases ---------------------------------------------------------------
 
     def _switch_step(self, now_s: float, switches: tuple[bool, ...]) -> None:
         """Level mode on the point level switches: the highest covered stops, the lowest free starts."""
         at = self.level_switches or ()
         high, low = self._high_switch, self._low_switch
+        if self._last_switches is not None and switches != self._last_switches:
+            self._switch_edges = [t for t in self._switch_edges if t > now_s - SWITCH_EDGE_WINDOW_S]
+            self._switch_edges.append(now_s)
+            if self.max_operation_s is not None and len(self._switch_edges) > MAX_SWITCH_EDGES:
+                self.alarm = "level_switch_implausible"
+                self._stop(
+                    f"level switch implausible: {len(self._switch_edges)} changes in "
+                    f"{SWITCH_EDGE_WINDOW_S:g} s (flicker); drive stopped"
+                )
+                return
+        self._last_switches = tuple(switches)
         if self.phase == "operation" and switches[high]:
             self._idle(math.inf, f"level switch at Ψ {at[high]:g} covered")
         elif self.phase == "idle" and not switches[low]:
@@ -194,6 +316,7 @@ class PulseController:
                 self._operate(end, end, "t_idle elapsed")
 
     def _operate(self, now_s: float, start_s: float, reason: str = "start") -> None:
+        self._operation_since_s = now_s
         self.phase = "operation"
         self.cycles += 1
         self.reason = reason

@@ -98,6 +98,7 @@ def make_controller(scenario: Scenario, design: HopperDesign) -> PulseController
     if c.mode == "adaptive":
         return make_adaptive_controller(scenario)
     t_op, t_idle = schedule_times(scenario, design)
+    switches = None if scenario.sensors.level_probe else scenario.sensors.level_switches
     return PulseController(
         c.mode,
         frequency_hz=scenario.drive.frequency_hz,
@@ -105,8 +106,29 @@ def make_controller(scenario: Scenario, design: HopperDesign) -> PulseController
         t_idle_s=t_idle,
         psi_high=c.psi_high if c.psi_high is not None else c.psi_max,
         psi_low=c.psi_low,
-        level_switches=None if scenario.sensors.level_probe else scenario.sensors.level_switches,
+        level_switches=switches,
+        ramps_s=(scenario.drive.ramp_up_s, scenario.drive.ramp_down_s),
+        max_operation_s=_max_fill_s(scenario) if c.mode == "level" and switches else None,
     )
+
+
+#: A level-mode operation longer than this many nominal fills from empty to full means a switch
+#: that does not rise: the truths' spread of the volume and flows (±30 %) fits well inside it.
+FILL_TIME_FACTOR = 1.5
+
+
+def _max_fill_s(scenario: Scenario) -> float | None:
+    """The longest a fill of the volume from empty to full may take: FILL_TIME_FACTOR nominal fills
+    (at ṁ_I − ṁ_II of the running frequency) plus the ramp-up and the drive's slack; None where
+    the nominal gap cannot fill the volume (ṁ_I <= ṁ_II)."""
+    from pulsectl.control.controller import DRIVE_SLACK_S
+
+    flows = plant_inputs(scenario).flow_model()
+    f = scenario.drive.frequency_hz
+    net = float(flows.gap_flow(f)) - float(flows.outlet_flow(f))
+    if not net > 0.0:
+        return None
+    return FILL_TIME_FACTOR * flows.capacity_kg / net + scenario.drive.ramp_up_s + DRIVE_SLACK_S
 
 
 def nominal_model(scenario: Scenario) -> NominalModel:

@@ -28,7 +28,8 @@ import itertools
 import math
 from collections.abc import Mapping
 
-from plant_model.errors import ShearTestError
+from plant_model.errors import ModelError, ShearTestError
+from plant_model.faults import parse as parse_plant_fault
 from plant_model.hopper import HopperGeometry
 from plant_model.mass_flow import MIN_EFFECTIVE_FRICTION_ANGLE_RAD
 from plant_model.materials import MAX_PACKING_DENSITY, Fluid, Powder
@@ -239,17 +240,14 @@ _DERIVED_BY_SHEAR_TEST = {
 
 
 def _build_faults(v: SectionValues) -> dict[str, object]:
-    """``[faults] plant``: each text in the grammar of :func:`pulsectl.canbus.faults.parse_plant_fault`."""
-    from pulsectl.canbus.faults import FaultSpecError, parse_plant_fault
-
-    try:
-        plant = tuple(
-            parse_plant_fault(text, where=f"{v.source}: [faults] plant[{i}]")
-            for i, text in enumerate(v["plant"])
-        )
-    except FaultSpecError as exc:
-        raise ScenarioError(str(exc)) from None
-    return {"faults": FaultSettings(plant=plant)}
+    """``[faults] plant``: each text in the grammar of :func:`plant_model.faults.parse`."""
+    plant = []
+    for i, text in enumerate(v["plant"]):
+        try:
+            plant.append(parse_plant_fault(text))
+        except ModelError as exc:
+            raise ScenarioError(f"{v.source}: [faults] plant[{i}]: {exc}") from None
+    return {"faults": FaultSettings(plant=tuple(plant))}
 
 
 def _check_shear_test(v: SectionValues) -> None:
