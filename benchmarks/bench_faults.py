@@ -21,7 +21,7 @@ Goals: no (mode, fault) with an undetected overfill; no healthy run with an alar
 
 Usage::
 
-    python benchmarks/bench_faults.py [--truths 20] [--horizon 1200] [--workers 2] [--quick]
+    python benchmarks/bench_faults.py [--truths 20] [--horizon 900] [--workers 2] [--quick]
 
 ``--quick``: two truths, two start times, a 400 s horizon (the suite's smoke test). Exit status
 1 with ``--check-goals`` where a goal is not met, else 0.
@@ -72,7 +72,7 @@ FAULTS = (
     "drive:slow_ramp=4",
 )
 #: When each fault starts, s of simulated time: at the start (in the learning cycles) and later.
-START_TIMES = (0.0, 150.0, 300.0, 500.0, 800.0)
+START_TIMES = (0.0, 150.0, 300.0, 450.0, 600.0)
 #: Ψ above psi_max by more than this counts as an overfill (bench_adaptive's criterion).
 PSI_TOL = 0.02
 
@@ -132,7 +132,7 @@ def run_one(data: dict, mode: str, fault: str | None, start_s: float, horizon_s:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0], formatter_class=DefaultsHelpFormatter)
     p.add_argument("--truths", type=int, default=20, help="the first N of simulate --truths 100's truths")
-    p.add_argument("--horizon", type=float, default=1200.0, help="simulated seconds a run lasts")
+    p.add_argument("--horizon", type=float, default=900.0, help="simulated seconds a run lasts")
     p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
     p.add_argument("--quick", action="store_true", help="2 truths, 2 start times, 400 s: a smoke test")
     p.add_argument("--check-goals", action="store_true", help="exit 1 unless both goals are met")

@@ -789,8 +789,14 @@ class AdaptiveController:
                 self._on_at_rest = mass
             capacity = self.switch_mass_kg / self.switch_psi
             sm, _ = self._sigmas()
-            if self._on_at_rest - mass > capacity * (1.0 + 2.0 * sm) + STEP_SIGMAS * self._noise_kg():
-                why = "on at rest while the load cells fell by more than the volume holds (stuck on)"
+            most = capacity * (1.0 + 2.0 * sm)  # the volume cannot give more
+            c = self._cycle
+            if not self._learning and "predicted_peak_psi" in c:
+                # Nor, truthful, more than the predicted peak's mass above the switch before it falls.
+                slack = max(3.0 * c["peak_sigma_psi"], self.settings.margin) * capacity
+                most = min(most, c["predicted_peak_psi"] * capacity - self.switch_mass_kg + slack)
+            if self._on_at_rest - mass > most + STEP_SIGMAS * self._noise_kg():
+                why = "on at rest while the load cells fell by more than the volume above it holds (stuck on)"
         elif not (self._switch and at_rest):
             self._on_at_rest = None
         if fall and self._rise_mass is not None and self._switched_on_s(now) >= 3.0 * s.sample_period_s:

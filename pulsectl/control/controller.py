@@ -163,6 +163,7 @@ class PulseController:
         level_switches: tuple[float, ...] | None = None,
         ramps_s: tuple[float, float] | None = None,
         max_operation_s: float | None = None,
+        max_idle_s: float | None = None,
     ) -> None:
         if mode not in PULSE_MODES:
             raise ControllerError(f"mode must be one of {PULSE_MODES}, got {mode!r}")
@@ -197,7 +198,11 @@ class PulseController:
         self.drive_watch = None if ramps_s is None else DriveWatch(*ramps_s)
         #: Level mode: the longest operation a healthy plant needs to cover the high switch; None: no limit.
         self.max_operation_s = max_operation_s
+        #: Level mode: the longest a full volume takes to drain below the low switch (the outlet
+        #: flowing while idle); None: no limit.
+        self.max_idle_s = max_idle_s
         self._operation_since_s = 0.0
+        self._idle_since_s = 0.0
         self._switch_edges: list[float] = []
         self._last_switches: tuple[bool, ...] | None = None
         self.command: DriveCommand = DriveCommand(False, self.frequency_hz)
@@ -213,6 +218,8 @@ class PulseController:
             times.append(self.drive_watch.deadline_s() or math.inf)
         if self._level_guarded() and self.phase == "operation":
             times.append(self._operation_since_s + self.max_operation_s)  # type: ignore[operator]
+        if self._level_guarded() and self.phase == "idle" and self.max_idle_s is not None:
+            times.append(self._idle_since_s + self.max_idle_s)
         end = min(times)
         return end if math.isfinite(end) else None
 
@@ -282,6 +289,18 @@ class PulseController:
                 "drive stopped"
             )
             return True
+        if (
+            self._level_guarded()
+            and self.phase == "idle"
+            and self.max_idle_s is not None
+            and now_s >= self._idle_since_s + self.max_idle_s - TIME_TOL_S
+        ):
+            self.alarm = "level_switch_implausible"
+            self._stop(
+                f"level switch implausible: not free after {now_s - self._idle_since_s:.1f} s idle, more "
+                f"than the {self.max_idle_s:.1f} s a full volume takes to drain; drive stopped"
+            )
+            return True
         return False
 
     # -- phases ---------------------------------------------------------------
@@ -327,6 +346,7 @@ class PulseController:
             self._phase_end_s = math.inf
 
     def _idle(self, end_s: float, reason: str) -> None:
+        self._idle_since_s = self._last_now_s
         self.phase = "idle"
         self.reason = reason
         self.command = DriveCommand(False, self.frequency_hz)

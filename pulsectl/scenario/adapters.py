@@ -109,12 +109,27 @@ def make_controller(scenario: Scenario, design: HopperDesign) -> PulseController
         level_switches=switches,
         ramps_s=(scenario.drive.ramp_up_s, scenario.drive.ramp_down_s),
         max_operation_s=_max_fill_s(scenario) if c.mode == "level" and switches else None,
+        max_idle_s=_max_drain_s(scenario) if c.mode == "level" and switches else None,
     )
 
 
 #: A level-mode operation longer than this many nominal fills from empty to full means a switch
 #: that does not rise: the truths' spread of the volume and flows (±30 %) fits well inside it.
 FILL_TIME_FACTOR = 1.5
+
+
+def _max_drain_s(scenario: Scenario) -> float | None:
+    """The longest a full volume takes to drain, idle: FILL_TIME_FACTOR nominal drains at ṁ_II,
+    plus the ramp-down and the slack; None where the outlet stops while idle (it may hold powder)."""
+    from pulsectl.control.controller import DRIVE_SLACK_S
+
+    if scenario.outlet_when_idle != "keeps_flowing":
+        return None
+    flows = plant_inputs(scenario).flow_model()
+    q2 = float(flows.outlet_flow(0.0))
+    if not q2 > 0.0:
+        return None
+    return FILL_TIME_FACTOR * flows.capacity_kg / q2 + scenario.drive.ramp_down_s + DRIVE_SLACK_S
 
 
 def _max_fill_s(scenario: Scenario) -> float | None:
