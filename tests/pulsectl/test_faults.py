@@ -128,3 +128,58 @@ def test_good_scenario_faults_load_unchanged(tmp_path):
     faults = ["DriveCommand:drop=0.5@10-12", "HopperSensors:delay=0.05"]
     scenario = load_scenario(_with_faults(tmp_path, str(faults).replace("'", '"')))
     assert scenario.can.faults == tuple(faults)
+
+
+# -- the plant's own faults: the same grammar, in [faults] plant and --fault --------------------------
+
+
+def _with_plant_faults(tmp_path: Path, faults: str) -> Path:
+    path = tmp_path / "plant_faults.toml"
+    text = RIG_A_160.read_text(encoding="utf-8") + f"\n[faults]\nplant = {faults}\n"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize(
+    "faults, index, rule",
+    [
+        ('["drive:no_stop", "load_cell:stuck"]', 1, "the target must be one of"),
+        ('["level_switch:flicker=0"]', 0, "flicker takes a period > 0 in s, got 0.0"),
+        ('["drive:no_start@30-10"]', 0, "a fault's end must be after its start"),
+        ('["level_switch_1:stuck_on"]', 0, "[sensors] level_switches has 0 switch(es)"),
+    ],
+)
+def test_a_bad_plant_fault_names_file_key_index_rule_and_text(tmp_path, faults, index, rule):
+    path = _with_plant_faults(tmp_path, faults)
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(path)
+    text = str(exc.value)
+    assert text.startswith(f"{path}: [faults] plant[{index}]: ") and rule in text and "\n" not in text
+
+
+def test_plant_faults_load_as_the_plant_s_and_reach_its_configuration(tmp_path):
+    from plant_model.faults import PlantFault
+    from pulsectl.scenario.adapters import plant_config
+
+    scenario = load_scenario(_with_plant_faults(tmp_path, '["drive:slow_ramp=2@10-20", "load_cells:stuck"]'))
+    expected = (PlantFault("drive", "slow_ramp", 2.0, 10.0, 20.0), PlantFault("load_cells", "stuck"))
+    assert scenario.faults.plant == expected and plant_config(scenario).faults == expected
+
+
+def test_simulate_in_process_takes_a_plant_fault_and_the_drive_obeys_it(capsys):
+    """A drive that never starts: nothing leaves the silo in process (no --bus needed)."""
+    import json
+
+    argv = ["simulate", str(RIG_A_160), "--until", "60 s", "--json", "--fault", "drive:no_start@0"]
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["discharged_kg"] == 0.0 and summary["max_psi"] == 0.0
+
+
+def test_a_plant_fault_on_the_controller_node_or_a_missing_sensor_is_one_line(capsys):
+    code = main(["controller", str(RIG_A_160), "--fault", "drive:no_stop", "--duration", "1 s"])
+    assert code == EXIT_ERROR
+    assert "pulsectl controller --fault: drive is the plant's" in one_error_line(capsys)
+    code = main(["simulate", str(RIG_A_160), "--until", "1 s", "--fault", "level_switch_2:stuck_on"])
+    assert code == EXIT_ERROR
+    assert "level_switch_2:stuck_on: the scenario's [sensors] level_switches has 0" in one_error_line(capsys)
