@@ -149,3 +149,50 @@ def test_a_full_disk_under_calibrate_keeps_the_old_set(tmp_path, monkeypatch, ca
     assert err[-1] == f"pulsectl: error: --out {out}: cannot write calibration.png: No space left on device"
     assert files_of(out) == before
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_a_set_killed_between_its_two_renames_is_rolled_back_by_the_next(tmp_path, monkeypatch):
+    """The one window of the swap: DIR renamed away, the new set not yet in. A kill there leaves both
+    whole under hidden names; the next set opened on DIR restores the old one first."""
+    from pulsectl.files import FileSet
+
+    out = tmp_path / "set"
+    out.mkdir()
+    (out / "a.csv").write_text("old a\n")
+    (out / "notes.txt").write_text("the user's\n")
+    files = FileSet(out, ["a.csv", "b.json"])
+    files.write_text("a.csv", "new a\n")
+    files.write_text("b.json", "{}\n")
+    real = os.rename
+    calls = []
+
+    def killed_after_first(src, dst):
+        calls.append((src, dst))
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # stands for the SIGKILL: nothing after the first rename runs
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "rename", killed_after_first)
+    with pytest.raises(KeyboardInterrupt):
+        files.commit()
+    monkeypatch.undo()
+    assert not out.exists()  # the window
+    files._committed = True  # a killed process runs no clean-up; forget it was ours
+    from pulsectl import files as module
+
+    module._OPEN_SETS.clear()
+    again = FileSet(out, ["a.csv", "b.json"])  # opens: restores the old set, removes the leftovers
+    assert files_of(out) == {"a.csv": b"old a\n", "notes.txt": b"the user's\n"}
+    again.write_text("a.csv", "newer a\n")
+    assert again.commit() == [out / "a.csv"]
+    # b.json was not written by this run: the set is this run's alone; the user's file stays.
+    assert files_of(out) == {"a.csv": b"newer a\n", "notes.txt": b"the user's\n"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["set"]
+
+
+def test_an_out_holding_a_directory_is_refused_before_the_run(tmp_path, capsys):
+    out = tmp_path / "busy"
+    (out / "sub").mkdir(parents=True)
+    assert main([*TUNE_ARGS, "--out", str(out)]) == EXIT_ERROR
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"pulsectl: error: --out {out}: holds the directory 'sub'") and "\n" not in err
