@@ -57,8 +57,9 @@ class DriveWatch:
     controller's alarm ``drive_not_obeying``) where the drive reports a frequency > 0 later than
     ``ramp_down_s`` + :data:`DRIVE_SLACK_S` after a stop, or below :data:`DRIVE_SPEED_SHARE` of
     the command later than ``ramp_up_s`` + the slack after a run (a drive that does not start or
-    ramps slower than set). :meth:`deadline_s` is when the present command must show, until a
-    check at or after it has seen it shown.
+    ramps slower than set), and at every check after that (a drive that stops or starts on its
+    own). :meth:`deadline_s` is when the present command must show, until a check at or after it
+    has seen it shown (the controller is then called on the plant's news and its own deadlines).
     """
 
     def __init__(self, ramp_up_s: float, ramp_down_s: float) -> None:
@@ -83,8 +84,11 @@ class DriveWatch:
 
     def check(self, now_s: float, frequency_hz: float) -> str | None:
         """A reason where the drive disobeys the noted command at ``now_s``, else None."""
-        command, deadline = self._command, self.deadline_s()
-        if command is None or deadline is None or now_s < deadline - TIME_TOL_S:
+        command = self._command
+        if command is None:
+            return None
+        ramp = self.ramp_up_s if command.run else self.ramp_down_s
+        if now_s < self._since_s + ramp + DRIVE_SLACK_S - TIME_TOL_S:
             return None
         if not math.isfinite(frequency_hz):
             return None

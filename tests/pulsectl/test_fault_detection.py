@@ -141,3 +141,31 @@ def test_over_the_simulated_can_loops_the_same_fault_is_detected(tmp_path, capsy
     summary = json.loads(capsys.readouterr().out)
     assert summary["adaptive"]["alarm"] == "level_switch_implausible"
     assert summary["time_above_psi_max_vibrating_s"] < 100.0  # ~1,400 s before, on a longer run
+
+
+def test_the_drive_watch_holds_each_command_to_its_ramp_and_slack_and_after():
+    """Oracle: the ramps given (3 s each) and DRIVE_SLACK_S; the observation is made up by hand."""
+    from types import SimpleNamespace
+
+    from pulsectl.control.controller import PulseController
+
+    def obs(hz):
+        return SimpleNamespace(
+            level_psi=None, switches=(), drive_state="running", drive_fault=0, frequency_hz=hz
+        )
+
+    c = PulseController("schedule", frequency_hz=25.0, t_op_s=20.0, t_idle_s=60.0, ramps_s=(3.0, 3.0))
+    assert c.update(0.0, obs(0.0)).run
+    assert c.next_deadline_s == pytest.approx(3.0 + DRIVE_SLACK_S)
+    assert c.update(3.0 + DRIVE_SLACK_S - 0.01, obs(20.0)) is None and c.alarm == "none"  # still in time
+    c.update(3.0 + DRIVE_SLACK_S, obs(25.0))
+    assert c.alarm == "none" and c.next_deadline_s == 20.0  # shown: the next deadline is the phase end
+    c.update(12.0, obs(0.0))  # stopped on its own while commanded to run
+    assert c.alarm == "drive_not_obeying" and c.phase == "stopped" and not c.command.run
+    d = PulseController("schedule", frequency_hz=25.0, t_op_s=20.0, t_idle_s=60.0, ramps_s=(3.0, 3.0))
+    d.update(0.0, obs(0.0))
+    d.update(20.0, obs(25.0))  # t_op elapsed: stop
+    d.update(20.0 + 3.0 + DRIVE_SLACK_S - 0.01, obs(1.0))
+    assert d.alarm == "none"
+    d.update(20.0 + 3.0 + DRIVE_SLACK_S, obs(25.0))
+    assert d.alarm == "drive_not_obeying" and "after a stop" in d.reason
