@@ -275,7 +275,10 @@ class PulseController:
         """
         if self.alarm != "none":
             return True
-        if self.drive_watch is not None and observation is not None:
+        watching = self.phase != "stopped" and observation is not None and not observation.drive_fault
+        if self.drive_watch is not None and watching:
+            # Not once stopped for good (a drive fault, a silent drive whose last status is stale, an
+            # operator): that reason stands; a drive reporting a fault takes the fault path below.
             why = self.drive_watch.check(now_s, getattr(observation, "frequency_hz", math.nan))
             if why is not None:
                 self.alarm = "drive_not_obeying"
