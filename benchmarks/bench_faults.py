@@ -47,11 +47,12 @@ from _goals import Goal, report
 
 from plant_model.plant import HopperPlant
 from pulsectl.analysis.parallel import make_runner
-from pulsectl.analysis.truths import draw_truths, truth_overrides
+from pulsectl.analysis.truths import draw_truths, truth_values
 from pulsectl.commands.options import DefaultsHelpFormatter
 from pulsectl.control.link import control_loop, link_for
 from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config
-from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
+from pulsectl.scenario.load import load_scenario
+from pulsectl.scenario.settings import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "rig_a_gap160_ramps3s_uncertain.toml"
@@ -78,28 +79,46 @@ PSI_TOL = 0.02
 
 
 class _Watched:
-    """A controller, and the simulated time of its first alarm."""
+    """A controller, and the simulated time of the first alarm: its own or its loop's guard's (the
+    drive not obeying is the guard's, :mod:`pulsectl.control.guard`)."""
 
     def __init__(self, controller: Any, env: simpy.Environment) -> None:
         self._c, self._env = controller, env
+        self.link: Any = None
         self.alarm_s: float | None = None
+
+    @property
+    def seen_alarm(self) -> str:
+        """The loop's alarm: the guard's (which falls back on the controller's :attr:`alarm`)."""
+        guard = getattr(self.link, "guard", None)
+        return self._c.alarm if guard is None else guard.alarm
+
+    def _note(self) -> None:
+        if self.alarm_s is None and self.seen_alarm != "none":
+            self.alarm_s = float(self._env.now)
 
     def update(self, now_s: float, observation: Any):
         command = self._c.update(now_s, observation)
-        if self.alarm_s is None and self._c.alarm != "none":
-            self.alarm_s = now_s
+        self._note()
+        return command
+
+    def stop(self, reason: str):
+        command = self._c.stop(reason)
+        self._note()
         return command
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._c, name)
 
 
-def run_one(data: dict, mode: str, fault: str | None, start_s: float, horizon_s: float) -> dict[str, Any]:
-    """One run: the scenario table (a truth put in), a mode, a fault (or None) from ``start_s``."""
-    overrides: dict[str, Any] = {"control.mode": mode}
+def run_one(
+    truth: Scenario, mode: str, fault: str | None, start_s: float, horizon_s: float
+) -> dict[str, Any]:
+    """One run: the scenario (a truth put in), a mode, a fault (or None) from ``start_s``."""
+    changes: dict[str, Any] = {"control.mode": mode}
     if fault is not None:
-        overrides["faults.plant"] = [f"{fault}@{start_s:g}"]
-    scenario = parse_scenario(apply_overrides(data, overrides), "campaign")
+        changes["faults.plant"] = [f"{fault}@{start_s:g}"]
+    scenario = truth.with_values(changes, source="campaign")
     env = simpy.Environment()
     plant = HopperPlant(env, plant_config(scenario), record=False)
     controller = _Watched(make_controller(scenario, design_scenario(scenario)), env)
@@ -111,14 +130,15 @@ def run_one(data: dict, mode: str, fault: str | None, start_s: float, horizon_s:
         marks["above"] = plant.time_above_psi_max_vibrating_s
 
     env.process(mark())
-    env.process(control_loop(env, controller, link_for(plant, controller._c), plant))
+    controller.link = link_for(plant, controller._c)
+    env.process(control_loop(env, controller, controller.link, plant))
     env.run(until=horizon_s)
     peak = plant.take_peak_psi() if start_s < horizon_s else math.nan
     return {
         "mode": mode,
         "fault": fault or "healthy",
         "start_s": start_s,
-        "alarm": controller.alarm,
+        "alarm": controller.seen_alarm,
         "detect_s": None if controller.alarm_s is None else controller.alarm_s - start_s,
         "peak_psi": peak,
         "above_s": plant.time_above_psi_max_vibrating_s - marks.get("above", 0.0),
@@ -182,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         n_truths, horizon, starts = 2, 400.0, (0.0, 300.0)
     nominal = load_scenario(SCENARIO)
     draws = draw_truths(nominal, 100)
-    tables = [apply_overrides(nominal.raw, truth_overrides(draws, i)) for i in range(n_truths)]
+    tables = [nominal.with_values(truth_values(draws, i)) for i in range(n_truths)]
     tasks, meta = [], []
     for mode in MODES:
         for i, data in enumerate(tables):

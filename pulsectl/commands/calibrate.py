@@ -19,6 +19,7 @@ from pulsectl.analysis.calibration import (
     trace_data,
 )
 from pulsectl.canbus.trace import read_sensor_trace
+from pulsectl.commands import summary
 from pulsectl.commands.options import EXIT_INTERRUPTED, load_checked, out_dir_option, signals_held
 from pulsectl.files import FileSet, dumps_json, save_png
 
@@ -29,7 +30,7 @@ FILE_NAMES = {"scenario": "calibrated.toml", "result": "calibration.json", "plot
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate",
-        help="fit scenario keys to your own measurements, with standard errors and identifiability",
+        help=summary("calibrate"),
         description=(
             "Fit scenario keys (as pulsectl sweep --vary names them) to measured data by weighted least "
             "squares: steady flows, cycle times and bridging observations through the closed form, a "
@@ -174,11 +175,26 @@ def format_calibration(r: CalibrationResult, written: str | None) -> str:
             "  " + " ".join(f"{x:+.3f}" if math.isfinite(x) else f"{'-':>6}" for x in row)
             for row in r.correlation
         ]
+    profiled = [
+        f"  {k.key}: [{iv['low']:.6g}, {iv['high']:.6g}] {k.unit}".rstrip()
+        for k, iv in zip(r.keys, r.intervals or [], strict=False)
+        if iv["method"] == "profile likelihood"
+    ]
+    if profiled:
+        lines += [
+            "",
+            "95 % intervals by profile likelihood (the cost is not quadratic within ±2 SE):",
+            *profiled,
+        ]
     lines += ["", "residuals (fitted − measured, in the measured unit):"]
     for res in r.residuals:
-        lines.append(f"  {res['file']}: {res['kind']}, {res['n']} rows, {res['column']} rms {res['rms']:.4g}")
+        line = f"  {res['file']}: {res['kind']}, {res['n']} rows, {res['column']} rms {res['rms']:.4g}"
+        if res.get("noise_from") in ("stated", "scatter") and res.get("reduced_chi2") is not None:
+            line += f" (noise {res['noise']:.4g} {res['noise_from']}, reduced χ² {res['reduced_chi2']:.3g})"
+        lines.append(line)
     lines += ["", f"identifiable: {'yes' if r.identifiable else 'no'}"]
     lines += [f"WARNING: {w}" for w in r.warnings]
+    lines += [f"note: {n}" for n in r.notes]
     if written:
         lines += ["", f"wrote {written} and calibration.json, calibration.png beside it"]
     return "\n".join(lines) + "\n"

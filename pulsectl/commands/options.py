@@ -10,17 +10,24 @@ import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from pulsectl.canbus.faults import scenario_faults
 from pulsectl.errors import OptionError, OutputError, QuantityError
-from pulsectl.scenario.load import load_scenario
-from pulsectl.scenario.settings import Scenario
-from pulsectl.units import parse_quantity
+
+if TYPE_CHECKING:
+    from pulsectl.scenario.settings import Scenario
+
+# The options of every command are built for `pulsectl --help`: the loader, the units (pint) and
+# the DBC are imported where a command runs, not here (start-up, issue 24).
 
 #: Exit status of an expected error (bad input, missing file).
 EXIT_ERROR = 2
 #: Exit status after Ctrl-C or SIGTERM, as a shell reports SIGINT.
 EXIT_INTERRUPTED = 130
+#: ``pulsectl plant`` / ``pulsectl controller``: the node ran to its end but the drive was brought to a
+#: safe stop on the way (the plant's drive tripped; the controller stopped for a reason or an alarm that
+#: stops the drive), so that a test rig's script sees it without parsing the statistics.
+EXIT_FAULT_STOP = 3
 
 
 def interrupted(kept: tuple[int, int, str, Path] | None = None) -> int:
@@ -39,6 +46,9 @@ def load_checked(path: str) -> Scenario:
     The loader knows no DBC; every command checks the faults here, so that a misspelt
     message is a one-line error whichever command reads the file, not only one on a bus.
     """
+    from pulsectl.canbus.faults import scenario_faults
+    from pulsectl.scenario.load import load_scenario
+
     scenario = load_scenario(path)
     scenario_faults(scenario)
     return scenario
@@ -109,6 +119,8 @@ def time_option(flag: str, text: str | None, *, allow_zero: bool = False) -> flo
     """
     if text is None:
         return None
+    from pulsectl.units import parse_quantity
+
     try:
         seconds = parse_quantity(text, "time")
     except QuantityError as exc:
@@ -116,25 +128,6 @@ def time_option(flag: str, text: str | None, *, allow_zero: bool = False) -> flo
     if not (seconds >= 0.0 if allow_zero else seconds > 0.0):
         raise OptionError(f'{flag} must be {">=" if allow_zero else ">"} 0 s, got "{text}"')
     return seconds
-
-
-def node_id_option(text: str, flag: str = "--node-id") -> int:
-    """The value of ``--node-id``: an integer 1-127 (decimal or 0x hex); a one-line OptionError.
-
-    >>> node_id_option("0x10")
-    16
-    >>> node_id_option("200")
-    Traceback (most recent call last):
-    ...
-    pulsectl.errors.OptionError: --node-id must be a CANopen node id 1-127, got "200"
-    """
-    try:
-        value = int(text, 0)
-    except ValueError:
-        value = 0
-    if not 1 <= value <= 127:
-        raise OptionError(f'{flag} must be a CANopen node id 1-127, got "{text}"')
-    return value
 
 
 class DefaultsHelpFormatter(argparse.HelpFormatter):

@@ -59,8 +59,9 @@ for good and names the sensor in :attr:`AdaptiveController.reason`.
   of the cells' noise (a step, a spike, a change of gain or noise); after the learning cycles the
   outflow rose above the learned one by twice the falling threshold, or the mass rose (a drift);
   or the cells did not fall while the switch showed the volume discharging (stuck).
-- ``drive_not_obeying``: :class:`~pulsectl.control.controller.DriveWatch`: running after a stop,
-  or not at speed after a run, beyond the set ramp plus slack.
+
+Whether the drive obeys (running after a stop, not at speed after a run) is not the controller's
+to judge: the loop's guard (:mod:`pulsectl.control.guard`) checks it for every mode.
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ from typing import Any
 
 import numpy as np
 
-from pulsectl.control.controller import DRIVE_SLACK_S, TIME_TOL_S, DriveCommand, DriveWatch
+from pulsectl.control.controller import DRIVE_SLACK_S, TIME_TOL_S, DriveCommand
 from pulsectl.errors import ControllerError
 
 #: What the controller reports it detected (CS_Alarm on the bus).
@@ -84,7 +85,6 @@ ALARMS = (
     "sensors_stale",
     "level_switch_implausible",
     "load_cells_implausible",
-    "drive_not_obeying",
 )
 #: More switch edges than this within a flat window: a flickering switch.
 MAX_SWITCH_EDGES = 4
@@ -289,6 +289,8 @@ class AdaptiveController:
     """
 
     mode = "adaptive"
+    #: Blind (no load-cell reading) it stops; the loop holds the drive too.
+    needs_sensors = True
     #: It times switch edges and load-cell samples: in process, it is given the sensors as sampled
     #: (:class:`~pulsectl.control.link.SampledLink`), as the CAN plant node sends them.
     sampled_sensors = True
@@ -346,8 +348,7 @@ class AdaptiveController:
         self._drain: list[tuple[float, float]] = []  # load-cell samples since the rise, while learning
         self._rise_s: float | None = None  # the learning cycle's first rise
         self._cycle: dict[str, Any] = {}
-        # Plausibility (issue 19): the drive, the switch's edges, the load cells' steps.
-        self._drive_watch = DriveWatch(nominal.ramp_up_s, nominal.ramp_down_s)
+        # Plausibility (issue 19): the switch's edges, the load cells' steps.
         self._edges: deque[float] = deque()
         self._rest_since_s: float | None = None
         self._on_at_rest: float | None = None  # load-cell reading when the switch was on at rest
@@ -364,9 +365,7 @@ class AdaptiveController:
     def next_deadline_s(self) -> float | None:
         """When the controller next wants to be called: its phase end or its next load-cell sample."""
         if self._halted or self._next_sample_s is None:
-            watch = self._drive_watch.deadline_s() if not self._halted else None
-            end = min(self._phase_end_s, math.inf if watch is None else watch)
-            return end if math.isfinite(end) else None
+            return self._phase_end_s if math.isfinite(self._phase_end_s) else None
         return min(self._phase_end_s, self._next_sample_s)
 
     def time_to_switch_s(self, now_s: float) -> float | None:
@@ -385,7 +384,6 @@ class AdaptiveController:
         self._last_now_s = now_s
         before = self.command
         self._step(now_s, observation)
-        self._drive_watch.note(now_s, self.command)
         return self.command if self.command != before else None
 
     def status(self) -> dict[str, Any]:
@@ -417,10 +415,6 @@ class AdaptiveController:
             self.alarm = "none"
             self._resume(now, obs)
         self._track_drive(now, obs)
-        why = self._drive_watch.check(now, float(obs.frequency_hz))
-        if why is not None:
-            self._alarm("drive_not_obeying", why)
-            return
         sampled = self._sample(now, mass)
         if self._halted:
             return

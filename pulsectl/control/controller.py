@@ -28,82 +28,20 @@ from typing import Protocol
 
 from pulsectl.errors import ControllerError
 
-#: Controller modes: PulseController's three and the adaptive controller's
-#: (:class:`pulsectl.control.adaptive.AdaptiveController`).
-MODES = ("schedule", "level", "continuous", "adaptive")
-#: Modes PulseController runs.
-PULSE_MODES = MODES[:3]
-#: Modes that decide on the sensors: blind, they stop (the CAN controller node holds the drive).
-SENSOR_MODES = ("level", "adaptive")
+#: Modes PulseController runs (every mode is an entry of :data:`pulsectl.control.modes.MODES`).
+PULSE_MODES = ("schedule", "level", "continuous")
 #: Phases the controller reports.
 PHASES = ("operation", "idle", "stopped")
 #: A phase end within this many seconds counts as reached (guards float round-off of the caller's clock).
 TIME_TOL_S = 1e-9
-#: Slack on a drive's set ramp before it counts as not obeying: the sensors' period over CAN (0.1 s),
-#: the status frame's 20 ms and a real-time node's lateness, with room to spare.
+#: Slack added to a bound the model gives on a sensor (a fill's or a drain's time, a switch's rise):
+#: the sensors' period over CAN (0.1 s), the status frame's 20 ms and a real-time node's lateness,
+#: with room to spare. (Whether the drive obeys is the loop's guard's: pulsectl.control.guard.)
 DRIVE_SLACK_S = 2.0
-#: Share of the commanded frequency a running drive must reach by its ramp time plus the slack.
-DRIVE_SPEED_SHARE = 0.9
 #: Level mode on switches: more edges than this within SWITCH_EDGE_WINDOW_S is a flickering switch
 #: (a healthy cycle on rig A with 3 s ramps takes well over 10 s: two edges).
 MAX_SWITCH_EDGES = 8
 SWITCH_EDGE_WINDOW_S = 20.0
-
-
-class DriveWatch:
-    """Whether the drive obeys: stopped within its ramp-down, at speed within its ramp-up, plus slack.
-
-    :meth:`note` is told each command as it is decided; :meth:`check` gives a reason (the
-    controller's alarm ``drive_not_obeying``) where the drive reports a frequency > 0 later than
-    ``ramp_down_s`` + :data:`DRIVE_SLACK_S` after a stop, or below :data:`DRIVE_SPEED_SHARE` of
-    the command later than ``ramp_up_s`` + the slack after a run (a drive that does not start or
-    ramps slower than set), and at every check after that (a drive that stops or starts on its
-    own). :meth:`deadline_s` is when the present command must show, until a check at or after it
-    has seen it shown (the controller is then called on the plant's news and its own deadlines).
-    """
-
-    def __init__(self, ramp_up_s: float, ramp_down_s: float) -> None:
-        self.ramp_up_s, self.ramp_down_s = ramp_up_s, ramp_down_s
-        self._key: tuple[bool, float] | None = None
-        self._command: DriveCommand | None = None
-        self._since_s = 0.0
-        self._shown = False
-
-    def note(self, now_s: float, command: DriveCommand) -> None:
-        """The command the controller has now (a change restarts the watch)."""
-        key = (command.run, command.frequency_hz if command.run else 0.0)
-        if key != self._key:
-            self._key, self._command, self._since_s, self._shown = key, command, now_s, False
-
-    def deadline_s(self) -> float | None:
-        """When the present command must show on the drive; None once a check has seen it shown."""
-        if self._command is None or self._shown:
-            return None
-        ramp = self.ramp_up_s if self._command.run else self.ramp_down_s
-        return self._since_s + ramp + DRIVE_SLACK_S
-
-    def check(self, now_s: float, frequency_hz: float) -> str | None:
-        """A reason where the drive disobeys the noted command at ``now_s``, else None."""
-        command = self._command
-        if command is None:
-            return None
-        ramp = self.ramp_up_s if command.run else self.ramp_down_s
-        if now_s < self._since_s + ramp + DRIVE_SLACK_S - TIME_TOL_S:
-            return None
-        if not math.isfinite(frequency_hz):
-            return None
-        if not command.run and frequency_hz > 0.0:
-            return (
-                f"drive not obeying: running at {frequency_hz:.2f} Hz {now_s - self._since_s:.1f} s after "
-                f"a stop (ramp-down {self.ramp_down_s:g} s); stop commanded"
-            )
-        if command.run and frequency_hz < DRIVE_SPEED_SHARE * command.frequency_hz:
-            return (
-                f"drive not obeying: {frequency_hz:.2f} Hz {now_s - self._since_s:.1f} s after a run at "
-                f"{command.frequency_hz:g} Hz (ramp-up {self.ramp_up_s:g} s); drive stopped"
-            )
-        self._shown = True
-        return None
 
 
 class Observed(Protocol):
@@ -130,7 +68,7 @@ class PulseController:
     Parameters
     ----------
     mode : str
-        One of :data:`MODES`.
+        One of :data:`PULSE_MODES`.
     frequency_hz : float
         The running frequency to command, in Hz.
     t_op_s, t_idle_s : float or None
@@ -155,6 +93,9 @@ class PulseController:
     (False, 'idle', 1)
     """
 
+    #: It takes the sensors as they are when they change (the exact crossings it was built on).
+    sampled_sensors = False
+
     def __init__(
         self,
         mode: str = "schedule",
@@ -165,7 +106,6 @@ class PulseController:
         psi_high: float = 0.8,
         psi_low: float = 0.1,
         level_switches: tuple[float, ...] | None = None,
-        ramps_s: tuple[float, float] | None = None,
         max_operation_s: float | None = None,
         max_idle_s: float | None = None,
     ) -> None:
@@ -181,6 +121,8 @@ class PulseController:
                 f"level mode needs 0 <= psi_low < psi_high <= 1, got {psi_low!r}, {psi_high!r}"
             )
         self.mode = mode
+        #: Level mode decides on the sensors (blind, the loop holds the drive); the others on time.
+        self.needs_sensors = mode == "level"
         self.frequency_hz = float(frequency_hz)
         self.t_op_s = t_op_s
         self.t_idle_s = t_idle_s
@@ -195,11 +137,9 @@ class PulseController:
         self.phase = "stopped"
         self.cycles = 0
         self.reason = "not started"
-        #: What the controller detected, one of the adaptive controller's alarms: here a drive that
-        #: does not obey (with ``ramps_s``) or, in level mode, a switch that does not rise in time.
+        #: What the controller detected (an :class:`~pulsectl.control.contract.Alarm`'s value): in
+        #: level mode on switches, a switch that does not rise or fall in time.
         self.alarm = "none"
-        #: ``ramps_s`` (up, down): watch that the drive obeys (:class:`DriveWatch`); None: not watched.
-        self.drive_watch = None if ramps_s is None else DriveWatch(*ramps_s)
         #: Level mode: the longest operation a healthy plant needs to cover the high switch; None: no limit.
         self.max_operation_s = max_operation_s
         #: Level mode: the longest a full volume takes to drain below the low switch (the outlet
@@ -218,8 +158,6 @@ class PulseController:
     def next_deadline_s(self) -> float | None:
         """When the controller next wants to be called, whatever it observes (None: only on news)."""
         times = [self._phase_end_s]
-        if self.drive_watch is not None and self.alarm == "none":
-            times.append(self.drive_watch.deadline_s() or math.inf)
         if self._level_guarded() and self.phase == "operation":
             times.append(self._operation_since_s + self.max_operation_s)  # type: ignore[operator]
         if self._level_guarded() and self.phase == "idle" and self.max_idle_s is not None:
@@ -259,8 +197,6 @@ class PulseController:
                 self._idle(math.inf, f"level {level:.3f} >= psi_high {self.psi_high:g}")
             elif self.phase == "idle" and level <= self.psi_low:
                 self._operate(now_s, math.inf, f"level {level:.3f} <= psi_low {self.psi_low:g}")
-        if self.drive_watch is not None:
-            self.drive_watch.note(now_s, self.command)
         return self.command if self.command != before else None
 
     def stop(self, reason: str) -> DriveCommand:
@@ -268,22 +204,17 @@ class PulseController:
         self._stop(reason)
         return self.command
 
+    def status(self) -> None:
+        """Nothing beyond the common attributes goes into a run's summary."""
+        return None
+
     def _guard(self, now_s: float, observation: Observed | None) -> bool:
-        """The plausibility checks: a drive that does not obey, a level switch that never rises.
+        """Level mode on switches: a switch never covered in a fill's time, or never freed in a drain's.
 
         Either stops the pulsing for good and sets :attr:`alarm` (True: nothing else to decide).
         """
         if self.alarm != "none":
             return True
-        watching = self.phase != "stopped" and observation is not None and not observation.drive_fault
-        if self.drive_watch is not None and watching:
-            # Not once stopped for good (a drive fault, a silent drive whose last status is stale, an
-            # operator): that reason stands; a drive reporting a fault takes the fault path below.
-            why = self.drive_watch.check(now_s, getattr(observation, "frequency_hz", math.nan))
-            if why is not None:
-                self.alarm = "drive_not_obeying"
-                self._stop(why)
-                return True
         if (
             self._level_guarded()
             and self.phase == "operation"

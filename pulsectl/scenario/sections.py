@@ -32,7 +32,7 @@ from plant_model.errors import ModelError, ShearTestError
 from plant_model.faults import parse as parse_plant_fault
 from plant_model.hopper import HopperGeometry
 from plant_model.mass_flow import MIN_EFFECTIVE_FRICTION_ANGLE_RAD
-from plant_model.materials import MAX_PACKING_DENSITY, Fluid, Powder
+from plant_model.materials import DENSITY_TOLERANCE, MAX_PACKING_DENSITY, Fluid, Powder
 from plant_model.settings import (
     CONSOLIDATION_MODELS,
     OUTLET_IDLE_BEHAVIOURS,
@@ -40,7 +40,7 @@ from plant_model.settings import (
     SensorSettings,
 )
 from plant_model.shear import YieldLocusFit, check_yield_loci, fit_yield_loci
-from plant_model.vibration import Drive, VibrationCurve, unbalance_amplitude
+from plant_model.vibration import CALIBRATION_PEAK_VELOCITY_M_S, Drive, VibrationCurve, unbalance_amplitude
 from pulsectl import units
 from pulsectl.control.adaptive import AdaptiveSettings
 from pulsectl.errors import QuantityError, ScenarioError, describe_value, show_value
@@ -61,12 +61,11 @@ from pulsectl.scenario.schema import (
     Rule,
     Section,
     SectionValues,
-    _expected,
 )
 from pulsectl.scenario.settings import (
-    _PERCENT,
     CONTROL_MODES,
     DISTRIBUTIONS,
+    PERCENT,
     UNCERTAIN_PARAMETERS,
     CanSettings,
     ControlSettings,
@@ -259,7 +258,7 @@ def _check_shear_test(v: SectionValues) -> None:
             spec = SECTIONS["powder.shear_test"].keys[key]
             raise v.error(
                 key,
-                f"is missing: it must be {_expected(spec, plural=True)} (a shear test needs all four keys)",
+                f"is missing: it must be {spec.expected(plural=True)} (a shear test needs all four keys)",
             )
     args = [v[key] for key in _SHEAR_TEST_KEYS.values()]
     try:
@@ -288,6 +287,21 @@ def _fit_shear_test(v: SectionValues) -> YieldLocusFit | None:
         raise _shear_test_error(v, exc) from exc
 
 
+def _check_particle_density(v: SectionValues) -> None:
+    """ρ_b = ρ_s·(1 − ε) within :data:`~plant_model.materials.DENSITY_TOLERANCE` where all three are given."""
+    if not (v.given("particle_density") and v.given("bulk_density") and v.given("porosity")):
+        return
+    rho_s, eps, rho_b = v["particle_density"], v["porosity"], v["bulk_density"]
+    expected = rho_s * (1.0 - eps)
+    if abs(rho_b / expected - 1.0) > DENSITY_TOLERANCE:
+        raise v.error(
+            "bulk_density",
+            f"must equal particle_density·(1 − porosity) = {v.shown('particle_density')}·(1 − {eps:g}) = "
+            f"{v.in_unit_of('bulk_density', expected)} within {DENSITY_TOLERANCE:.1%}, "
+            f"got {v.shown('bulk_density')} ({rho_b / expected - 1.0:+.1%})",
+        )
+
+
 def _build_powder(v: SectionValues) -> dict[str, object]:
     """[powder], with φ_i, φ_st and σ0 from [powder.shear_test] where it is given (never both)."""
     shear = v.subsection("shear_test")
@@ -305,7 +319,7 @@ def _build_powder(v: SectionValues) -> dict[str, object]:
         elif not v.given(key):
             raise v.error(
                 key,
-                f"is missing: it must be {_expected(SECTIONS['powder'].keys[key])} "
+                f"is missing: it must be {SECTIONS['powder'].keys[key].expected()} "
                 "(or give [powder.shear_test] to derive it from yield loci)",
             )
         else:
@@ -321,6 +335,8 @@ def _build_powder(v: SectionValues) -> dict[str, object]:
             tensile_strength_pa=derived["tensile_strength"],
             flow_factor=v["flow_factor"],
             effective_friction_angle_rad=v["effective_friction_angle"],
+            particle_density_kg_m3=v["particle_density"],
+            plane_flow_factor=v["plane_flow_factor"],
         ),
         "primary_particle_size_m": v["primary_particle_size"],
         "shear_test": fit,
@@ -341,6 +357,7 @@ def _uncertainty_keys() -> dict[str, Key]:
         "seed": Key(INTEGER, default=0, rule=NON_NEGATIVE, example="1"),
         "share": Key(NUMBER, default=0.95, rule=FRACTION, example="0.95"),
         "distribution": Key(CHOICE, default="normal", choices=DISTRIBUTIONS),
+        "floor": Key(NUMBER, default=0.25, rule=OPEN_FRACTION, example="0.25"),
     }
     for name, parameter in UNCERTAIN_PARAMETERS.items():
         keys[name] = (
@@ -357,7 +374,7 @@ def _parse_spread(v: SectionValues, name: str) -> ParameterSpread:
     written = v[name]
     if kind == NUMBER:
         return ParameterSpread(name, float(written), relative=False)
-    match = _PERCENT.fullmatch(written)
+    match = PERCENT.fullmatch(written)
     if match is not None:
         value, relative = float(match.group(1)) / 100.0, True
     else:
@@ -381,7 +398,7 @@ def _uncertainty_spreads(v: SectionValues) -> tuple[ParameterSpread, ...]:
 
 def _check_uncertainty(v: SectionValues) -> None:
     spreads = _uncertainty_spreads(v)
-    others = [k for k in ("samples", "seed", "share", "distribution") if v.given(k)]
+    others = [k for k in ("samples", "seed", "share", "distribution", "floor") if v.given(k)]
     if others and not spreads:
         raise ScenarioError(
             f"{v.where()} needs at least one parameter spread ({', '.join(UNCERTAIN_PARAMETERS)}), "
@@ -400,6 +417,7 @@ def _build_uncertainty(v: SectionValues) -> dict[str, object]:
             seed=v["seed"],
             share=v["share"],
             distribution=v["distribution"],
+            floor=v["floor"],
         )
     }
 
@@ -460,7 +478,10 @@ SECTIONS: dict[str, Section] = {
             "flow_factor": Key(
                 NUMBER, required=True, rule=Rule(lambda x: x >= 1, "must be >= 1"), example="1.35"
             ),
+            "plane_flow_factor": Key(NUMBER, rule=Rule(lambda x: x >= 1, "must be >= 1"), example="1.5"),
+            "particle_density": Key("density", rule=POSITIVE),
         },
+        checks=(_check_particle_density,),
         build=_build_powder,
     ),
     "powder.shear_test": Section(
@@ -488,6 +509,7 @@ SECTIONS: dict[str, Section] = {
             "v_c": Key("velocity", default="0.05 m/s", rule=POSITIVE),
             "table_peak_velocity": Key("velocity", many=True, rule=NON_NEGATIVE),
             "table_wedge_b_min": Key("length", many=True, rule=POSITIVE),
+            "calibrated_at": Key("velocity", default=f"{CALIBRATION_PEAK_VELOCITY_M_S!r} m/s", rule=POSITIVE),
         },
         required=False,
         checks=(_check_vibration_table,),
@@ -497,6 +519,7 @@ SECTIONS: dict[str, Section] = {
                 v_c=v["v_c"],
                 table_peak_velocity_m_s=v["table_peak_velocity"],
                 table_wedge_b_min_m=v["table_wedge_b_min"],
+                calibrated_at_peak_velocity_m_s=v["calibrated_at"],
             )
         },
     ),

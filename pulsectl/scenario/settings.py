@@ -11,7 +11,7 @@ import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from plant_model.faults import PlantFault
 from plant_model.hopper import HopperGeometry
@@ -24,14 +24,15 @@ from plant_model.settings import (
 from plant_model.shear import YieldLocusFit
 from plant_model.vibration import Drive, VibrationCurve
 from pulsectl.control.adaptive import AdaptiveSettings
-from pulsectl.control.controller import MODES
+from pulsectl.control.modes import MODES
 from pulsectl.errors import ScenarioError
+from pulsectl.scenario.schema import FRACTION, OPEN_FRACTION
 
 #: How the controller runs the drive: a timed schedule (t_op, t_idle, Eqs. 33-34
 #: where not given), on the level Ψ between psi_low and psi_high, continuously, or
-#: adaptive (learned from the load cells and a level switch); the controller's own
-#: :data:`pulsectl.control.controller.MODES`.
-CONTROL_MODES = MODES
+#: adaptive (learned from the load cells and a level switch); the names of the registry
+#: :data:`pulsectl.control.modes.MODES`, read live (a mode registered later is a choice too).
+CONTROL_MODES = MODES.keys()
 
 
 # --------------------------------------------------------------------------- domain objects
@@ -68,8 +69,8 @@ class ControlSettings:
     adaptive: AdaptiveSettings | None = None
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.psi_max <= 1.0:
-            raise ScenarioError(f"psi_max must be in (0, 1], got {self.psi_max!r}")
+        if not FRACTION.test(self.psi_max):  # the schema's rule of [control] psi_max, the one home of it
+            raise ScenarioError(f"psi_max {FRACTION.text}, got {self.psi_max!r}")
         if self.mode not in CONTROL_MODES:
             raise ScenarioError(f"mode must be one of {', '.join(CONTROL_MODES)}, got {self.mode!r}")
         if (self.t_op_s is None) != (self.t_idle_s is None):
@@ -141,8 +142,9 @@ class FaultSettings:
 class Scenario:
     """One silo, vibrating hopper, powder, drive and controller, in SI units (see :func:`load_scenario`).
 
-    ``raw`` is the table the scenario was parsed from (a deep copy), for tools
-    that override keys and parse again; it takes no part in ``==``.
+    ``raw`` is the table the scenario was parsed from (a deep copy; with the values of
+    :meth:`with_values` written in SI), for files and summaries; it takes no part in ``==``,
+    nor does ``parsed``, the loader's values that :meth:`with_values` changes.
     """
 
     name: str
@@ -168,6 +170,9 @@ class Scenario:
     #: The plant's own scenario where ``[truth]`` overrides keys for the plant alone (the simulated
     #: plant runs on it; the design, the controller and tuning on this one); None without a truth.
     truth: Scenario | None = None
+    #: The loader's parsed values by section (``""`` the root), which :meth:`with_values` changes;
+    #: empty for a scenario built by hand.
+    parsed: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.fill_volume_m3) and self.fill_volume_m3 > 0.0):
@@ -179,6 +184,13 @@ class Scenario:
                 f"{self.source}: outlet_when_idle must be one of {', '.join(OUTLET_IDLE_BEHAVIOURS)}, "
                 f"got {self.outlet_when_idle!r}"
             )
+
+    def with_values(self, changes: Mapping[str, object], *, source: str | None = None) -> Scenario:
+        """This scenario with keys set to SI values, under the rules of a file's values:
+        ``s.with_values({"hopper.gap_width": 0.12})`` (see :func:`pulsectl.scenario.load.with_values`)."""
+        from pulsectl.scenario.load import with_values  # the loader builds Scenario: no import at the top
+
+        return with_values(self, changes, source=source)
 
     @property
     def initial_mass_kg(self) -> float:
@@ -219,7 +231,8 @@ UNCERTAIN_PARAMETERS: Mapping[str, UncertainParameter] = {
 #: Sampling distributions: the spread is the standard deviation of a normal, or
 #: the half-width of a uniform, around the nominal value.
 DISTRIBUTIONS = ("normal", "uniform")
-_PERCENT = re.compile(r"\s*(?:±|\+/-|\+-)?\s*((?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*%\s*")
+#: A relative spread as written: "15 %", "±15 %".
+PERCENT = re.compile(r"\s*(?:±|\+/-|\+-)?\s*((?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?)\s*%\s*")
 
 
 @dataclass(frozen=True)
@@ -260,6 +273,10 @@ class UncertaintySettings:
         Share of the samples that must keep Ψ <= psi_max, in (0, 1].
     distribution : str
         One of :data:`DISTRIBUTIONS`.
+    floor : float
+        The lowest value a draw of a parameter with a dimension takes, as a share of its nominal
+        value, in (0, 1): a plant far below it (d_eff at 1 %: a discharge 10⁴ times as long) is
+        another powder, not an uncertain one.
     """
 
     spreads: tuple[ParameterSpread, ...]
@@ -267,14 +284,17 @@ class UncertaintySettings:
     seed: int = 0
     share: float = 0.95
     distribution: str = "normal"
+    floor: float = 0.25
 
     def __post_init__(self) -> None:
         if not self.spreads:
             raise ScenarioError("uncertainty needs at least one parameter spread")
         if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
             raise ScenarioError(f"samples must be an integer >= 1, got {self.samples!r}")
-        if not 0.0 < self.share <= 1.0:
-            raise ScenarioError(f"share must be in (0, 1], got {self.share!r}")
+        if not FRACTION.test(self.share):
+            raise ScenarioError(f"share {FRACTION.text}, got {self.share!r}")
+        if not OPEN_FRACTION.test(self.floor):
+            raise ScenarioError(f"floor {OPEN_FRACTION.text}, got {self.floor!r}")
         if self.distribution not in DISTRIBUTIONS:
             raise ScenarioError(
                 f"distribution must be one of {', '.join(DISTRIBUTIONS)}, got {self.distribution!r}"

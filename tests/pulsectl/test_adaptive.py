@@ -19,10 +19,10 @@ import pytest
 import simpy
 
 from plant_model.plant import HopperPlant
-from pulsectl.canbus.bus import simulated_bus_pair
 from pulsectl.canbus.codec import MessageCodec
 from pulsectl.canbus.loop import CanLoop
 from pulsectl.canbus.nodes import PlantNode
+from pulsectl.canbus.simbus import simulated_bus_pair
 from pulsectl.control.adaptive import ALARMS, AdaptiveController, AdaptiveSettings, NominalModel, _hinge
 from pulsectl.control.link import SENSOR_OFFSET_S, SENSOR_PERIOD_S, InProcessLink, control_loop
 from pulsectl.errors import ControllerError, ScenarioError
@@ -347,7 +347,8 @@ def test_the_scenario_keys_reach_the_controller(nominal):
 
 def test_every_alarm_is_on_the_dbc():
     codec = MessageCodec()
-    assert [codec.value_of("ControllerStatus", "CS_Alarm", a) for a in ALARMS] == list(range(len(ALARMS)))
+    codes = [codec.value_of("ControllerStatus", "CS_Alarm", a) for a in ALARMS]
+    assert codes[0] == 0 and len(set(codes)) == len(ALARMS)  # "none" is 0, each alarm its own value
     assert codec.value_of("ControllerStatus", "CS_Mode", "adaptive") == 3
 
 

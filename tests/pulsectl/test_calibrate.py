@@ -21,7 +21,7 @@ from numpy.testing import assert_allclose
 
 from pulsectl.analysis import calibration as cal
 from pulsectl.cli import EXIT_ERROR, main
-from pulsectl.commands import COMMANDS
+from pulsectl.commands import modules
 from pulsectl.commands.options import EXIT_INTERRUPTED
 from pulsectl.scenario.adapters import design_scenario
 from pulsectl.scenario.load import apply_overrides, load_scenario, parse_scenario
@@ -70,7 +70,7 @@ def test_row_model_equals_pulsectl_design_of_each_rows_scenario(rig_a):
             "outlet_mass_flow_kg_s": [1.0, 1.0, 1.0],
         }
     )
-    flows = cal.row_flows(rig_a, ds)
+    flows = cal.row_model(rig_a, ds.columns)
     for i in range(3):
         c = {k: float(v[i]) for k, v in ds.columns.items()}
         over = {
@@ -93,14 +93,12 @@ def test_round_trip_steady_flows_and_cycle_times_recover_two_hidden_keys(rig_a):
     h = hidden(rig_a, **truth)
     rng = np.random.default_rng(11)
     base = {"gap_width_m": GAPS_M, "frequency_hz": np.full(10, 25.0), "amplitude_m": np.full(10, 1e-3)}
-    flows = cal.row_flows(h, steady_set({**base, "outlet_mass_flow_kg_s": np.ones(10)}))
+    flows = cal.row_model(h, base)
     steady = steady_set(
         {**base, "gap_velocity_m_s": flows["gap_velocity_m_s"] * (1 + 0.03 * rng.standard_normal(10))}
     )
     cycle_gaps = np.array([0.14, 0.16, 0.2, 0.25])
-    cf = cal.row_flows(
-        h, steady_set({"gap_width_m": cycle_gaps, "t_op_s": np.ones(4), "t_idle_s": np.ones(4)})
-    )
+    cf = cal.row_model(h, {"gap_width_m": cycle_gaps})
     noise = 1 + 0.03 * rng.standard_normal((2, 4))
     cycles = steady_set(
         {"gap_width_m": cycle_gaps, "t_op_s": cf["t_op_s"] * noise[0], "t_idle_s": cf["t_idle_s"] * noise[1]}
@@ -159,7 +157,7 @@ def coverage(rig_a, seeds: int) -> float:
     """Share of seeds whose ±2σ interval of volume_below_gap covers the hidden value (cycle times)."""
     h = hidden(rig_a, hopper__volume_below_gap=0.03)
     gaps = np.array([0.14, 0.16, 0.18, 0.2, 0.22, 0.25])
-    exact = cal.row_flows(h, steady_set({"gap_width_m": gaps, "t_op_s": np.ones(6), "t_idle_s": np.ones(6)}))
+    exact = cal.row_model(h, {"gap_width_m": gaps})
     keys = cal.parse_fit(["hopper.volume_below_gap"])
     hits = 0
     for seed in range(seeds):
@@ -176,6 +174,7 @@ def coverage(rig_a, seeds: int) -> float:
     return hits / seeds
 
 
+@pytest.mark.slow
 def test_two_sigma_intervals_cover_the_hidden_value_about_95_percent_of_seeds(rig_a):
     """200 seeds; a std error formula off by √n (or missing s²) falls outside [0.88, 0.99]."""
     share = coverage(rig_a, 200)
@@ -183,8 +182,10 @@ def test_two_sigma_intervals_cover_the_hidden_value_about_95_percent_of_seeds(ri
 
 
 def test_the_coverage_band_fails_a_std_error_without_the_residual_variance(rig_a, monkeypatch):
-    """Break the formula once: without s² (the files' σ never estimated) the intervals miss."""
-    monkeypatch.setattr(cal, "_reweight", lambda *args: None)
+    """Break the formula once: without s² (the files' σ never estimated, nor inflated by the reduced χ²
+    as curve_fit does without absolute_sigma) the intervals miss."""
+    monkeypatch.setattr(cal.fit, "_reweight", lambda *args: None)
+    monkeypatch.setattr(cal.fit, "reduced_chi2", lambda *args: 1.0)
     share = coverage(rig_a, 40)
     assert not 0.88 <= share <= 0.99, share
 
@@ -195,28 +196,21 @@ def test_bridging_observations_move_the_vibration_curve_to_classify_them(rig_a):
     f = np.repeat([15.0, 20.0, 25.0, 30.0], 6)
     gaps = np.tile(np.linspace(0.03, 0.09, 6), 4)
     base = {"gap_width_m": gaps, "frequency_hz": f, "amplitude_m": np.full(24, 1e-3)}
-    margin = cal.row_flows(h, steady_set({**base, "throughput_kg_s": np.ones(24)}))
+    margin = cal.row_model(h, base)
     bridged = (gaps <= margin["gap_b_min_m"]).astype(float)
     assert 0 < bridged.sum() < 24
     ds = cal.DataSet("b.csv", "bridging", {**base, "bridged": bridged}, ("bridged",))
     r = cal.calibrate(rig_a, [ds], cal.parse_fit(["vibration.k_inf"]))
-    fitted = cal.row_flows(r.scenario, steady_set({**base, "throughput_kg_s": np.ones(24)}))
+    fitted = cal.row_model(r.scenario, base)
     assert np.array_equal(gaps <= fitted["gap_b_min_m"], bridged == 1)
     assert r.residuals[0]["rms"] == 0.0
 
 
 @pytest.fixture
 def steady_csv(tmp_path, rig_a):
-    flows = cal.row_flows(
+    flows = cal.row_model(
         hidden(rig_a, powder__permeation_size=42e-6),
-        steady_set(
-            {
-                "gap_width_m": GAPS_M,
-                "frequency_hz": np.full(10, 25.0),
-                "amplitude_m": np.full(10, 1e-3),
-                "throughput_kg_s": np.ones(10),
-            }
-        ),
+        {"gap_width_m": GAPS_M, "frequency_hz": np.full(10, 25.0), "amplitude_m": np.full(10, 1e-3)},
     )
     rng = np.random.default_rng(2)
     cols = {
@@ -251,14 +245,18 @@ def test_json_contract_and_out_files_loadable_by_design(tmp_path, steady_csv, ca
         "identifiable",
         "warnings",
         "calibrated_scenario",
+        "notes",
+        "error_bars",
     ]
     p = payload["parameters"]["powder.permeation_size"]
-    assert list(p) == ["value", "std_error", "initial", "unit"] and p["unit"] == "m"
+    assert list(p) == ["value", "std_error", "initial", "unit", "interval"] and p["unit"] == "m"
+    assert p["interval"]["low"] < p["value"] < p["interval"]["high"]
     assert_allclose(p["initial"], 33e-6, rtol=1e-12)
     assert abs(p["value"] - 42e-6) < 3 * p["std_error"]
     assert payload["correlation"] == [[1.0]]
     (res,) = payload["residuals"]
-    assert list(res) == ["file", "kind", "n", "rms", "column"] and res["kind"] == "steady_flows"
+    assert list(res)[:5] == ["file", "kind", "n", "rms", "column"] and res["kind"] == "steady_flows"
+    assert res["noise_from"] == "residuals"  # no σ column: estimated from the residuals
     assert res["n"] == 10 and res["column"] == "outlet_mass_flow_kg_s"
     assert payload["identifiable"] is True and payload["warnings"] == []
     assert payload["calibrated_scenario"] == str(out / "calibrated.toml")
@@ -285,7 +283,7 @@ def test_ctrl_c_keeps_the_best_point_so_far(rig_a, steady_csv, tmp_path, monkeyp
     assert r.values[0] != pytest.approx(33e-6)  # it moved, and kept the best of the first eight
     real = cal.calibrate
     # The command module the CLI runs (a doctest run may import a second copy under its name).
-    (command,) = [m for m in COMMANDS if m.__name__.endswith(".calibrate")]
+    (command,) = [m for m in modules() if m.__name__.endswith(".calibrate")]
     monkeypatch.setattr(command, "calibrate", lambda *a, **k: real(*a, **{**k, "on_progress": stop_at_eight}))
     out = tmp_path / "stopped"
     argv = [
@@ -318,7 +316,6 @@ def test_ctrl_c_inside_a_plant_run_of_a_trace_fit_stops_the_fit(rig_a, ctrl_c_at
     assert taken[0] > 40  # the Ctrl-C was raised (and the best point's model run afterwards)
     assert r.status == "interrupted" and r.std_errors is None
     assert r.values[0] == pytest.approx(33e-6)  # no evaluation finished: the initial value kept
-
 
 
 @pytest.mark.parametrize(
@@ -383,9 +380,13 @@ def test_a_cell_that_is_not_a_number_names_file_line_and_column(tmp_path, capsys
 
 
 def test_replayed_drive_edges_reproduce_the_controllers_run(rig_a):
-    """A drive_on column with the controller's own edges gives the run the controller gives."""
+    """A drive_on column sampled around the controller's own edges gives the run the controller gives.
+
+    A sampled edge lies between the last sample before it and the first after it; the replay puts it
+    mid-way, so samples half a second either side of the controller's edges give them exactly.
+    """
     fixed = parse_scenario(apply_overrides(rig_a.raw, {"control.t_op": "10 s", "control.t_idle": "20 s"}))
-    t = np.arange(0.0, 200.0, 1.0)
+    t = np.r_[0.0, np.arange(0.5, 200.0, 1.0)]
     on = ((t % 30.0) < 10.0).astype(float)
     cols = {"t_s": t, "load_cell_mass_kg": t}
     own = cal.trace_model(fixed, cal.DataSet("t", "load_cell_trace", cols, ("load_cell_mass_kg",)))
@@ -442,7 +443,7 @@ def test_a_robust_loss_shrugs_off_an_outlier_that_pulls_plain_least_squares(rig_
     """One steady flow read 3x too high: soft_l1 stays near the hidden d_eff, linear does not."""
     h = hidden(rig_a, powder__permeation_size=42e-6)
     base = {"gap_width_m": GAPS_M, "frequency_hz": np.full(10, 25.0), "amplitude_m": np.full(10, 1e-3)}
-    exact = cal.row_flows(h, steady_set({**base, "outlet_mass_flow_kg_s": np.ones(10)}))
+    exact = cal.row_model(h, base)
     measured = exact["outlet_mass_flow_kg_s"] * (1 + 0.01 * np.random.default_rng(8).standard_normal(10))
     measured[4] *= 3.0
     sigma = np.full(10, 0.01 * float(np.mean(measured)))

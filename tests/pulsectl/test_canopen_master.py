@@ -21,12 +21,12 @@ import pytest
 import simpy
 
 from plant_model.plant import HopperPlant
-from pulsectl.canbus.bus import SimulatedBus, simulated_bus_pair
 from pulsectl.canbus.canopen.drive import TICK_S, Cia402Drive
 from pulsectl.canbus.canopen.loop import Cia402Loop
 from pulsectl.canbus.canopen.master import RPDO_CYCLE_S, SdoAccess, make_master, state_of
+from pulsectl.canbus.simbus import SimulatedBus, simulated_bus_pair
 from pulsectl.cli import main
-from pulsectl.control.controller import MODES
+from pulsectl.control.modes import MODES
 from pulsectl.scenario.adapters import design_scenario, make_controller, plant_config
 from pulsectl.scenario.load import apply_overrides, parse_scenario
 from pulsectl.simulation.run import Simulation, simulate
@@ -114,6 +114,7 @@ def drop_sent(network, cob_id, from_s, env):
 # -- the same run as in-process ---------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_cia402_loop_gives_the_in_process_run_within_the_drive_tick(rig_a_160):
     """Every drive edge of the CANopen run lies within one drive tick after the in-process one.
 
@@ -165,7 +166,7 @@ def test_the_cia402_loop_gives_the_in_process_run_within_the_drive_tick(rig_a_16
     assert abs(len(of(frames, 0x700 + MASTER_ID)) - until / RPDO_CYCLE_S) <= 2
 
 
-@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("mode", list(MODES))
 def test_every_control_mode_runs_the_in_process_cycles_over_cia402(rig_a_160, mode):
     """Any ``[control] mode`` through the master: the in-process run's decisions, cycle for cycle.
 
@@ -274,7 +275,7 @@ def test_a_drive_already_operational_with_a_latched_fault_is_brought_to_operatio
     assert controlwords[first_edge - 1] == 0x00  # a rising edge of bit 7
     assert master.stats()["drive_power_state"] == "operation enabled"
     assert drive._get(0x603F) == 0 and bench.plant.frequency_hz == 25.0
-    assert master.stop_reason == 0 and bench.controller.phase == "operation"
+    assert master.stats()["stop_reason_name"] == "none" and bench.controller.phase == "operation"
 
 
 # -- stopping: heartbeats, EMCY, fault, refused SDO, silence ---------------------------------------
@@ -435,7 +436,7 @@ def test_after_an_emcy_stop_only_a_new_boot_runs_the_drive_again(rig_a_160):
     walk = [struct.unpack_from("<H", m.data)[0] for m in of(frames, 0x205)]
     first_enable = walk.index(0x0F)
     assert walk[first_enable - 1] == 0x07 and 0x06 in walk[:first_enable]
-    assert master.stop_reason == 0 and controller.phase == "operation"
+    assert master.stats()["stop_reason_name"] == "none" and controller.phase == "operation"
     assert master.stats()["drive_power_state"] == "operation enabled"
     assert bench.plant.run_requested and bench.plant.frequency_hz == scenario.drive.frequency_hz
 
@@ -673,3 +674,93 @@ def test_a_level_mode_master_without_tpdo2_holds_the_drive_and_runs_again_on_fre
     again = [v for t, v in targets if 3.0 + 2 * 0.1 <= t]
     assert again and set(again) == {RPM}
     assert master.stats()["stop_reason_name"] == "none" and bench.controller.phase == "operation"
+
+
+# -- a third node: NMT, forged EMCY and heartbeat ------------------------------------------------------
+
+
+def watch_plant(bench, every_s=TICK_S / 2):
+    """(t, Ψ, frequency) of the plant every ``every_s`` (twice per drive tick) from the start."""
+    samples = []
+
+    def proc():
+        while True:
+            obs = bench.plant.drive_status()
+            samples.append((bench.env.now, bench.plant.psi, obs[1]))
+            yield bench.env.timeout(every_s)
+
+    bench.env.process(proc())
+    return samples
+
+
+@pytest.mark.parametrize("command", [0x80, 0x82], ids=["enter-pre-operational", "reset-communication"])
+def test_nmt_from_another_node_while_running_stops_the_drive_by_6007(rig_a_160, command):
+    """A third node sends NMT "enter pre-operational" or "reset communication" to the running drive.
+
+    The drive no longer processes RPDOs, so the master's "shutdown" cannot reach it: it must stop by
+    the reaction of 0x6007 the master configured (1, fault). Bound: the drive takes the NMT frame at
+    its next tick and reacts in that tick (≤ TICK_S), then ramps down by the quick-stop deceleration
+    where faster than 0x6049 (the scenario's ramps are 0 s: at once). So the motor stands still at
+    most TICK_S after the frame, and Ψ, below psi_max then, never exceeds psi_max while vibrating
+    (t_op 200 s would fill the hopper to Ψ = 1 if the drive ran on, as it did).
+    """
+    scenario = with_schedule(rig_a_160, 200.0, 5.0)
+    t_nmt = 3.0
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        samples = watch_plant(bench)
+        third = third_node(buses)
+        bench.at(
+            t_nmt, lambda: third.send(can.Message(arbitration_id=0, data=[command, 0], is_extended_id=False))
+        )
+        bench.run(60.0)
+    drive, master, plant = bench.drive, bench.master, bench.plant
+    running = [t for t, _, f in samples if t > t_nmt + TICK_S + 1e-9 and f > 0.0]
+    assert running == []
+    psi_at_nmt = max(p for t, p, _ in samples if t <= t_nmt)
+    assert psi_at_nmt < scenario.control.psi_max
+    assert plant.time_above_psi_max_vibrating_s == 0.0 and plant.max_psi <= 1.0
+    assert [c for _, c in drive.fault_log] == [0x8100] and t_nmt <= drive.fault_log[0][0] <= t_nmt + TICK_S
+    assert drive.machine.state.name == "FAULT" and drive.nmt_state == "PRE-OPERATIONAL"
+    # The master stops too: on the drive's heartbeat (pre-operational, twice) or its silence (no TPDO1
+    # outside operational), whichever it sees first.
+    assert master.stats()["stop_reason_name"] in ("drive_fault", "drive_silent")
+    assert bench.controller.phase == "stopped"
+
+
+def forged(cob_id, data):
+    return can.Message(arbitration_id=cob_id, data=data, is_extended_id=False)
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        forged(0x80 + NODE_ID, struct.pack("<HB5x", 0x8130, 0x11)),  # EMCY: heartbeat error
+        forged(0x80 + NODE_ID, struct.pack("<HB5x", 0x2310, 0x03)),  # EMCY: overcurrent
+        forged(0x700 + NODE_ID, bytes([0x04])),  # heartbeat: stopped
+        forged(0x700 + NODE_ID, bytes([0x7F])),  # heartbeat: pre-operational
+        forged(0x700 + NODE_ID, bytes([0x00])),  # heartbeat: boot-up
+    ],
+    ids=["emcy-8130", "emcy-2310", "hb-stopped", "hb-pre-operational", "hb-boot-up"],
+)
+def test_one_forged_emcy_or_heartbeat_does_not_stop_the_master_and_a_real_fault_still_does(rig_a_160, frame):
+    """CANopen has no authentication: a third node sends one EMCY or heartbeat with the drive's COB-ID.
+
+    The drive's own next TPDO1 shows no fault or warning (the EMCY is dropped), its next heartbeat says
+    operational (the forged state is not taken): the master runs on, the drive keeps its cycle. Then a
+    real fault (the master's heartbeat lost by the drive: EMCY 0x8130 and a fault statusword) stops it.
+    """
+    scenario = with_schedule(rig_a_160, 30.0, 5.0)
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        third = third_node(buses)
+        bench.at(2.013, lambda: third.send(frame))  # off every grid: no real frame in the same poll
+        bench.run(4.0)
+        master = bench.master
+        assert master.stats()["stop_reason_name"] == "none", master.reason
+        assert bench.controller.phase == "operation" and bench.plant.frequency_hz == 25.0
+        drop_sent(master.network, 0x700 + MASTER_ID, 5.0, bench.env)
+        bench.run(6.0)
+    assert [c for _, c in bench.drive.fault_log] == [0x8130]
+    assert master.stats()["stop_reason_name"] == "drive_fault" and "EMCY 0x8130" in master.reason
+    assert bench.plant.frequency_hz == 0.0

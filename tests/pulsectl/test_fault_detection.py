@@ -16,19 +16,21 @@ at +2σ over the net inflow at α − 2σ, plus the ramp-up and the drive's slac
 margin), seen at the next sensor sample (1 s load-cell period); the drive then takes its
 ramp-down (3 s). In level mode the limit is ``max_operation_s`` (1.5 nominal fills from empty
 to full, plus the ramp-up and the slack). A drive that does not stop cannot be stopped by its
-controller: there the bound is on the detection (ramp-down + slack + one sample after the stop).
+controller: there the bound is on the detection, the loop's guard's stop bound after the stop
+(:attr:`pulsectl.control.guard.GuardSettings.stop_bound_s`: ramp-down, a status period, the margin).
 """
 
 from __future__ import annotations
 
 import importlib.util
+import math
 import sys
 from pathlib import Path
 
 import pytest
 
-from pulsectl.analysis.truths import draw_truths, truth_overrides
-from pulsectl.control.controller import DRIVE_SLACK_S
+from pulsectl.analysis.truths import draw_truths, truth_values
+from pulsectl.control.guard import GuardSettings
 from pulsectl.scenario.load import apply_overrides, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -54,7 +56,7 @@ SAMPLE_S = 1.0
 @pytest.fixture(scope="module")
 def truth():
     nominal = load_scenario(bench.SCENARIO)
-    return apply_overrides(nominal.raw, truth_overrides(draw_truths(nominal, 100), 0))
+    return nominal.with_values(truth_values(draw_truths(nominal, 100), 0))
 
 
 def run(truth, mode, fault, start_s):
@@ -100,11 +102,19 @@ def test_level_mode_stops_on_a_switch_that_is_never_covered_within_its_bound(tru
 
 
 @pytest.mark.parametrize("mode", bench.MODES)
-@pytest.mark.parametrize("fault", ["drive:no_stop", "drive:no_start", "drive:slow_ramp=4"])
-def test_every_mode_alarms_on_a_drive_that_does_not_obey(truth, mode, fault):
+@pytest.mark.parametrize(
+    "fault, alarm",
+    [
+        ("drive:no_stop", "drive_not_stopping"),
+        ("drive:no_start", "drive_not_starting"),
+        # 4 x the 3 s ramp-up: short of 90 % of the command at the start bound (3.35 s).
+        ("drive:slow_ramp=4", "drive_not_starting"),
+    ],
+)
+def test_every_mode_alarms_on_a_drive_that_does_not_obey(truth, mode, fault, alarm):
     r = run(truth, mode, fault, 200.0)
-    assert r["alarm"] == "drive_not_obeying", r["reason"]
-    assert r["reason"].startswith("drive not obeying")
+    assert r["alarm"] == alarm, r["reason"]
+    assert r["reason"].startswith(alarm.replace("_", " "))
     if fault != "drive:no_stop":  # a drive that keeps to rest or ramps slowly is no overfill
         assert r["peak_psi"] <= max(r["psi_max"], run(truth, mode, None, 200.0)["peak_psi"])
 
@@ -116,11 +126,11 @@ def test_a_drive_that_does_not_stop_is_seen_within_its_ramp_down_and_the_slack(t
     # detect_s - (time to the first stop after 200 s) <= ramp-down + slack; the stop is at most
     # one period after the start: t_op + t_idle of the nominal schedule.
     from pulsectl.scenario.adapters import design_scenario, schedule_times
-    from pulsectl.scenario.load import parse_scenario
 
-    scenario = parse_scenario(apply_overrides(truth, {"control.mode": "schedule"}), "t")
+    scenario = truth.with_values({"control.mode": "schedule"})
     t_op, t_idle = schedule_times(scenario, design_scenario(scenario))
-    assert r["detect_s"] <= t_op + t_idle + RAMP_DOWN_S + DRIVE_SLACK_S + 1e-6
+    stop_bound = GuardSettings(ramp_down_s=RAMP_DOWN_S).stop_bound_s  # in process: no status period
+    assert r["detect_s"] <= t_op + t_idle + stop_bound + 1e-6
 
 
 @pytest.mark.parametrize("profile", ["dbc", "cia402"])
@@ -143,29 +153,97 @@ def test_over_the_simulated_can_loops_the_same_fault_is_detected(tmp_path, capsy
     assert summary["time_above_psi_max_vibrating_s"] < 100.0  # ~1,400 s before, on a longer run
 
 
-def test_the_drive_watch_holds_each_command_to_its_ramp_and_slack_and_after():
-    """Oracle: the ramps given (3 s each) and DRIVE_SLACK_S; the observation is made up by hand."""
-    from types import SimpleNamespace
+class _Link:
+    """A link by hand: the drive's status always fresh, the observation set by the test."""
 
+    silent_what = sensors_what = "status"
+
+    def __init__(self):
+        self.now, self.obs = 0.0, None
+
+    def clock(self):
+        return self.now
+
+    def status_seen_s(self):
+        return self.now
+
+    def sensors_seen_s(self):
+        return self.now
+
+    def observation(self):
+        return self.obs
+
+    def fault_reason(self):
+        return None
+
+
+def _guarded(ramp_s=3.0):
+    """A schedule (25 Hz, t_op 20 s, t_idle 60 s) under a guard with ``ramp_s`` ramps, stepped by hand."""
+    from plant_model.plant import Observation
     from pulsectl.control.controller import PulseController
+    from pulsectl.control.guard import Guard
 
-    def obs(hz):
-        return SimpleNamespace(
-            level_psi=None, switches=(), drive_state="running", drive_fault=0, frequency_hz=hz
+    c = PulseController("schedule", frequency_hz=25.0, t_op_s=20.0, t_idle_s=60.0)
+    settings = GuardSettings(ramp_up_s=ramp_s, ramp_down_s=ramp_s)
+    guard, link = Guard(c, settings, start_s=0.0, reset_until_s=-math.inf), _Link()
+
+    def at(t, hz, fault=0):
+        link.now = t
+        link.obs = Observation(
+            time_s=t,
+            mass_kg=0.0,
+            level_psi=None,
+            switches=(),
+            drive_state="fault" if fault else "running",
+            frequency_hz=hz,
+            drive_fault=fault,
         )
+        command = guard.decide(t, link)
+        if command is not None:
+            guard.sent(t, command.run)
+        return command
 
-    c = PulseController("schedule", frequency_hz=25.0, t_op_s=20.0, t_idle_s=60.0, ramps_s=(3.0, 3.0))
-    assert c.update(0.0, obs(0.0)).run
-    assert c.next_deadline_s == pytest.approx(3.0 + DRIVE_SLACK_S)
-    assert c.update(3.0 + DRIVE_SLACK_S - 0.01, obs(20.0)) is None and c.alarm == "none"  # still in time
-    c.update(3.0 + DRIVE_SLACK_S, obs(25.0))
-    assert c.alarm == "none" and c.next_deadline_s == 20.0  # shown: the next deadline is the phase end
-    c.update(12.0, obs(0.0))  # stopped on its own while commanded to run
-    assert c.alarm == "drive_not_obeying" and c.phase == "stopped" and not c.command.run
-    d = PulseController("schedule", frequency_hz=25.0, t_op_s=20.0, t_idle_s=60.0, ramps_s=(3.0, 3.0))
-    d.update(0.0, obs(0.0))
-    d.update(20.0, obs(25.0))  # t_op elapsed: stop
-    d.update(20.0 + 3.0 + DRIVE_SLACK_S - 0.01, obs(1.0))
-    assert d.alarm == "none"
-    d.update(20.0 + 3.0 + DRIVE_SLACK_S, obs(25.0))
-    assert d.alarm == "drive_not_obeying" and "after a stop" in d.reason
+    return guard, settings, at
+
+
+def test_the_guard_judges_every_status_after_the_bound_not_only_the_first():
+    """Oracle: the bounds of GuardSettings (ramps 3 s); the drive's frequency is made up by hand."""
+    guard, s, at = _guarded()
+    assert at(0.0, 0.0).run
+    assert guard.next_check_s(0.0) == pytest.approx(s.start_bound_s)
+    at(s.start_bound_s - 0.01, 20.0)  # still in time, below 90 % of 25 Hz
+    assert guard.alarm == "none"
+    at(s.start_bound_s, 25.0)
+    assert guard.alarm == "none" and guard.next_check_s(25.0) is None  # at speed: nothing due
+    at(12.0, 0.0)  # stopped on its own while told to run, long after the first check
+    assert guard.alarm == "drive_not_starting" and guard.stop_reason == "drive_disobeys"
+    assert guard.controller.phase == "stopped" and not guard.controller.command.run
+
+    guard, s, at = _guarded()
+    at(0.0, 0.0)
+    at(s.start_bound_s, 25.0)
+    assert at(20.0, 25.0).run is False  # t_op elapsed: stop
+    at(20.0 + s.stop_bound_s - 0.01, 1.0)  # still ramping down, in time
+    assert guard.alarm == "none"
+    at(20.0 + s.stop_bound_s, 0.0)
+    at(50.0, 25.0)  # idle, and the drive starts on its own
+    assert guard.alarm == "drive_not_stopping" and "drive not stopping" in guard.reason
+
+
+def test_a_drive_ramping_slower_than_set_is_short_of_speed_at_the_bound():
+    guard, s, at = _guarded()
+    at(0.0, 0.0)
+    at(s.start_bound_s, 0.8 * 25.0)  # moving, but at 80 % of the command
+    assert guard.alarm == "drive_not_starting" and "20.00 Hz of 25 Hz" in guard.reason
+
+
+def test_once_stopped_for_a_drive_fault_that_reason_stands_and_a_drive_running_on_still_alarms():
+    guard, s, at = _guarded()
+    at(0.0, 0.0)
+    at(s.start_bound_s, 25.0)
+    at(5.0, 25.0, fault=1)  # the drive reports a fault: stopped for good
+    assert guard.stop_reason == "drive_fault" and "drive fault 1" in guard.reason
+    at(5.0 + s.stop_bound_s + 0.01, 25.0, fault=1)  # and it runs on past its ramp-down
+    assert guard.alarm == "drive_not_stopping"
+    assert guard.stop_reason == "drive_fault" and "drive fault 1" in guard.reason
+    assert not guard.controller.command.run

@@ -16,7 +16,8 @@ from pathlib import Path
 import can
 import pytest
 
-from pulsectl.canbus.bus import BusOpenError, read_log
+from pulsectl.canbus.bus import BusOpenError
+from pulsectl.canbus.logs import read_log
 from pulsectl.cli import EXIT_ERROR, main
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -241,7 +242,7 @@ def test_the_can_log_writer_puts_its_frames_on_disk_while_it_runs(tmp_path, suff
     """``--can-log``'s writer (period 0: a flush on every frame) has every frame so far on disk
     while it is still open, as a killed node leaves it: python-can's BLFWriter alone holds 128 kB
     in memory (0 bytes on disk after 40 s of a node). Oracle: the frames given, in order."""
-    from pulsectl.canbus.bus import open_log
+    from pulsectl.canbus.logs import open_log
 
     path = tmp_path / f"open{suffix}"
     log = open_log(str(path))
@@ -264,7 +265,7 @@ def test_a_full_disk_under_the_can_log_is_one_line_naming_the_option_and_file(tm
     """ENOSPC while the log writes: a LogWriteError naming --can-log and the file, no bare Errno."""
     import errno
 
-    from pulsectl.canbus.bus import LogWriteError, open_log
+    from pulsectl.canbus.logs import LogWriteError, open_log
 
     path = tmp_path / "full.blf"
     log = open_log(str(path))

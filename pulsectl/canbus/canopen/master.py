@@ -1,8 +1,9 @@
 """The pulse controller as a CANopen master of the CiA 402 drive (``pulsectl controller --profile cia402``).
 
-:class:`Cia402Master` is the DBC profile's :class:`~pulsectl.canbus.nodes.ControllerNode` with
-another wire: the same :class:`~pulsectl.control.controller.PulseController` decisions, the same
-drive-silent, stale-sensor and fault rules and the same statistics, but the drive is a
+:class:`Cia402Master` is a controller end of its own (a :class:`~pulsectl.canbus.nodes.GuardedNode`,
+as the DBC profile's :class:`~pulsectl.canbus.nodes.ControllerNode` is one; neither subclasses the
+other): the same controller decisions under the same guard (drive silent, stale sensors, faults,
+the command against the drive's actual speed) and THE control loop, but its own wire: the drive is a
 ``canopen.RemoteNode`` of the shipped EDS (its object dictionary, PDO maps, NMT master with the
 heartbeat consumer, EMCY consumer) on a :class:`~.network.NodeNetwork`. The frames are received
 by the node's tick, as the DBC nodes receive theirs (:class:`~pulsectl.canbus.nodes.PollingSource`
@@ -29,13 +30,22 @@ Commissioning (the boot), in order:
 The master produces its heartbeat every :data:`RPDO_CYCLE_S` from the start. It stops pulsing, with
 the reason in its status (:attr:`reason`, ``stop_reason`` of its statistics), on an EMCY (any error
 code, the drive's 0x8210/0x8220 for an RPDO of the wrong length among them; the first one since
-the boot counts even if the drive's error reset comes in the same poll), on the statusword's fault
-bit, on the drive leaving operation enabled or NMT operational, on an SDO refused during the boot,
+the boot counts even if the drive's error reset comes in the same poll) that the drive's next
+TPDO1 confirms (statusword fault, bit 3, or warning, bit 7), on the statusword's fault
+bit, on the drive leaving operation enabled or NMT operational (once booted, a heartbeat with
+another NMT state counts when the next one says the same), on an SDO refused during the boot,
 and on a silent drive: no heartbeat within ``[can] status_timeout``, or, once started, no TPDO1
 within it. A stopped master sends "shutdown" (the drive stops and stays disabled) and never resets
 a fault nor enables the drive again by itself: only a master started anew runs the drive again, by
 the boot above. The master does not receive its own RPDO1: a frame another node sends on that
 COB-ID never becomes the data of the master's next one.
+
+CANopen has no authentication: any node may send an EMCY or a heartbeat with the drive's COB-ID.
+One such frame alone does not stop the master (denial of service by one frame): an EMCY the
+drive's own statusword does not confirm is logged and dropped at the next TPDO1, and a heartbeat
+that says the drive left operational is taken when the next heartbeat says so too. A drive that
+really faults shows it in every TPDO1 from then on, and one that really left operational says so
+in every heartbeat (and sends no TPDO1, which the silence rule catches besides).
 """
 
 from __future__ import annotations
@@ -45,7 +55,7 @@ import logging
 import math
 import struct
 from queue import Empty
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
 import canopen
@@ -67,15 +77,9 @@ from plant_model.plant import Observation
 from pulsectl.canbus.canopen import RPM_PER_HZ, eds_path, refuse_dbc_faults
 from pulsectl.canbus.canopen.drive import default_ramp
 from pulsectl.canbus.canopen.network import NodeNetwork
-from pulsectl.canbus.nodes import (
-    SENSOR_TIMEOUT_CYCLES,
-    STOP_DRIVE_FAULT,
-    STOP_DRIVE_SILENT,
-    STOP_NONE,
-    STOP_SENSORS_STALE,
-    ControllerNode,
-)
-from pulsectl.control.controller import PulseController
+from pulsectl.canbus.nodes import SENSOR_TIMEOUT_CYCLES, GuardedNode
+from pulsectl.control.contract import Controller, StopReason
+from pulsectl.control.guard import GuardSettings
 from pulsectl.scenario.settings import Scenario
 
 log = logging.getLogger(__name__)
@@ -88,6 +92,8 @@ PROFILE_402 = 402
 MODE_VL = 2
 #: Abort connection option code 0x6007 the master sets: 1, fault (ramp to stop, latched).
 ABORT_OPTION_FAULT = 1
+#: Statusword bits that confirm an EMCY of the drive: fault (bit 3), warning (bit 7).
+SW_FAULT, SW_WARNING = 1 << 3, 1 << 7
 #: Generic error (CiA 301 EMCY code), the drive fault of a statusword fault without an EMCY seen.
 GENERIC_ERROR = 0x1000
 #: Receive tick while the boot waits for answers (SDO, state machine).
@@ -104,6 +110,23 @@ _OD = canopen.objectdictionary.import_od(eds_path())
 RPDO_CYCLE_S = _OD[0x1800][5].default / 1000.0
 #: TPDO2 (the sensors) period of the EDS: the default sensor timeout is SENSOR_TIMEOUT_CYCLES of it.
 SENSORS_CYCLE_S = _OD[0x1801][5].default / 1000.0
+#: The master's codes of why it stopped (its statistics' ``stop_reason``), as CiA 301 EMCY error codes:
+#: no error, generic, heartbeat or life guard error, and manufacturer-specific ones for the rest.
+STOP_CODES = {
+    StopReason.NONE: 0x0000,
+    StopReason.DRIVE_FAULT: GENERIC_ERROR,
+    StopReason.DRIVE_SILENT: 0x8130,
+    StopReason.OPERATOR: 0xFF00,
+    StopReason.SENSORS_STALE: 0xFF01,
+    StopReason.DRIVE_DISOBEYS: 0xFF02,
+}
+
+
+class Rpdo1(NamedTuple):
+    """What the master's RPDO1 carries: the controlword 0x6040 and the vl target velocity 0x6042."""
+
+    controlword: int
+    target_rpm: int
 
 
 def state_of(statusword: int) -> str:
@@ -161,13 +184,13 @@ class SdoAccess:
         return od.decode_raw(response[4 : 4 + size])
 
 
-class Cia402Master(ControllerNode):
+class Cia402Master(GuardedNode):
     """The pulse controller as CANopen master of CiA 402 drive ``drive_node_id`` on ``bus``.
 
     Parameters
     ----------
     env : simpy.Environment
-    controller : PulseController
+    controller : Controller
     bus : can.BusABC
         Injected; the node never opens or shuts it down.
     drive_node_id : int
@@ -190,7 +213,7 @@ class Cia402Master(ControllerNode):
     def __init__(
         self,
         env: simpy.Environment,
-        controller: PulseController,
+        controller: Controller,
         bus: can.BusABC,
         *,
         drive_node_id: int,
@@ -211,20 +234,28 @@ class Cia402Master(ControllerNode):
                 raise ValueError(f"{what} node id must be 1-127, got {node_id!r}")
         if drive_node_id == master_node_id:
             raise ValueError(f"the drive and the master need two node ids, got {drive_node_id} for both")
+        settings = GuardSettings(
+            status_timeout_s=status_timeout_s,
+            startup_timeout_s=startup_timeout_s,
+            sensor_timeout_s=SENSOR_TIMEOUT_CYCLES * SENSORS_CYCLE_S
+            if sensor_timeout_s is None
+            else sensor_timeout_s,
+            ramp_up_s=ramp_up_s,
+            ramp_down_s=ramp_down_s,
+            status_period_s=RPDO_CYCLE_S,  # TPDO1's event timer
+        )
+        # The boot resets what faults the drive had: the reset masking lasts until the boot is done.
         super().__init__(
             env,
             controller,
             bus,
-            status_timeout_s=status_timeout_s,
-            startup_timeout_s=startup_timeout_s,
-            command_timeout_s=command_timeout_s,
-            sensor_timeout_s=SENSOR_TIMEOUT_CYCLES * SENSORS_CYCLE_S
-            if sensor_timeout_s is None
-            else sensor_timeout_s,
+            settings,
+            reset_until_s=math.inf,
             realtime=realtime,
             on_frame=None,  # the frames go out through the network, which logs them
             late_threshold_s=late_threshold_s,
         )
+        self.status: dict[str, int] | None = None
         self.on_frame = on_frame  # received frames, in real time (CanNode.receive_all's log)
         self.drive_node_id, self.master_node_id = drive_node_id, master_node_id
         self.network = NodeNetwork(bus, env=None if realtime else env, on_frame=on_frame)
@@ -255,11 +286,15 @@ class Cia402Master(ControllerNode):
         #: The first error EMCY since the boot: it stops pulsing even if an error reset follows at once.
         self.emcy_error: canopen.emcy.EmcyError | None = None
         self.drive.emcy.add_callback(self._on_emcy)
-        #: The NMT state of the drive's last heartbeat (0 its boot-up), None before the first one.
+        #: An error EMCY not yet confirmed by a TPDO1 read after it.
+        self._emcy_unconfirmed: canopen.emcy.EmcyError | None = None
+        self._status_pdo.add_callback(self._on_status_pdo)
+        #: The NMT state of the drive's last heartbeat (0 its boot-up), None before the first one;
+        #: once booted, a change counts when two heartbeats in a row say it.
         self.drive_nmt_received: int | None = None
+        self._nmt_heard: int | None = None  # a new state one heartbeat said, awaiting the next
         self.drive.nmt.add_heartbeat_callback(self._on_drive_heartbeat)
-        # The boot, as a list of steps; the reset masking of the base class lasts until it is done.
-        self.reset_until_s = math.inf
+        # The boot, as a list of steps.
         self.first_run_s = math.inf
         self.phase_of_boot = "waiting for the drive"
         self._sdo_queue = self._configuration(frequency_hz, ramp_up_s, ramp_down_s, command_timeout_s)
@@ -269,8 +304,10 @@ class Cia402Master(ControllerNode):
         self._sdo_refused: str | None = None
         self._controlword = 0
         self._target_rpm = 0
-        self._sent_rpdo: tuple[int, int] | None = None
+        self._sent_rpdo: Rpdo1 | None = None
         self._next_rpdo_s = 0.0
+        self.run()
+        env.process(self._status_loop())
 
     # -- the configuration ---------------------------------------------------------------
 
@@ -328,15 +365,38 @@ class Cia402Master(ControllerNode):
         which may come in the same poll: whether the master stops must not hang on that)."""
         self.emcy_log.append((float(self.env.now), entry.code, entry.register))
         if entry.code & 0xFF00:
-            if self.emcy_error is None:
-                self.emcy_error = entry
+            if self.emcy_error is None and self._emcy_unconfirmed is None:
+                self._emcy_unconfirmed = entry  # the next TPDO1 tells whether the drive sent it
             log.warning(
                 "controller: EMCY 0x%04X from drive node %d: %s", entry.code, self.drive_node_id, entry
             )
 
+    def _on_status_pdo(self, pdo_map: Any) -> None:
+        """Each TPDO1, in order with the EMCY frames: it confirms the EMCY read before it, or drops it."""
+        entry = self._emcy_unconfirmed
+        if entry is None:
+            return
+        self._emcy_unconfirmed = None
+        if pdo_map[0x6041].raw & (SW_FAULT | SW_WARNING):
+            if self.emcy_error is None:
+                self.emcy_error = entry
+        else:
+            log.warning(
+                "controller: EMCY 0x%04X not confirmed by drive node %d's statusword: ignored",
+                entry.code,
+                self.drive_node_id,
+            )
+
     def _on_drive_heartbeat(self, state: int) -> None:
-        """canopen's heartbeat callback: the state the drive sent (not what the master last commanded)."""
-        self.drive_nmt_received = state
+        """canopen's heartbeat callback: the state the drive sent (not what the master last commanded).
+
+        Once booted, another state than the one held counts when the next heartbeat says it too.
+        """
+        held = self.drive_nmt_received
+        if not self._booted or held is None or state == held or state == self._nmt_heard:
+            self.drive_nmt_received, self._nmt_heard = state, None
+        else:
+            self._nmt_heard = state
 
     @property
     def drive_nmt_state(self) -> str | None:
@@ -399,10 +459,15 @@ class Cia402Master(ControllerNode):
             drive_fault=0 if trouble is None else trouble[0],
         )
 
-    def on_drive_fault(self, obs: Observation) -> None:
+    def fault_reason(self) -> str | None:
+        """What the drive shows of its fault (an EMCY, the statusword, NMT, a refused SDO)."""
         trouble = self.trouble()
-        if trouble is not None:
-            self.controller.stop(f"{trouble[1]}: pulsing stopped")
+        return None if trouble is None else trouble[1]
+
+    @property
+    def stop_reason(self) -> int:
+        """Why the master stopped, as its :data:`STOP_CODES` code it."""
+        return STOP_CODES[self.guard.stop_reason]
 
     # -- the boot --------------------------------------------------------------------------
 
@@ -457,10 +522,7 @@ class Cia402Master(ControllerNode):
         if access.tries >= SDO_TRIES:
             # No answer: the drive is as good as silent.
             self._sdo_refused = f"no answer of drive node {self.drive_node_id} to {access.describe()}"
-            self.stop_reason = STOP_DRIVE_SILENT
-            self.controller.stop(f"drive silent: {self._sdo_refused}")
-            self.decisions.append((self.env.now, False))
-            log.warning("controller: %s", self.controller.reason)
+            self.stop_for_good(StopReason.DRIVE_SILENT, f"drive silent: {self._sdo_refused}")
             return
         access.tries += 1
         access.sent_s = self.clock()
@@ -469,10 +531,7 @@ class Cia402Master(ControllerNode):
     def _refused(self, access: SdoAccess, why: str) -> None:
         self._sdo_refused = f"drive node {self.drive_node_id} refused the {access.describe()} ({why})"
         self.reset_until_s = -math.inf  # no fault of the drive is being reset: this one counts
-        self.stop_reason = STOP_DRIVE_FAULT
-        self.controller.stop(f"{self._sdo_refused}: pulsing stopped")
-        self.decisions.append((self.env.now, False))
-        log.warning("controller: %s", self._sdo_refused)
+        self.stop_for_good(StopReason.DRIVE_FAULT, f"{self._sdo_refused}: pulsing stopped")
 
     def _enable_step(self, now: float) -> None:
         """Toward operation enabled, one controlword per statusword, by canopen's State402 table."""
@@ -482,12 +541,12 @@ class Cia402Master(ControllerNode):
         elif state == "FAULT":
             # A rising edge of bit 7: 0x00, then 0x80.
             reset = State402.CW_SWITCH_ON_DISABLED
-            self._controlword = reset if self._sent_rpdo and self._sent_rpdo[0] == 0 else 0
+            self._controlword = reset if self._sent_rpdo and self._sent_rpdo.controlword == 0 else 0
         elif state == "OPERATION ENABLED":
             self._booted = True
             self.first_run_s = self.reset_until_s = now
             self.drive.emcy.active.clear()  # what was there before is reset
-            self.emcy_error = None
+            self.emcy_error = self._emcy_unconfirmed = None
             self.phase_of_boot = "done"
             self._controlword = State402.CW_OPERATION_ENABLED
             log.info("controller: drive node %d in operation enabled at %.3f s", self.drive_node_id, now)
@@ -499,53 +558,53 @@ class Cia402Master(ControllerNode):
 
     @property
     def stopped_for_good(self) -> bool:
-        return self.stop_reason not in (STOP_NONE, STOP_SENSORS_STALE) or self._sdo_refused is not None
+        return self.guard.stopped_for_good or self._sdo_refused is not None
 
-    def wire_command(self) -> tuple[int, int, float]:
-        """(controlword, vl target velocity in rpm, 0): what RPDO1 carries now."""
+    def rpdo_command(self) -> Rpdo1:
+        """What RPDO1 carries now."""
         if not self._booted:
-            return self._controlword, 0, 0.0
+            return Rpdo1(self._controlword, 0)
         if self.stopped_for_good:
-            return State402.CW_SHUTDOWN, 0, 0.0
+            return Rpdo1(State402.CW_SHUTDOWN, 0)
         cmd = self.controller.command
         run = cmd.run and self.hold_reason is None
         rpm = round(cmd.frequency_hz * RPM_PER_HZ) if run else 0
-        return State402.CW_OPERATION_ENABLED, rpm, 0.0
+        return Rpdo1(State402.CW_OPERATION_ENABLED, rpm)
 
-    def _send_rpdo(self, controlword: int, target_rpm: int) -> None:
-        self._rpdo[0x6040].raw = controlword
-        self._rpdo[0x6042].raw = target_rpm
+    def _send_rpdo(self, command: Rpdo1) -> None:
+        self._rpdo[0x6040].raw = command.controlword
+        self._rpdo[0x6042].raw = command.target_rpm
         self._rpdo.transmit()
-        self._sent_rpdo = (controlword, target_rpm)
-        self._target_rpm = target_rpm
+        self._sent_rpdo = command
+        self._target_rpm = command.target_rpm
+        run = command.controlword == State402.CW_OPERATION_ENABLED and command.target_rpm > 0
+        self.guard.sent(self.env.now, run)
 
-    def _command_loop(self):
+    def transmit(self, now: float, command: Any) -> None:
+        """The boot's next step; once started, RPDO1 every cycle and at once on a change."""
+        if not self._booted:
+            self._boot_step(now)
+        if self._started_s is not None:
+            rpdo = self.rpdo_command()
+            if now >= self._next_rpdo_s - 1e-12:
+                self._send_rpdo(rpdo)
+                self._next_rpdo_s += RPDO_CYCLE_S
+                if self._next_rpdo_s <= now:
+                    self._next_rpdo_s = now + RPDO_CYCLE_S
+            elif rpdo != self._sent_rpdo:
+                self._send_rpdo(rpdo)  # a decision between cycles goes out at once
+        else:
+            self._next_rpdo_s = now
+
+    def wait(self, now: float) -> simpy.Event:
         env = self.env
-        while True:
-            self.check_lateness()
-            self.receive_all()
-            self._decide()
-            now = env.now
-            if not self._booted:
-                self._boot_step(now)
-            if self._started_s is not None:
-                controlword, rpm, _ = self.wire_command()
-                if now >= self._next_rpdo_s - 1e-12:
-                    self._send_rpdo(controlword, rpm)
-                    self._next_rpdo_s += RPDO_CYCLE_S
-                    if self._next_rpdo_s <= now:
-                        self._next_rpdo_s = now + RPDO_CYCLE_S
-                elif (controlword, rpm) != self._sent_rpdo:
-                    self._send_rpdo(controlword, rpm)  # a decision between cycles goes out at once
-            else:
-                self._next_rpdo_s = now
-            step = RPDO_CYCLE_S if self._booted else BOOT_POLL_S
-            wake = (self._next_rpdo_s if self._booted else now + step) - now
-            wait = env.timeout(max(wake, 0.0))
-            deadline = self.controller.next_deadline_s
-            if deadline is not None and deadline < now + wake:
-                wait = env.any_of([wait, env.timeout(max(deadline - now, 0.0))])
-            yield wait
+        step = RPDO_CYCLE_S if self._booted else BOOT_POLL_S
+        wake = (self._next_rpdo_s if self._booted else now + step) - now
+        wait = env.timeout(max(wake, 0.0))
+        deadline = self.controller.next_deadline_s
+        if deadline is not None and deadline < now + wake:
+            wait = env.any_of([wait, env.timeout(max(deadline - now, 0.0))])
+        return wait
 
     def _status_loop(self):
         """The master's producer heartbeat (NMT state operational), every RPDO cycle."""
@@ -564,6 +623,8 @@ class Cia402Master(ControllerNode):
             "drive_nmt_state": self.drive_nmt_state,
             "drive_power_state": None if self.power_state is None else self.power_state.lower(),
             "boot": self.phase_of_boot,
+            "stop_reason": self.stop_reason,
+            "stop_reason_name": str(self.guard.stop_reason),
             "start_sequence_s": self.first_run_s - self.start_s if self._booted else None,
             "emcy": [{"t_s": t, "code": c, "register": r} for t, c, r in self.emcy_log],
         }
@@ -574,9 +635,7 @@ def make_master(scenario: Scenario, drive_node_id: int, **kwargs: Any):
     refuse_dbc_faults(scenario)
     cfg, drive = scenario.can, scenario.drive
 
-    def make(
-        env: simpy.Environment, controller: PulseController, bus: can.BusABC, **more: Any
-    ) -> Cia402Master:
+    def make(env: simpy.Environment, controller: Controller, bus: can.BusABC, **more: Any) -> Cia402Master:
         return Cia402Master(
             env,
             controller,
