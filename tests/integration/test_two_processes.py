@@ -1037,3 +1037,69 @@ def test_a_killed_node_leaves_a_can_log_that_decodes_up_to_where_it_stopped(spaw
     # It decodes, saying the header was never completed (a killed logger cannot write it).
     assert result.returncode == 0 and result.stdout.count("DriveStatus") > 10, result.stderr
     assert "Traceback" not in result.stderr
+
+
+@pytest.mark.slow
+def test_a_drive_that_runs_on_after_a_stop_as_processes_is_alarmed_and_stop_goes_on(
+    spawn, remote_server, short_schedule, tmp_path
+):
+    """Issue 19.2 once as processes over python-can-remote: ``pulsectl plant --fault drive:no_stop``
+    (the drive keeps its speed when told to stop) and a schedule ``pulsectl controller``. At the
+    first stop (after t_op) the drive runs on; the controller alarms ``drive_not_stopping``, keeps
+    commanding stop and ends in a safe stop (exit 3). Oracle: the drive's own status frames (it ran
+    on at 25 Hz after the last run request) and the guard's bound (ramp-down 0 s, a status period,
+    the margin), with the nodes' lateness as slack."""
+    from pulsectl.control.guard import GuardSettings
+
+    pytest.importorskip("can_remote", reason="python-can-remote is not installed")
+    scenario = short_schedule(
+        t_op_s=T_OP_S,
+        t_idle_s=T_IDLE_S,
+        command_timeout_s=TIMING.command_timeout_s,
+        status_timeout_s=TIMING.status_timeout_s,
+    )
+    env = node_env()
+    bus_args = ["-i", "remote", "-c", remote_server]
+    kinds = ("blf", "json", "stderr")
+    files = {n: {k: tmp_path / f"{n}.{k}" for k in kinds} for n in ("plant", "controller")}
+
+    def start(name: str, duration: str, *extra: str) -> subprocess.Popen:
+        argv = [sys.executable, "-m", "pulsectl", name, str(scenario), *bus_args, *extra]
+        argv += ["--duration", duration, "--json", "--can-log", str(files[name]["blf"])]
+        with files[name]["json"].open("wb") as out, files[name]["stderr"].open("wb") as err:
+            return spawn(argv, stdout=out, stderr=err, env=env)
+
+    plant = start("plant", "300 s", "--fault", "drive:no_stop")
+    bus = can.Bus(interface="remote", channel=remote_server, ignore_config=True)
+    try:
+        wait_for_first(bus, DRIVE_STATUS, plant, files["plant"]["stderr"], max(30.0, 5 * STARTUP_BUDGET_S))
+    finally:
+        bus.shutdown()
+    controller = start("controller", f"{T_OP_S + T_IDLE_S + 3.0} s")
+    code = controller.wait(timeout=5 * STARTUP_BUDGET_S + T_OP_S + T_IDLE_S + 60.0)
+    assert code == EXIT_FAULT_STOP, tail(files["controller"]["stderr"].read_text())
+    assert "safe stop: stop reason drive_disobeys" in files["controller"]["stderr"].read_text()
+    plant.terminate()
+    assert plant.wait(timeout=30.0) == 130, tail(files["plant"]["stderr"].read_text())
+    cs = json.loads(files["controller"]["json"].read_text())
+    ps = json.loads(files["plant"]["json"].read_text())
+    assert cs["alarm"] == "drive_not_stopping" and cs["stop_reason_name"] == "drive_disobeys"
+    assert "drive not stopping" in cs["reason"]
+    # The controller's wire: run, then stop, and never run again after the stop.
+    commands = signals_of([f for f in read_blf(files["controller"]["blf"]) if f.id == DRIVE_COMMAND])
+    runs = [t for t, s in commands if s["DC_RunRequest"] == 1]
+    t_stop = next(t for t, s in commands if t > runs[0] and s["DC_RunRequest"] == 0)
+    assert all(s["DC_RunRequest"] == 0 for t, s in commands if t >= t_stop)
+    # The drive ran on: its status after the stop still says 25 Hz, up to the end of the controller.
+    status = signals_of([f for f in read_blf(files["plant"]["blf"]) if f.id == DRIVE_STATUS])
+    bound = GuardSettings(status_period_s=T_STATUS_S).stop_bound_s
+    slack = 0.2 + ps["max_lateness_s"] + cs["max_lateness_s"]
+    later = [s for t, s in status if t_stop + bound + slack < t < commands[-1][0]]
+    assert later and {s["DS_ActualFrequency"] for s in later} == {RUN_HZ}
+    # The alarm on ControllerStatus, within the bound after the stop (plus a cycle and the slack).
+    alarm = cantools.database.load_string(dbc_text(), database_format="dbc")
+    choices = alarm.get_message_by_name("ControllerStatus").get_signal_by_name("CS_Alarm").choices
+    code_of = {str(v): k for k, v in choices.items()}
+    cstatus = signals_of([f for f in read_blf(files["controller"]["blf"]) if f.id == CONTROLLER_STATUS])
+    t_alarm = next(t for t, s in cstatus if s["CS_Alarm"] == code_of["drive_not_stopping"])
+    assert t_stop <= t_alarm <= t_stop + bound + T_STATUS_S + 0.1 + slack, (t_alarm - t_stop, bound)
