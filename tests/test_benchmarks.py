@@ -107,6 +107,7 @@ SMALL_RUNS = {
     "bench_calibrate_coverage.py": ["--quick", "--workers", "1"],
     "bench_calibrate_memory.py": ["--rows", "1e4"],
     "bench_adaptive.py": ["--truths", "2", "--horizon", "200", "--workers", "1"],
+    "bench_faults.py": ["--quick", "--workers", "1"],
     "bench_fmu.py": ["--span", "20", "--steps", "0.01", "1"],
     "bench_startup.py": ["--rounds", "1"],
     "bench_truths.py": ["--sizes", "2,4", "--pool-size", "4", "--rounds", "1"],

@@ -11,6 +11,11 @@ of the node's clock:
 - ``DriveCommand:corrupt_crc@30`` flip the CRC from 30 s on;
 - ``DriveCommand:wrong_length`` send one byte short.
 
+The plant's own faults (a sensor that lies, a drive that does not obey: :mod:`plant_model.faults`)
+have the same grammar with a target of the plant in place of MESSAGE, ``load_cells:drift=-0.333@300``,
+``level_switch:stuck_off@0``, ``drive:no_stop@120``; :func:`parse_plant_fault` reads them, and
+``--fault`` takes both (:func:`split_faults`: a DBC message's name, or a target of the plant).
+
 MESSAGE is a message of the DBC (the names come from the loaded database, never re-typed);
 a node's ``--fault`` must name a message that node sends. Anything else, and an unknown
 KIND or a VALUE out of its range, is a one-line :class:`FaultSpecError` naming the option
@@ -23,19 +28,18 @@ import difflib
 import functools
 import math
 import random
-import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from plant_model import faults as plant_faults
+from plant_model.errors import ModelError
+from plant_model.faults import FAULT_PATTERN, PlantFault, target_kinds
 from pulsectl.errors import PulsectlError, ScenarioError
 
 KINDS = ("drop", "cycle", "delay", "freeze_counter", "corrupt_crc", "wrong_length")
 #: What each kind's VALUE is; a kind not listed takes none.
 VALUES = {"drop": "a probability in [0, 1]", "cycle": "a time > 0 in s", "delay": "a time > 0 in s"}
-_PATTERN = re.compile(
-    r"^(?P<message>[A-Za-z_]\w*):(?P<kind>[a-z_]+)(?:=(?P<value>[^@]+))?"
-    r"(?:@(?P<start>[0-9.eE+]+)(?:-(?P<end>[0-9.eE+]+))?)?$"
-)
+_PATTERN = FAULT_PATTERN  # one grammar for the CAN faults and the plant's
 
 
 class FaultSpecError(PulsectlError, ValueError):
@@ -131,6 +135,40 @@ def parse_fault(text: str, *, where: str = "--fault", sent_by: tuple[str, ...] |
     if not end > start:
         raise FaultSpecError(f"{where}: fault end must be after its start, got {text!r}")
     return Fault(m["message"], kind, value, start, end)
+
+
+def parse_plant_fault(text: str, *, where: str = "--fault") -> PlantFault:
+    """Read ``TARGET:KIND[=VALUE][@START[-END]]``, a fault of the plant (:func:`plant_model.faults.parse`).
+
+    A one-line :class:`FaultSpecError` naming ``where``, the rule broken and the text.
+
+    >>> parse_plant_fault("drive:slow_ramp=1", where="-f")
+    Traceback (most recent call last):
+    ...
+    pulsectl.canbus.faults.FaultSpecError: -f: slow_ramp takes a factor > 1, got 1.0; in 'drive:slow_ramp=1'
+    """
+    try:
+        return plant_faults.parse(text)
+    except ModelError as exc:
+        raise FaultSpecError(f"{where}: {exc}") from None
+
+
+def is_plant_target(text: str) -> bool:
+    """Whether a fault's text names a target of the plant rather than a DBC message."""
+    return target_kinds(text.strip().partition(":")[0]) is not None
+
+
+def split_faults(
+    texts: Iterable[str], *, where: str = "--fault", sent_by: tuple[str, ...] | None = None
+) -> tuple[list[PlantFault], list[Fault]]:
+    """``--fault`` texts as (the plant's faults, the CAN faults), each parsed by its grammar."""
+    plant, can = [], []
+    for text in texts:
+        if is_plant_target(text):
+            plant.append(parse_plant_fault(text, where=where))
+        else:
+            can.append(parse_fault(text, where=where, sent_by=sent_by))
+    return plant, can
 
 
 def scenario_faults(scenario) -> list[Fault]:

@@ -195,9 +195,11 @@ class Cia402Profile:
     def options(self, args: argparse.Namespace, command: str) -> dict[str, Any]:
         from pulsectl.canbus.canopen.loop import DEFAULT_DRIVE_NODE_ID
         from pulsectl.canbus.canopen.master import MASTER_NODE_ID
+        from pulsectl.canbus.faults import is_plant_target
 
-        if getattr(args, "fault", None):
-            raise OptionError("--fault acts on DBC messages; it does not apply with --profile cia402")
+        # The plant's own faults (a sensor, the drive) apply in every profile; a DBC message's do not.
+        if any(not is_plant_target(f) for f in getattr(args, "fault", None) or ()):
+            raise OptionError("--fault on a DBC message does not apply with --profile cia402")
         if command in ("plant", "decode"):
             return {"node_id": _canopen.node_id_option(args.node_id or str(DEFAULT_DRIVE_NODE_ID))}
         if command == "controller":

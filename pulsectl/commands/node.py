@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from pulsectl.canbus.bus import open_bus
-from pulsectl.canbus.faults import parse_fault
+from pulsectl.canbus.faults import split_faults
 from pulsectl.canbus.logs import open_log
 from pulsectl.canbus.options import add_bus_arguments
 from pulsectl.canbus.profiles import add_profile_arguments, chosen
@@ -17,7 +17,9 @@ from pulsectl.commands.options import (
     load_checked,
     signals_held,
     time_option,
+    with_plant_faults,
 )
+from pulsectl.errors import OptionError
 from pulsectl.files import dumps_json
 
 #: Each node command: its help, and the DBC nodes it plays (whose messages its --fault may name).
@@ -60,9 +62,11 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_checked(args.scenario)
     duration = time_option("--duration", args.duration)
     report_every = time_option("--report-every", args.report_every)
-    faults = [
-        parse_fault(f, where=f"pulsectl {args.node} --fault", sent_by=NODES[args.node][1]) for f in args.fault
-    ]
+    where = f"pulsectl {args.node} --fault"
+    plant_faults, faults = split_faults(args.fault, where=where, sent_by=NODES[args.node][1])
+    if plant_faults and args.node != "plant":
+        raise OptionError(f"{where}: {plant_faults[0].target} is the plant's; give it to pulsectl plant")
+    scenario = with_plant_faults(scenario, plant_faults, where)
     profile, options = chosen(args, args.node)
     # The bus first: a bus that cannot be opened leaves no --can-log file behind (an empty log
     # would read as a recording of nothing).

@@ -75,3 +75,8 @@ class Alarm(enum.StrEnum):
     DRIVE_NOT_STOPPING = "drive_not_stopping"
     #: Told to run, the drive shows no speed after its ramp-up, a status period and the margin.
     DRIVE_NOT_STARTING = "drive_not_starting"
+    #: A level switch disagrees with the model: not risen or freed in time, risen at rest, flickering.
+    LEVEL_SWITCH_IMPLAUSIBLE = "level_switch_implausible"
+    #: The load cells disagree with the model: a step or drift no flow explains, frozen, flat while
+    #: the volume discharges.
+    LOAD_CELLS_IMPLAUSIBLE = "load_cells_implausible"

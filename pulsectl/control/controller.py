@@ -34,6 +34,14 @@ PULSE_MODES = ("schedule", "level", "continuous")
 PHASES = ("operation", "idle", "stopped")
 #: A phase end within this many seconds counts as reached (guards float round-off of the caller's clock).
 TIME_TOL_S = 1e-9
+#: Slack added to a bound the model gives on a sensor (a fill's or a drain's time, a switch's rise):
+#: the sensors' period over CAN (0.1 s), the status frame's 20 ms and a real-time node's lateness,
+#: with room to spare. (Whether the drive obeys is the loop's guard's: pulsectl.control.guard.)
+DRIVE_SLACK_S = 2.0
+#: Level mode on switches: more edges than this within SWITCH_EDGE_WINDOW_S is a flickering switch
+#: (a healthy cycle on rig A with 3 s ramps takes well over 10 s: two edges).
+MAX_SWITCH_EDGES = 8
+SWITCH_EDGE_WINDOW_S = 20.0
 
 
 class Observed(Protocol):
@@ -98,6 +106,8 @@ class PulseController:
         psi_high: float = 0.8,
         psi_low: float = 0.1,
         level_switches: tuple[float, ...] | None = None,
+        max_operation_s: float | None = None,
+        max_idle_s: float | None = None,
     ) -> None:
         if mode not in PULSE_MODES:
             raise ControllerError(f"mode must be one of {PULSE_MODES}, got {mode!r}")
@@ -127,8 +137,18 @@ class PulseController:
         self.phase = "stopped"
         self.cycles = 0
         self.reason = "not started"
-        #: What the controller detected (the adaptive controller's alarms); always "none" here.
+        #: What the controller detected (an :class:`~pulsectl.control.contract.Alarm`'s value): in
+        #: level mode on switches, a switch that does not rise or fall in time.
         self.alarm = "none"
+        #: Level mode: the longest operation a healthy plant needs to cover the high switch; None: no limit.
+        self.max_operation_s = max_operation_s
+        #: Level mode: the longest a full volume takes to drain below the low switch (the outlet
+        #: flowing while idle); None: no limit.
+        self.max_idle_s = max_idle_s
+        self._operation_since_s = 0.0
+        self._idle_since_s = 0.0
+        self._switch_edges: list[float] = []
+        self._last_switches: tuple[bool, ...] | None = None
         self.command: DriveCommand = DriveCommand(False, self.frequency_hz)
         self._started = False
         self._phase_end_s = math.inf
@@ -137,7 +157,16 @@ class PulseController:
     @property
     def next_deadline_s(self) -> float | None:
         """When the controller next wants to be called, whatever it observes (None: only on news)."""
-        return self._phase_end_s if math.isfinite(self._phase_end_s) else None
+        times = [self._phase_end_s]
+        if self._level_guarded() and self.phase == "operation":
+            times.append(self._operation_since_s + self.max_operation_s)  # type: ignore[operator]
+        if self._level_guarded() and self.phase == "idle" and self.max_idle_s is not None:
+            times.append(self._idle_since_s + self.max_idle_s)
+        end = min(times)
+        return end if math.isfinite(end) else None
+
+    def _level_guarded(self) -> bool:
+        return self.mode == "level" and self.max_operation_s is not None and self.alarm == "none"
 
     def time_to_switch_s(self, now_s: float) -> float | None:
         """Seconds to the next scheduled switch, None where none is scheduled."""
@@ -150,7 +179,9 @@ class PulseController:
             raise ControllerError(f"time must not run backwards: {now_s!r} after {self._last_now_s!r}")
         self._last_now_s = now_s
         before = self.command
-        if observation is not None and observation.drive_fault:
+        if self._guard(now_s, observation):
+            pass
+        elif observation is not None and observation.drive_fault:
             if self.phase != "stopped" or not self._started:
                 self._stop(f"drive fault {observation.drive_fault}: pulsing stopped")
         elif not self._started:
@@ -177,12 +208,56 @@ class PulseController:
         """Nothing beyond the common attributes goes into a run's summary."""
         return None
 
+    def _guard(self, now_s: float, observation: Observed | None) -> bool:
+        """Level mode on switches: a switch never covered in a fill's time, or never freed in a drain's.
+
+        Either stops the pulsing for good and sets :attr:`alarm` (True: nothing else to decide).
+        """
+        if self.alarm != "none":
+            return True
+        if (
+            self._level_guarded()
+            and self.phase == "operation"
+            and now_s >= self._operation_since_s + self.max_operation_s - TIME_TOL_S  # type: ignore[operator]
+        ):
+            self.alarm = "level_switch_implausible"
+            self._stop(
+                f"level switch implausible: not covered after {now_s - self._operation_since_s:.1f} s of "
+                f"operation, more than the {self.max_operation_s:.1f} s a fill from empty may take; "
+                "drive stopped"
+            )
+            return True
+        if (
+            self._level_guarded()
+            and self.phase == "idle"
+            and self.max_idle_s is not None
+            and now_s >= self._idle_since_s + self.max_idle_s - TIME_TOL_S
+        ):
+            self.alarm = "level_switch_implausible"
+            self._stop(
+                f"level switch implausible: not free after {now_s - self._idle_since_s:.1f} s idle, more "
+                f"than the {self.max_idle_s:.1f} s a full volume takes to drain; drive stopped"
+            )
+            return True
+        return False
+
     # -- phases ---------------------------------------------------------------
 
     def _switch_step(self, now_s: float, switches: tuple[bool, ...]) -> None:
         """Level mode on the point level switches: the highest covered stops, the lowest free starts."""
         at = self.level_switches or ()
         high, low = self._high_switch, self._low_switch
+        if self._last_switches is not None and switches != self._last_switches:
+            self._switch_edges = [t for t in self._switch_edges if t > now_s - SWITCH_EDGE_WINDOW_S]
+            self._switch_edges.append(now_s)
+            if self.max_operation_s is not None and len(self._switch_edges) > MAX_SWITCH_EDGES:
+                self.alarm = "level_switch_implausible"
+                self._stop(
+                    f"level switch implausible: {len(self._switch_edges)} changes in "
+                    f"{SWITCH_EDGE_WINDOW_S:g} s (flicker); drive stopped"
+                )
+                return
+        self._last_switches = tuple(switches)
         if self.phase == "operation" and switches[high]:
             self._idle(math.inf, f"level switch at Ψ {at[high]:g} covered")
         elif self.phase == "idle" and not switches[low]:
@@ -198,6 +273,7 @@ class PulseController:
                 self._operate(end, end, "t_idle elapsed")
 
     def _operate(self, now_s: float, start_s: float, reason: str = "start") -> None:
+        self._operation_since_s = now_s
         self.phase = "operation"
         self.cycles += 1
         self.reason = reason
@@ -208,6 +284,7 @@ class PulseController:
             self._phase_end_s = math.inf
 
     def _idle(self, end_s: float, reason: str) -> None:
+        self._idle_since_s = self._last_now_s
         self.phase = "idle"
         self.reason = reason
         self.command = DriveCommand(False, self.frequency_hz)

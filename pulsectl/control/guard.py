@@ -15,9 +15,14 @@ sensors and what it sent, and the guard decides at each wake (:meth:`Guard.decid
 - **command against actual**: told to stop (the wire asks no run) the drive must be at rest within
   :attr:`Guard.stop_bound_s` = ramp-down time + one status period + the margin, else
   :attr:`~pulsectl.control.contract.Alarm.DRIVE_NOT_STOPPING` and the guard keeps commanding stop;
-  told to run it must show speed within :attr:`Guard.start_bound_s` = ramp-up time + one status
-  period + the margin + the link's start allowance (a start sequence sent again), else
-  :attr:`~pulsectl.control.contract.Alarm.DRIVE_NOT_STARTING` and it stops. The margin,
+  told to run it must be at speed (:data:`SPEED_SHARE` of the commanded frequency) within
+  :attr:`Guard.start_bound_s` = ramp-up time + one status period + the margin + the link's start
+  allowance (a start sequence sent again), else
+  :attr:`~pulsectl.control.contract.Alarm.DRIVE_NOT_STARTING` and it stops (a drive that does not
+  start, or ramps slower than set). Every fresh status after the bound is judged, not only the
+  first: a drive that starts or stops on its own later is caught as well. Once the loop has stopped
+  for good for another reason (a drive fault, an operator), that stop reason stands; a drive that
+  runs on after it still raises the alarm. The margin,
   :data:`OBEY_MARGIN_S` plus :data:`OBEY_MARGIN_SHARE` of the ramp, covers the command's way to
   the drive (a command cycle and the drive's receive tick, some 25 ms) and a drive's ramp rate
   kept in whole rpm per second (CiA 402's 0x6048/0x6049: under 1 % of the ramp).
@@ -41,6 +46,9 @@ log = logging.getLogger(__name__)
 OBEY_MARGIN_S = 0.2
 #: Share of the ramp time added to the margin (a drive's ramp rate in whole units).
 OBEY_MARGIN_SHARE = 0.05
+#: Share of the commanded frequency a drive told to run must reach within the start bound (a
+#: frequency in whole rpm or 0.01 Hz is well inside it; a drive ramping at half its set rate is not).
+SPEED_SHARE = 0.9
 
 
 class Watched(Protocol):
@@ -186,11 +194,21 @@ class Guard:
         the drive does what it is told, or the guard has stopped already."""
         if self.guard_alarm is not Alarm.NONE:
             return None
-        since = self._stop_since if frequency_hz > 0.0 else self._run_since
-        if since is None or (frequency_hz <= 0.0 and not self.run_wanted):
+        if frequency_hz > 0.0 and self._stop_since is not None:
+            since, bound = self._stop_since, self.settings.stop_bound_s
+        elif self._short_of_speed(frequency_hz):
+            since, bound = self._run_since, self.settings.start_bound_s
+        else:
             return None
-        bound = self.settings.stop_bound_s if frequency_hz > 0.0 else self.settings.start_bound_s
         return max(since, self._seen_from or since) + bound
+
+    def _short_of_speed(self, frequency_hz: float) -> bool:
+        """Told to run (since :attr:`_run_since`), the drive is below SPEED_SHARE of the command."""
+        return (
+            self.run_wanted
+            and self._run_since is not None
+            and frequency_hz < SPEED_SHARE * self.controller.command.frequency_hz
+        )
 
     def decide(self, now: float, link: Watched) -> DriveCommand | None:
         """The guard's rules and the controller's decision at ``now``; the new command, if any."""
@@ -253,7 +271,7 @@ class Guard:
         if due is None or now < due:
             return None
         s = self.settings
-        if obs.frequency_hz > 0.0:
+        if obs.frequency_hz > 0.0 and self._stop_since is not None:
             self.guard_alarm = Alarm.DRIVE_NOT_STOPPING
             why = (
                 f"drive not stopping: told to stop at {self._stop_since:.3f} s, still at "
@@ -262,16 +280,20 @@ class Guard:
             )
         else:
             self.guard_alarm = Alarm.DRIVE_NOT_STARTING
+            target = self.controller.command.frequency_hz
+            speed = "no speed" if obs.frequency_hz <= 0.0 else f"{obs.frequency_hz:.2f} Hz of {target:g} Hz"
             why = (
-                f"drive not starting: told to run at {self._run_since:.3f} s, no speed after "
+                f"drive not starting: told to run at {self._run_since:.3f} s, {speed} after "
                 f"{now - self._run_since:.3f} s (bound {s.start_bound_s:.3f} s: ramp-up, a status period, "
                 "the margin and a start sequence again); stopped"
             )
+        log.warning("controller: %s at %.3f s", why, now)
+        if self.stopped_for_good:
+            return None  # stopped already (a drive fault, an operator): that reason stands, stop goes on
         self._end_hold()
         self.stop_reason = StopReason.DRIVE_DISOBEYS
         command = self.controller.stop(why)
         self.decisions.append((now, False))
-        log.warning("controller: %s at %.3f s", why, now)
         return command
 
     def _check_sensors(self, now: float, link: Watched) -> bool:

@@ -42,6 +42,14 @@ class ModeSetup(Protocol):
         """What a model-based controller believes of the plant."""
         ...
 
+    def max_fill_s(self) -> float | None:
+        """The longest a fill of the volume from empty to full may take (None: it cannot fill)."""
+        ...
+
+    def max_drain_s(self) -> float | None:
+        """The longest a full volume takes to drain while idle (None: the outlet stops when idle)."""
+        ...
+
 
 Factory = Callable[[str, ModeSetup], Controller]
 
@@ -50,6 +58,10 @@ def _pulse(mode: str, setup: ModeSetup) -> PulseController:
     scenario = setup.scenario
     c = scenario.control
     t_op, t_idle = setup.schedule_times()
+    switches = None if scenario.sensors.level_probe else scenario.sensors.level_switches
+    # Level mode on switches: an operation or an idle longer than a healthy plant allows means a
+    # switch that lies (issue 19.4); the guard watches the drive for every mode.
+    on_switches = mode == "level" and bool(switches)
     return PulseController(
         mode,
         frequency_hz=scenario.drive.frequency_hz,
@@ -57,7 +69,9 @@ def _pulse(mode: str, setup: ModeSetup) -> PulseController:
         t_idle_s=t_idle,
         psi_high=c.psi_high if c.psi_high is not None else c.psi_max,
         psi_low=c.psi_low,
-        level_switches=None if scenario.sensors.level_probe else scenario.sensors.level_switches,
+        level_switches=switches,
+        max_operation_s=setup.max_fill_s() if on_switches else None,
+        max_idle_s=setup.max_drain_s() if on_switches else None,
     )
 
 

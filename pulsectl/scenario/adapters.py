@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from plant_model.design import HopperDesign, design_hopper
+from plant_model.faults import PlantFault
 from plant_model.plant import PlantConfig, PlantInputs
 from pulsectl.control import modes
 from pulsectl.control.adaptive import AdaptiveController, NominalModel
@@ -55,11 +56,14 @@ def true_design(scenario: Scenario) -> HopperDesign | None:
 
 
 def plant_config(scenario: Scenario, *, watch_levels: tuple[float, ...] = ()) -> PlantConfig:
-    """The simulated plant of a scenario: built from :func:`plant_scenario`, the truth where given."""
-    return _plant_config_of(plant_scenario(scenario), watch_levels)
+    """The simulated plant of a scenario: built from :func:`plant_scenario`, the truth where given,
+    with the scenario's ``[faults] plant`` (the user's test, not the powder: the nominal file's)."""
+    return _plant_config_of(plant_scenario(scenario), watch_levels, scenario.faults.plant)
 
 
-def _plant_config_of(s: Scenario, watch_levels: tuple[float, ...] = ()) -> PlantConfig:
+def _plant_config_of(
+    s: Scenario, watch_levels: tuple[float, ...] = (), faults: tuple[PlantFault, ...] = ()
+) -> PlantConfig:
     return PlantConfig(
         hopper=s.hopper,
         powder=s.powder,
@@ -72,6 +76,7 @@ def _plant_config_of(s: Scenario, watch_levels: tuple[float, ...] = ()) -> Plant
         consolidation=s.consolidation,
         psi_max=s.control.psi_max,
         watch_levels=watch_levels,
+        faults=faults,
     )
 
 
@@ -112,6 +117,45 @@ class ModeInputs:
 
     def nominal_model(self) -> NominalModel:
         return nominal_model(self.scenario)
+
+    def max_fill_s(self) -> float | None:
+        return _max_fill_s(self.scenario)
+
+    def max_drain_s(self) -> float | None:
+        return _max_drain_s(self.scenario)
+
+
+#: A level-mode operation longer than this many nominal fills from empty to full means a switch
+#: that does not rise: the truths' spread of the volume and flows (±30 %) fits well inside it.
+FILL_TIME_FACTOR = 1.5
+
+
+def _max_drain_s(scenario: Scenario) -> float | None:
+    """The longest a full volume takes to drain, idle: FILL_TIME_FACTOR nominal drains at ṁ_II,
+    plus the ramp-down and the slack; None where the outlet stops while idle (it may hold powder)."""
+    from pulsectl.control.controller import DRIVE_SLACK_S
+
+    if scenario.outlet_when_idle != "keeps_flowing":
+        return None
+    flows = plant_inputs(scenario).flow_model()
+    q2 = float(flows.outlet_flow(0.0))
+    if not q2 > 0.0:
+        return None
+    return FILL_TIME_FACTOR * flows.capacity_kg / q2 + scenario.drive.ramp_down_s + DRIVE_SLACK_S
+
+
+def _max_fill_s(scenario: Scenario) -> float | None:
+    """The longest a fill of the volume from empty to full may take: FILL_TIME_FACTOR nominal fills
+    (at ṁ_I − ṁ_II of the running frequency) plus the ramp-up and the drive's slack; None where
+    the nominal gap cannot fill the volume (ṁ_I <= ṁ_II)."""
+    from pulsectl.control.controller import DRIVE_SLACK_S
+
+    flows = plant_inputs(scenario).flow_model()
+    f = scenario.drive.frequency_hz
+    net = float(flows.gap_flow(f)) - float(flows.outlet_flow(f))
+    if not net > 0.0:
+        return None
+    return FILL_TIME_FACTOR * flows.capacity_kg / net + scenario.drive.ramp_up_s + DRIVE_SLACK_S
 
 
 def nominal_model(scenario: Scenario) -> NominalModel:

@@ -28,7 +28,8 @@ import itertools
 import math
 from collections.abc import Mapping
 
-from plant_model.errors import ShearTestError
+from plant_model.errors import ModelError, ShearTestError
+from plant_model.faults import parse as parse_plant_fault
 from plant_model.hopper import HopperGeometry
 from plant_model.mass_flow import MIN_EFFECTIVE_FRICTION_ANGLE_RAD
 from plant_model.materials import DENSITY_TOLERANCE, MAX_PACKING_DENSITY, Fluid, Powder
@@ -68,6 +69,7 @@ from pulsectl.scenario.settings import (
     UNCERTAIN_PARAMETERS,
     CanSettings,
     ControlSettings,
+    FaultSettings,
     ParameterSpread,
     SimulationSettings,
     UncertaintySettings,
@@ -234,6 +236,17 @@ _DERIVED_BY_SHEAR_TEST = {
     "stationary_friction_angle": "stationary_friction_angle_rad",
     "tensile_strength": "tensile_strength_pa",
 }
+
+
+def _build_faults(v: SectionValues) -> dict[str, object]:
+    """``[faults] plant``: each text in the grammar of :func:`plant_model.faults.parse`."""
+    plant = []
+    for i, text in enumerate(v["plant"]):
+        try:
+            plant.append(parse_plant_fault(text))
+        except ModelError as exc:
+            raise ScenarioError(f"{v.source}: [faults] plant[{i}]: {exc}") from None
+    return {"faults": FaultSettings(plant=tuple(plant))}
 
 
 def _check_shear_test(v: SectionValues) -> None:
@@ -610,6 +623,11 @@ SECTIONS: dict[str, Section] = {
                 fault_seed=v["fault_seed"],
             )
         },
+    ),
+    "faults": Section(
+        keys={"plant": Key(TEXT, many=True, default=[], example='"level_switch:stuck_off@600"')},
+        required=False,
+        build=_build_faults,
     ),
     "simulation": Section(
         keys={

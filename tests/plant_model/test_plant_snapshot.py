@@ -100,3 +100,33 @@ def test_run_peaks_at_an_event_instant_leave_the_event_to_the_plant(config):
     assert plant.run_peaks_psi()
     env.run(until=5.0)
     assert [e.kind for e in plant.events].count("drive_running") == 1
+
+
+def test_a_plant_with_faults_restored_mid_fault_runs_on_as_the_original(config):
+    """The faults' own state (the next edge, a stuck reading held, the noise stream) is in the snapshot."""
+    import dataclasses
+
+    from plant_model.faults import parse
+
+    texts = (
+        "load_cells:noise=0.5@5",
+        "load_cells:stuck@40-90",
+        "level_switch_1:flicker=2@10",
+        "drive:slow_ramp=2",
+    )
+    faulty = dataclasses.replace(config, faults=tuple(parse(t) for t in texts))
+    env = simpy.Environment()
+    plant = HopperPlant(env, faulty, record=False)
+    _drive(env, plant, COMMANDS)
+    t_snap = 62.5  # inside the stuck stretch, mid-ramp of the restart, the switch flickering
+    env.run(until=t_snap)
+    plant.observe()  # the stuck reading is held from its first observation
+    state = json.loads(json.dumps(plant.snapshot()))
+    env2 = simpy.Environment(initial_time=t_snap)
+    twin = HopperPlant(env2, faulty, record=False)
+    twin.restore(state)
+    _drive(env2, twin, [(t, run) for t, run in COMMANDS if t >= t_snap])
+    for t in (t_snap + 0.5, t_snap + 4.0, t_snap + 30.0, t_snap + 120.0):
+        env.run(until=t)
+        env2.run(until=t)
+        assert _state(twin) == _state(plant)

@@ -347,7 +347,8 @@ def test_the_scenario_keys_reach_the_controller(nominal):
 
 def test_every_alarm_is_on_the_dbc():
     codec = MessageCodec()
-    assert [codec.value_of("ControllerStatus", "CS_Alarm", a) for a in ALARMS] == list(range(len(ALARMS)))
+    codes = [codec.value_of("ControllerStatus", "CS_Alarm", a) for a in ALARMS]
+    assert codes[0] == 0 and len(set(codes)) == len(ALARMS)  # "none" is 0, each alarm its own value
     assert codec.value_of("ControllerStatus", "CS_Mode", "adaptive") == 3
 
 
