@@ -42,7 +42,7 @@ import simpy
 if importlib.util.find_spec("pulsectl") is None:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _goals import Goal, report
+from _goals import Goal, load_line, report
 
 from plant_model.plant import HopperPlant
 from pulsectl.commands.options import DefaultsHelpFormatter
@@ -209,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    before = load_line()
     t0 = time.perf_counter()
     nominal = nominal_scenario()
     robust = robust_schedule(nominal)
@@ -247,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{starts:>9.0f} {alarms:>7}"
         )
     print()
-    print(f"wall time {wall:.1f} s on {args.workers} workers")
+    print(f"wall time {wall:.1f} s on {args.workers} workers; {before} (before), {load_line()} (after)")
     n_psi, n_thr = counts["adaptive"]
     scale = 100.0 / max(args.truths, 1)
     goals = [

@@ -13,16 +13,21 @@ hidden d_eff (``powder.permeation_size``) with Gaussian sensor noise:
 and the **paper's data set** of rig A (scenarios/data/paper: Fig. 6 velocities, the measured pulse
 times, the bridging threshold), fitting the three keys of docs/validation.md §6; each evaluation
 is the closed form over the three files. Its time is also given against one ``pulsectl design``
-of the scenario (the closed form once), measured in the same run.
+of the scenario (the closed form once, the mean of 200), measured in the same run.
+
+The three fits and the designs run interleaved, ``--repeat`` rounds (:func:`_goals.paired_rounds`),
+so that the ratio of each round compares runs made under the same load.
 
 Usage::
 
-    python benchmarks/bench_calibrate.py [--hidden-um 38] [--trace-interval 2] [--rows 26]
+    python benchmarks/bench_calibrate.py [--hidden-um 38] [--trace-interval 2] [--rows 26] [--repeat 3]
 
-Prints, per fit, the wall time, the number of model evaluations, the time per evaluation, and the
-fitted value against the hidden one in standard errors. Goals: the trace fit within 10 s, the
-steady-flow fit within 1 s and the paper's data set within 5 s on one core. Exit status 0 if the
-two synthetic fits recover the hidden value within 3 standard errors (and, with
+Prints, per fit, the wall time as min, median and spread over the rounds, the number of model
+evaluations, the time per evaluation (of the median), and the fitted value against the hidden one
+in standard errors; the paper fit's time over one design per round (paired) as min, median and
+spread; the load average before and after. Goals: the trace fit within 10 s, the steady-flow fit
+within 1 s and the paper's data set within 5 s on one core, each judged on the median of the
+rounds. Exit status 0 if the two synthetic fits recover the hidden value within 3 standard errors (and, with
 ``--check-goals``, the goals are met), 1 otherwise.
 """
 
@@ -39,7 +44,7 @@ import numpy as np
 if importlib.util.find_spec("pulsectl") is None:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _goals import Goal, report
+from _goals import Goal, Spread, load_line, paired_ratio, paired_rounds, report
 
 from pulsectl.analysis import calibration as cal
 from pulsectl.commands.options import DefaultsHelpFormatter
@@ -61,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rows", type=int, default=26, help="gap widths of the steady-flow data set")
     p.add_argument("--flow-noise", type=float, default=0.03, help="relative σ of the steady flows")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    p.add_argument("--repeat", type=int, default=3, help="interleaved rounds of the fits and the designs")
     p.add_argument("--check-goals", action="store_true", help="exit 1 unless the goals are met")
     return p
 
@@ -76,25 +82,37 @@ class _PaperRun:
         self.datasets, self.result = datasets, result
 
 
-def paper_fit(folder: Path) -> tuple[float, _PaperRun, float]:
-    """The fit of docs/validation.md §6 on rig A's paper files: wall time, the run, one design's time."""
+def paper_fit(folder: Path):
+    """The fit of docs/validation.md §6 on rig A's paper files and one design of its scenario.
+
+    Two callables: the fit (wall time, the run) and one design (wall time, the mean of 200).
+    """
     from pulsectl.report.paper_fit import FIT_KEYS, RIG_FILES, data_files
     from pulsectl.scenario.adapters import design_scenario
 
     scenario = load_scenario(folder / RIG_FILES["A"])
     datasets = [cal.read_data(p, scenario) for p in data_files(folder, "A")]
-    repeats = 200
-    start = time.perf_counter()
-    for _ in range(repeats):
-        design_scenario(scenario)
-    per_design = (time.perf_counter() - start) / repeats
-    start = time.perf_counter()
-    result = cal.calibrate(scenario, datasets, cal.parse_fit([",".join(FIT_KEYS)]))
-    return time.perf_counter() - start, _PaperRun(datasets, result), per_design
+
+    def one_design() -> float:
+        repeats = 200
+        start = time.perf_counter()
+        for _ in range(repeats):
+            design_scenario(scenario)
+        return (time.perf_counter() - start) / repeats
+
+    def the_fit() -> tuple[float, _PaperRun]:
+        start = time.perf_counter()
+        result = cal.calibrate(scenario, datasets, cal.parse_fit([",".join(FIT_KEYS)]))
+        return time.perf_counter() - start, _PaperRun(datasets, result)
+
+    return the_fit, one_design
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.repeat < 1:
+        parser.error(f"need --repeat >= 1, got {args.repeat}")
     scenario = load_scenario(args.scenario)
     keys = cal.parse_fit(["powder.permeation_size"])
     hidden_m = args.hidden_um * 1e-6
@@ -125,33 +143,69 @@ def main(argv: list[str] | None = None) -> int:
     }
     steady = cal.DataSet("steady", "steady_flows", {**base, **noisy}, tuple(noisy))
 
+    synthetic = {"load-cell trace": (trace, GOAL_TRACE_S), "steady flows": (steady, GOAL_STEADY_S)}
+    the_paper_fit, one_design = paper_fit(ROOT / "scenarios")
+    results: dict[str, list] = {name: [] for name in (*synthetic, "paper data set")}
+
+    def timed_fit(name: str):
+        def run() -> float:
+            if name == "paper data set":
+                seconds, r = the_paper_fit()
+            else:
+                seconds, r = fit(scenario, synthetic[name][0], hidden_m)
+            results[name].append(r)
+            return seconds
+
+        return run
+
+    print(f"{load_line()} (before)")
+    times = paired_rounds(
+        {**{name: timed_fit(name) for name in results}, "one design": one_design}, args.repeat
+    )
     goals, ok = [], True
-    for name, data, limit in (
-        ("load-cell trace", trace, GOAL_TRACE_S),
-        ("steady flows", steady, GOAL_STEADY_S),
-    ):
-        seconds, r = fit(scenario, data, hidden_m)
+    for name, (data, limit) in synthetic.items():
+        seconds = times[name]
+        for r in results[name]:  # every round's answer is checked, not only the one printed
+            ok &= abs((r.values[0] - hidden_m) / r.std_errors[0]) < 3.0
+        r = results[name][-1]
         off = (r.values[0] - hidden_m) / r.std_errors[0]
-        ok &= abs(off) < 3.0
         print(
-            f"{name}: {data.n} rows, {r.evaluations} model evaluations in {seconds:.2f} s "
-            f"({seconds / r.evaluations * 1e3:.1f} ms each); d_eff {r.values[0] * 1e6:.3f} ± "
+            f"{name}: {data.n} rows, {r.evaluations} model evaluations in {seconds.text(' s', 2)} "
+            f"({seconds.median / r.evaluations * 1e3:.1f} ms each); d_eff {r.values[0] * 1e6:.3f} ± "
             f"{r.std_errors[0] * 1e6:.2g} µm against hidden {args.hidden_um:g} µm ({off:+.2f} σ)"
         )
-        goals.append(Goal(f"{name} fit time", seconds, limit, unit=" s", digits=2, higher_is_better=False))
-    seconds, r, per_design = paper_fit(ROOT / "scenarios")
+        goals.append(
+            Goal(
+                f"{name} fit time (median)",
+                seconds.median,
+                limit,
+                unit=" s",
+                digits=2,
+                higher_is_better=False,
+            )
+        )
+    seconds, r, per_design = times["paper data set"], results["paper data set"][-1], times["one design"]
     print(
         f"paper data set: {sum(d.n for d in r.datasets)} rows in {len(r.datasets)} files, "
-        f"{r.result.evaluations} model "
-        f"evaluations in {seconds:.2f} s ({seconds / r.result.evaluations * 1e3:.1f} ms each, "
-        f"{seconds / per_design:.0f}x one design of {per_design * 1e3:.2f} ms); "
+        f"{r.result.evaluations} model evaluations in {seconds.text(' s', 2)} "
+        f"({seconds.median / r.result.evaluations * 1e3:.1f} ms each); "
         + ", ".join(
             f"{k.key} {v:.4g} ± {e:.2g}"
             for k, v, e in zip(r.result.keys, r.result.values, r.result.std_errors, strict=True)
         )
     )
+    print(f"  one design: {Spread(tuple(t * 1e3 for t in per_design.values)).text(' ms', 2)}")
+    print(f"  paper fit / one design, paired: {paired_ratio(seconds, per_design).text('x', 0)}")
+    print(f"{load_line()} (after)")
     goals.append(
-        Goal("paper data set fit time", seconds, GOAL_PAPER_S, unit=" s", digits=2, higher_is_better=False)
+        Goal(
+            "paper data set fit time (median)",
+            seconds.median,
+            GOAL_PAPER_S,
+            unit=" s",
+            digits=2,
+            higher_is_better=False,
+        )
     )
     text, met = report(goals)
     print(text)

@@ -39,7 +39,7 @@ import numpy as np
 if importlib.util.find_spec("pulsectl") is None:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _goals import Goal, report
+from _goals import Goal, load_line, report
 
 from pulsectl.analysis import calibration as cal
 from pulsectl.analysis.parallel import make_runner
@@ -239,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(rigs)
         for j in range(len(LOGGERS))
     ]
+    before = load_line()
     start = time.perf_counter()
     with make_runner(args.workers) as runner:
         results = runner.map(fit_one, tasks, desc="fits")
@@ -246,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     text, goals = table(results)
     print(
         f"{rigs} rigs x {len(LOGGERS)} loggers = {len(results)} fits of {horizon:g} s traces in {wall:.1f} s "
-        f"on {args.workers} workers"
+        f"on {args.workers} workers; {before} (before), {load_line()} (after)"
     )
     print(text)
     verdicts, met = report(goals)

@@ -30,7 +30,7 @@ import numpy as np
 if importlib.util.find_spec("pulsectl") is None:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _goals import Goal, report
+from _goals import Goal, load_line, report
 
 from pulsectl.analysis import calibration as cal
 from pulsectl.commands.options import DefaultsHelpFormatter
@@ -93,6 +93,7 @@ def child(args: list[str]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     sizes = [int(float(x)) for x in args.rows.split(",")]
+    print(f"{load_line()} (before; the times below depend on it)")
     base = child([])
     print(f"baseline (the interpreter importing pulsectl): {base['peak_mb']:.0f} MB, {base['seconds']:.2f} s")
     head = f"{'rows':>10} {'file MB':>8} {'peak MB':>8} {'over baseline':>13} {'time s':>7} {'µs/row':>7}"
@@ -125,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                         higher_is_better=False,
                     )
                 )
+    print(f"{load_line()} (after)")
     text, _ = report(goals)
     print(text)
     return 0

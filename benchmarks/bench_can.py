@@ -5,7 +5,10 @@
     (:class:`pulsectl.canbus.codec.MessageCodec` encode, then check-and-decode on a second codec),
     and a :class:`pulsectl.canbus.nodes.PlantNode` in simulated time on a ``virtual`` bus receiving
     ``DriveCommand`` frames from a feeder and sending its own ``DriveStatus``/``HopperSensors``
-    (the feeder's cost is included: a lower bound of the node's rate). Goal: >= 10x the limit.
+    (the feeder's cost is included: a lower bound of the node's rate). The limit is a constant, so
+    the rounds here are repeated measurements: ``--repeat`` rounds, the codec's three measurements
+    interleaved and each node run paired with its baseline run (:func:`_goals.paired_rounds`),
+    printed as min, median and spread. Goal: >= 10x the limit, judged on the median.
 (b) In real time on a ``virtual`` bus: a :class:`pulsectl.canbus.nodes.ControllerNode` in a
     :class:`simpy.rt.RealtimeEnvironment` (rig A in ``continuous`` mode, so every command is on
     the 20 ms grid), with the drive's status frames fed by python-can's ``send_periodic``; a
@@ -19,11 +22,12 @@
 
 Usage::
 
-    python benchmarks/bench_can.py [--minutes 3] [--sim-seconds 600] [--profile] [--check-goals]
+    python benchmarks/bench_can.py [--minutes 3] [--sim-seconds 600] [--repeat 3] [--profile] [--check-goals]
 
 ``--minutes 0.5`` for a quick run of (b). ``--profile`` adds a cProfile of the codec and measured
 alternatives for its hot spots (candidates for pulsectl/canbus/codec.py and pulsectl/canbus/e2e.py; the
-benchmark only measures them). Exit status 0, or 1 with ``--check-goals`` when a goal is missed.
+benchmark only measures them; best of ``--repeat`` runs each). The load average is printed at the
+start and after each part. Exit status 0, or 1 with ``--check-goals`` when a goal is missed.
 """
 
 from __future__ import annotations
@@ -50,7 +54,7 @@ import simpy.rt
 if importlib.util.find_spec("pulsectl") is None:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _goals import Goal, report
+from _goals import Goal, Spread, load_line, paired_rounds, report
 
 from plant_model.plant import HopperPlant
 from pulsectl.canbus.codec import MessageCodec
@@ -117,8 +121,11 @@ def best_rate(fn, n: int, repeat: int) -> float:
 # -- (a) codec and node frame rates ----------------------------------------------------------------
 
 
-def codec_rates(n: int, repeat: int, codec_cls: type[MessageCodec] = MessageCodec) -> dict[str, float]:
-    """Frames/s of encode, of check-and-decode, and of both, over the four messages in turn."""
+def codec_rates(n: int, repeat: int, codec_cls: type[MessageCodec] = MessageCodec) -> dict[str, Spread]:
+    """Frames/s of encode, of check-and-decode, and of both, over the four messages in turn.
+
+    ``repeat`` interleaved rounds of the three; each one's rates over the rounds.
+    """
     names = list(SIGNALS)
     tx, rx = codec_cls(), codec_cls()
     # 16 frames per message with the counters 0..15: replayed in a loop, every counter steps by one.
@@ -145,11 +152,18 @@ def codec_rates(n: int, repeat: int, codec_cls: type[MessageCodec] = MessageCode
             fid, data = enc(name, **SIGNALS[name])
             rec(fid, data, timestamp=0.0)
 
-    rates = {
-        "encode": best_rate(encode, n, repeat),
-        "receive": best_rate(receive, n - n % 64, repeat),
-        "encode+receive": best_rate(both, n, repeat),
-    }
+    def rate(fn, k: int):
+        def run() -> float:
+            start = time.perf_counter()
+            fn(k)
+            return k / (time.perf_counter() - start)
+
+        return run
+
+    rates = paired_rounds(
+        {"encode": rate(encode, n), "receive": rate(receive, n - n % 64), "encode+receive": rate(both, n)},
+        repeat,
+    )
     rejected = sum(rx.rejected.values()) + sum(pair_rx.rejected.values())
     if rejected:
         raise RuntimeError(
@@ -159,13 +173,14 @@ def codec_rates(n: int, repeat: int, codec_cls: type[MessageCodec] = MessageCode
 
 
 def node_rate(
-    sim_s: float, command_period_s: float, codec_cls: type[MessageCodec] = MessageCodec
-) -> dict[str, float]:
+    sim_s: float, command_period_s: float, codec_cls: type[MessageCodec] = MessageCodec, repeat: int = 1
+) -> dict:
     """A PlantNode in simulated time fed DriveCommand every ``command_period_s``: frames/s of wall time.
 
     ``frames_s`` counts the feeder and the virtual bus too; ``node_frames_s`` divides by the wall
-    time less that of a baseline run in the same process: the same feeder, and in place of the
-    node a process that drains its bus on the node's 5 ms tick.
+    time less that of a baseline run in the same round: the same feeder, and in place of the
+    node a process that drains its bus on the node's 5 ms tick. ``repeat`` paired rounds of the
+    two; the times and rates are :class:`Spread` over them.
     """
     scenario = load_scenario(SCENARIO)
     codec = MessageCodec()
@@ -213,21 +228,31 @@ def node_rate(
             node_bus.shutdown()
             feeder_bus.shutdown()
 
-    wall, node, plant = run(True)
-    base_wall = min(run(False)[0] for _ in range(2))
-    counts = node.codec.counts()
-    if sum(counts["rejected"].values()) or plant.fault:
-        raise RuntimeError(f"the plant node rejected frames or tripped: {counts}, fault {plant.fault}")
-    received = sum(counts["accepted"].values())
-    sent = sum(node.sent.values())
+    frames: list[tuple[int, int]] = []
+
+    def with_node() -> float:
+        wall, node, plant = run(True)
+        counts = node.codec.counts()
+        if sum(counts["rejected"].values()) or plant.fault:
+            raise RuntimeError(f"the plant node rejected frames or tripped: {counts}, fault {plant.fault}")
+        frames.append((sum(counts["accepted"].values()), sum(node.sent.values())))
+        return wall
+
+    times = paired_rounds({"node": with_node, "baseline": lambda: run(False)[0]}, repeat)
+    if len(set(frames)) != 1:  # simulated time: every round must see the same frames
+        raise RuntimeError(f"the rounds of the plant node saw different frame counts: {frames}")
+    received, sent = frames[0]
+    walls, bases = times["node"].values, times["baseline"].values
     return {
         "received": received,
         "sent": sent,
-        "wall_s": wall,
-        "baseline_wall_s": base_wall,
-        "frames_s": (received + sent) / wall,
-        "node_frames_s": (received + sent) / max(wall - base_wall, 1e-9),
-        "sim_speed": sim_s / wall,
+        "wall_s": times["node"],
+        "baseline_wall_s": times["baseline"],
+        "frames_s": Spread(tuple((received + sent) / w for w in walls)),
+        "node_frames_s": Spread(
+            tuple((received + sent) / max(w - b, 1e-9) for w, b in zip(walls, bases, strict=True))
+        ),
+        "sim_speed": sim_s / times["node"].median,
     }
 
 
@@ -463,27 +488,37 @@ def part_a(args: argparse.Namespace, goals: list[Goal]) -> None:
     print(f"(a) frame rate per core; limit of classical CAN at 1 Mbit/s: {LIMIT_1MBIT_FRAMES_S:,} frames/s")
     base = codec_rates(args.n, args.repeat)
     for name, rate in base.items():
-        ratio = rate / LIMIT_1MBIT_FRAMES_S
-        print(f"  codec {name:<16} {rate:10,.0f} frames/s  {ratio:5.1f}x the limit")
-    goals.append(Goal("codec encode+receive", base["encode+receive"] / LIMIT_1MBIT_FRAMES_S, GOAL_RATIO, "x"))
+        ratio = rate.median / LIMIT_1MBIT_FRAMES_S
+        print(f"  codec {name:<16} {rate.text(' frames/s', 0)}; median {ratio:5.1f}x the limit")
+    goals.append(
+        Goal(
+            "codec encode+receive (median of rounds)",
+            base["encode+receive"].median / LIMIT_1MBIT_FRAMES_S,
+            GOAL_RATIO,
+            "x",
+        )
+    )
     nodes = (
         ("plant node, DriveCommand every 20 ms ", 0.020, args.sim_seconds),
         ("plant node, DriveCommand every 0.5 ms", 0.0005, args.sim_seconds / 20),
     )
     base_nodes = []
     for label, period, sim_s in nodes:
-        r = node_rate(sim_s, period)
+        r = node_rate(sim_s, period, repeat=args.repeat)
         base_nodes.append(r)
         print(
-            f"  {label}: {r['received']:,} in + {r['sent']:,} out in {r['wall_s']:.2f} s"
-            f" (simulated {r['sim_speed']:,.0f}x real time)\n"
-            f"    with feeder and virtual bus {r['frames_s']:8,.0f} frames/s"
-            f" {r['frames_s'] / LIMIT_1MBIT_FRAMES_S:5.1f}x the limit; node alone (less a"
-            f" {r['baseline_wall_s']:.2f} s baseline) {r['node_frames_s']:8,.0f} frames/s"
-            f" {r['node_frames_s'] / LIMIT_1MBIT_FRAMES_S:5.1f}x"
+            f"  {label}: {r['received']:,} in + {r['sent']:,} out in {r['wall_s'].text(' s', 2)}"
+            f" (simulated {r['sim_speed']:,.0f}x real time, median)\n"
+            f"    baseline (feeder, bus drained): {r['baseline_wall_s'].text(' s', 2)}\n"
+            f"    with feeder and virtual bus {r['frames_s'].text(' frames/s', 0)};"
+            f" median {r['frames_s'].median / LIMIT_1MBIT_FRAMES_S:5.1f}x the limit\n"
+            f"    node alone (less its round's baseline) {r['node_frames_s'].text(' frames/s', 0)};"
+            f" median {r['node_frames_s'].median / LIMIT_1MBIT_FRAMES_S:5.1f}x"
         )
-    node_ratio = base_nodes[-1]["node_frames_s"] / LIMIT_1MBIT_FRAMES_S
-    goals.append(Goal("plant node alone, DriveCommand every 0.5 ms", node_ratio, GOAL_RATIO, "x"))
+    node_ratio = base_nodes[-1]["node_frames_s"].median / LIMIT_1MBIT_FRAMES_S
+    goals.append(
+        Goal("plant node alone, DriveCommand every 0.5 ms (median of rounds)", node_ratio, GOAL_RATIO, "x")
+    )
 
     if args.profile:
         print("  profile of the shipped codec's encode+receive (cProfile, by own time):")
@@ -557,7 +592,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--sim-seconds", type=float, default=600.0, help="simulated time of (a) and (c), in s"
     )
     parser.add_argument("--n", type=int, default=100_000, help="frames per codec measurement")
-    parser.add_argument("--repeat", type=int, default=5, help="codec runs; the best is reported")
+    parser.add_argument("--repeat", type=int, default=3, help="rounds of each measurement of (a)")
     parser.add_argument("--profile", action="store_true", help="profile the codec, measure alternatives")
     parser.add_argument(
         "--switch-interval",
@@ -582,14 +617,13 @@ def main(argv: list[str] | None = None) -> int:
 
     print(
         f"python-can {can.__version__}, simpy {simpy.__version__}, Python {sys.version.split()[0]};"
-        f" {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} (other work skews (a) and (b))"
+        f" {os.cpu_count()} CPUs (other work skews (a) and (b))"
     )
-    if "a" in args.parts:
-        part_a(args, goals)
-    if "b" in args.parts:
-        part_b(args, goals)
-    if "c" in args.parts:
-        part_c(args)
+    print(f"{load_line()} (before)")
+    for part, run in (("a", part_a), ("b", part_b), ("c", lambda a, _: part_c(a))):
+        if part in args.parts:
+            run(args, goals)
+            print(f"{load_line()} (after ({part}))")
 
     verdict, all_met = report(goals)
     print(verdict)

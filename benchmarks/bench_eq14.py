@@ -4,15 +4,19 @@ Rig A of Table 1 (θ = 30°, annular gap, m = 0) with the reference limestone: w
 50-300 mm, v_peak uniform in 0-0.3 m/s, b_min from Eq. 6 and the default VibrationCurve (docs/model.md §6.4).
 The vectorized :func:`plant_model.discharge.steady_discharge_velocity` runs over all n pairs; an
 independent scalar solve of Eq. 14 (``scipy.optimize.brentq``, written out here from docs/model.md §3-4)
-runs over a random sample of them. Both must agree to 1e-10 relative on the sample.
+runs over a random sample of them. Both must agree to 1e-10 relative on the sample. The two run
+interleaved, ``--repeat`` rounds (:func:`_goals.paired_rounds`), so that each round's speed-up
+compares runs made under the same load.
 
 Usage::
 
     python benchmarks/bench_eq14.py [--n 1000000] [--sample 2000] [--seed 0] [--repeat 3]
 
-Prints evaluations per second of each path, the speed-up (the ratio of the two rates) and the
-largest relative residual of Eq. 14. Goals (the issue): speed-up >= 100x and >= 1e6 evaluations/s
-of the vectorized path. Exit status 0 if the two solvers agree (and, with ``--check-goals``, the
+Prints each path's wall time as min, median and spread over the rounds with its evaluations per
+second (of the median), the speed-up per round (the ratio of the two rates, paired) as min,
+median and spread, the load average before and after, and the largest relative residual of
+Eq. 14. Goals (the issue): speed-up >= 100x and >= 1e6 evaluations/s of the vectorized path,
+both judged on the medians. Exit status 0 if the two solvers agree (and, with ``--check-goals``, the
 goals are met), 1 otherwise.
 """
 
@@ -31,7 +35,7 @@ from scipy.optimize import brentq
 if importlib.util.find_spec("plant_model") is None:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _goals import Goal, report
+from _goals import Goal, Spread, load_line, paired_ratio, paired_rounds, report
 
 from plant_model.bridge import WEDGE, G, powder_minimum_outlet_width
 from plant_model.discharge import eq14_residual, steady_discharge_velocity
@@ -90,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--n", type=int, default=1_000_000, help="pairs for the vectorized path")
     parser.add_argument("--sample", type=int, default=2000, help="pairs for the scalar brentq loop")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random pairs")
-    parser.add_argument("--repeat", type=int, default=3, help="vectorized runs; the best is reported")
+    parser.add_argument("--repeat", type=int, default=3, help="interleaved rounds of the two paths")
     parser.add_argument("--check-goals", action="store_true", help="exit 1 if a goal is missed")
     return parser
 
@@ -113,14 +117,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     width, _, b_min = build_inputs(args.n, args.seed)
 
-    steady_discharge_velocity(width[:1000], b_min[:1000], **params)  # warm-up
-    times = []
-    for _ in range(args.repeat):
-        start = time.perf_counter()
-        v = steady_discharge_velocity(width, b_min, **params)
-        times.append(time.perf_counter() - start)
-    t_vec = min(times)
-
     idx = np.random.default_rng(args.seed + 1).choice(args.n, size=args.sample, replace=False)
     scalar_args = (
         WEDGE,
@@ -132,9 +128,31 @@ def main(argv: list[str] | None = None) -> int:
         air.viscosity_pa_s,
     )
     sample_w, sample_bmin = width[idx].tolist(), b_min[idx].tolist()
-    start = time.perf_counter()
-    v_ref = np.array([eq14_brentq(w, bm, *scalar_args) for w, bm in zip(sample_w, sample_bmin, strict=True)])
-    t_scalar = time.perf_counter() - start
+    answers: dict[str, np.ndarray] = {}
+
+    def vectorized() -> float:
+        start = time.perf_counter()
+        answers["v"] = steady_discharge_velocity(width, b_min, **params)
+        return time.perf_counter() - start
+
+    def scalar() -> float:
+        start = time.perf_counter()
+        answers["v_ref"] = np.array(
+            [eq14_brentq(w, bm, *scalar_args) for w, bm in zip(sample_w, sample_bmin, strict=True)]
+        )
+        return time.perf_counter() - start
+
+    steady_discharge_velocity(width[:1000], b_min[:1000], **params)  # warm-up
+    for w, bm in zip(sample_w[:10], sample_bmin[:10], strict=True):  # warm-up
+        eq14_brentq(w, bm, *scalar_args)
+    before = load_line()
+    times = paired_rounds({"vectorized": vectorized, "scalar": scalar}, args.repeat)
+    after = load_line()
+    v, v_ref = answers["v"], answers["v_ref"]
+    # Seconds per evaluation, round by round: their paired ratio is the ratio of the two rates.
+    per_eval_vec = Spread(tuple(t / args.n for t in times["vectorized"].values))
+    per_eval_scalar = Spread(tuple(t / args.sample for t in times["scalar"].values))
+    speedup = paired_ratio(per_eval_scalar, per_eval_vec)
 
     v_sample = v[idx]
     zero_ok = bool(np.all((v_sample == 0.0) == (v_ref == 0.0)))
@@ -146,18 +164,22 @@ def main(argv: list[str] | None = None) -> int:
     residual = float(
         np.max(np.abs(eq14_residual(v[flowing], width[flowing], b_min[flowing], **params)), initial=0.0)
     )
-    rate_vec = args.n / t_vec
-    rate_scalar = args.sample / t_scalar
-    speedup = rate_vec / rate_scalar
+    rate_vec = args.n / times["vectorized"].median
+    rate_scalar = args.sample / times["scalar"].median
 
     print(f"Eq. 14, rig A gap (θ = 30°, wedge), reference limestone; numpy {np.__version__}")
     print(f"pairs: {args.n} vectorized (flowing {flowing.mean():.1%}), {args.sample} scalar sample")
+    print(f"{before} (before)")
     print(
-        f"vectorized steady_discharge_velocity: {t_vec:.4f} s best of {args.repeat}"
-        f" -> {rate_vec:,.0f} evaluations/s"
+        f"vectorized steady_discharge_velocity: {times['vectorized'].text(' s', 4)}"
+        f" -> {rate_vec:,.0f} evaluations/s (median)"
     )
-    print(f"scalar brentq loop:                   {t_scalar:.4f} s -> {rate_scalar:,.0f} evaluations/s")
-    print(f"speed-up (same run): {speedup:,.0f}x")
+    print(
+        f"scalar brentq loop:                   {times['scalar'].text(' s', 4)}"
+        f" -> {rate_scalar:,.0f} evaluations/s (median)"
+    )
+    print(f"speed-up, paired rounds: {speedup.text('x', 0)}")
+    print(f"{after} (after)")
     print(
         f"max relative difference on the sample: {rel_diff:.2e} (limit {AGREEMENT_RTOL:.0e}),"
         f" zeros agree: {zero_ok}"
@@ -165,8 +187,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"max relative residual of Eq. 14 over all flowing pairs: {residual:.2e}")
     verdict, goals = report(
         [
-            Goal("speed-up over brentq", speedup, GOAL_SPEEDUP, "x", digits=0),
-            Goal("vectorized rate", rate_vec, GOAL_RATE_PER_S, " evaluations/s", digits=0),
+            Goal(
+                "speed-up over brentq (median of paired rounds)", speedup.median, GOAL_SPEEDUP, "x", digits=0
+            ),
+            Goal("vectorized rate (median)", rate_vec, GOAL_RATE_PER_S, " evaluations/s", digits=0),
         ]
     )
     print(verdict)

@@ -12,15 +12,20 @@ in the same process:
 - ``plant``: the plant alone on SimPy with the timer as a process, no communication points: the
   cost of the physics, the floor of both.
 
-Prints each one's wall time and cost per step, the ratio fmu / stepper, the FMU's overhead per step
-(fmu − stepper, divided by the steps) and the real-time factor (simulated / wall seconds) of the FMU.
+The three run interleaved, ``--repeat`` rounds per step size (:func:`_goals.paired_rounds`), so
+that each round's ratios compare runs made under the same load. Prints each one's wall time as
+min, median and spread over the rounds and its cost per step (of the median), the ratios
+fmu / stepper and stepper / plant per round (paired) as min, median and spread, the FMU's overhead
+per step (median over the rounds of fmu − stepper, divided by the steps), the real-time factor
+(simulated / wall seconds) of the FMU per round, and the load average before and after.
 
 Usage::
 
-    python benchmarks/bench_fmu.py [--steps 0.01 0.1 1] [--span 0] [--check-goals]
+    python benchmarks/bench_fmu.py [--steps 0.01 0.1 1] [--span 0] [--repeat 3] [--check-goals]
 
 ``--span S`` runs the first S simulated seconds only (0: the whole discharge). Goal (the FMU as a
-plant for hardware in the loop against a PLC's 10 ms cycle): real-time factor >= 1 at 10 ms steps.
+plant for hardware in the loop against a PLC's 10 ms cycle): real-time factor >= 1 at 10 ms steps,
+judged on the median of the rounds.
 Exit status 0; with ``--check-goals`` 1 where a goal is missed.
 """
 
@@ -29,7 +34,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import math
-import os
+import statistics
 import sys
 import tempfile
 import time
@@ -40,7 +45,7 @@ import simpy
 if importlib.util.find_spec("plant_model") is None:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _goals import Goal, report
+from _goals import Goal, Spread, load_line, paired_ratio, paired_rounds, report
 
 from plant_model.plant import HopperPlant
 from pulsectl.commands.options import DefaultsHelpFormatter
@@ -122,38 +127,60 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--steps", type=float, nargs="+", default=[0.01, 0.1, 1.0], help="step sizes, s")
     parser.add_argument("--span", type=float, default=0.0, help="simulated seconds (0: the whole discharge)")
+    parser.add_argument(
+        "--repeat", type=int, default=3, help="interleaved rounds of the three, per step size"
+    )
     parser.add_argument("--check-goals", action="store_true", help="exit 1 where a goal is missed")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.repeat < 1 or args.span < 0 or min(args.steps) <= 0:
+        parser.error("need --repeat >= 1, --span >= 0 and every step > 0")
     scenario = load_scenario(SCENARIO)
     design = design_scenario(scenario)
     t_op, t_idle = schedule_times(scenario, design)
     end = args.span if args.span > 0 else math.ceil(design.silo_discharge_time_s)
     inputs = timer_inputs(t_op, t_idle, scenario.drive.frequency_hz)
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
-    print(f"rig A 160 mm: {end:g} s simulated, t_op {t_op:.2f} s, t_idle {t_idle:.2f} s; load {load:.1f}")
+    print(f"rig A 160 mm: {end:g} s simulated, t_op {t_op:.2f} s, t_idle {t_idle:.2f} s")
+    print(f"{load_line()} (before)")
     goals = []
     with tempfile.TemporaryDirectory() as tmp:
         fmu_path = str(build_fmu(SCENARIO, Path(tmp) / "rig_a.fmu"))
-        plant_wall = run_plant(scenario, t_op, t_idle, end)
-        print(f"  plant alone (events, no steps)  : {plant_wall * 1e3:9.1f} ms")
         for step in args.steps:
             n = round(end / step)
-            stepper_wall = run_stepper(scenario, step, end, inputs)
-            fmu_wall = run_fmu(fmu_path, step, end, inputs)
-            rtf = end / fmu_wall
+            times = paired_rounds(
+                {
+                    "plant": lambda: run_plant(scenario, t_op, t_idle, end),
+                    "stepper": lambda step=step: run_stepper(scenario, step, end, inputs),
+                    "fmu": lambda step=step: run_fmu(fmu_path, step, end, inputs),
+                },
+                args.repeat,
+            )
+            plant, stepper, fmu = times["plant"], times["stepper"], times["fmu"]
+            overhead = statistics.median(f - s for f, s in zip(fmu.values, stepper.values, strict=True))
+            rtf = Spread(tuple(end / wall for wall in fmu.values))
             print(f"\n== steps of {step * 1e3:g} ms: {n:,} steps")
-            print(f"  stepper (no FMI)   : {stepper_wall:8.2f} s, {stepper_wall / n * 1e6:8.1f} us a step")
-            print(f"  FMU via FMPy       : {fmu_wall:8.2f} s, {fmu_wall / n * 1e6:8.1f} us a step")
-            print(f"  ratio FMU / stepper: {fmu_wall / stepper_wall:8.2f}x")
-            print(f"  FMI overhead       : {(fmu_wall - stepper_wall) / n * 1e6:8.1f} us a step")
-            print(f"  ratio stepper / plant alone: {stepper_wall / plant_wall:8.1f}x")
-            print(f"  real-time factor   : {rtf:,.0f}x (simulated / wall seconds, FMU)")
+            print(f"  plant alone (events, no steps): {plant.text(' s', 4)}")
+            print(f"  stepper (no FMI)   : {stepper.text(' s', 3)}; {stepper.median / n * 1e6:.1f} us a step")
+            print(f"  FMU via FMPy       : {fmu.text(' s', 3)}; {fmu.median / n * 1e6:.1f} us a step")
+            print(f"  ratio FMU / stepper, paired: {paired_ratio(fmu, stepper).text('x', 2)}")
+            print(f"  FMI overhead       : {overhead / n * 1e6:.1f} us a step (median of fmu - stepper)")
+            print(f"  ratio stepper / plant alone, paired: {paired_ratio(stepper, plant).text('x', 1)}")
+            print(f"  real-time factor   : {rtf.text('x', 0)} (simulated / wall seconds, FMU)")
             if math.isclose(step, 0.01):
-                goals.append(Goal("real-time factor at 10 ms steps", rtf, 1.0, unit="x", digits=1))
+                goals.append(
+                    Goal(
+                        "real-time factor at 10 ms steps (median of rounds)",
+                        rtf.median,
+                        1.0,
+                        unit="x",
+                        digits=1,
+                    )
+                )
+    print(f"{load_line()} (after)")
     text, ok = report(goals)
     print(text)
     return 0 if ok or not args.check_goals else 1
