@@ -1103,3 +1103,362 @@ def test_a_drive_that_runs_on_after_a_stop_as_processes_is_alarmed_and_stop_goes
     cstatus = signals_of([f for f in read_blf(files["controller"]["blf"]) if f.id == CONTROLLER_STATUS])
     t_alarm = next(t for t, s in cstatus if s["CS_Alarm"] == code_of["drive_not_stopping"])
     assert t_stop <= t_alarm <= t_stop + bound + T_STATUS_S + 0.1 + slack, (t_alarm - t_stop, bound)
+
+
+# -- Issue 19 as processes: a third node on the CiA 402 bus (NMT, SDO, forged RPDO1) ---------------
+#: The drive's tick (the reaction of 0x6007 comes at the next one) and its TPDO1 period, from its EDS.
+CIA402_TICK_S = 0.01
+NMT_LEFT_ERROR = 0x8100  # 0x603F / EMCY: the drive left NMT operational while operation was enabled
+SDO_ABORT_TOO_HIGH, SDO_ABORT_TOO_LOW = 0x06090031, 0x06090032
+#: The forged RPDO1's target velocity: a speed the master never commands (it sends 1500 or 0).
+FORGED_RPM = RUN_RPM - 1
+
+
+def cia402_od():
+    import canopen
+
+    from pulsectl.canbus.canopen import eds_path
+
+    return canopen.objectdictionary.import_od(eds_path(), DRIVE_NODE)
+
+
+def tpdo1_period_s() -> float:
+    return cia402_od()[0x1800][5].default / 1000.0
+
+
+class Cia402Pair:
+    """``plant --profile cia402`` (300 s at most, stopped by the test) and ``controller --profile cia402``
+    (``controller_s``), started as ``run_two_nodes`` does, with a third end (``bus``) of the test."""
+
+    def __init__(self, spawn, remote_server: str, scenario: Path, tmp_path: Path, controller_s: float):
+        self.files = {
+            n: {k: tmp_path / f"{n}.{k}" for k in ("blf", "json", "stderr")} for n in ("plant", "controller")
+        }
+        self.spawn, self.scenario, self.remote = spawn, scenario, remote_server
+        self.plant = self._start("plant", 300.0)
+        self.bus = can.Bus(interface="remote", channel=remote_server, ignore_config=True)
+        wait_for_first(
+            self.bus,
+            HEARTBEAT_DRIVE,
+            self.plant,
+            self.files["plant"]["stderr"],
+            max(30.0, 5 * STARTUP_BUDGET_S),
+        )
+        self.controller_s = controller_s
+        self.controller = self._start("controller", controller_s)
+
+    def _start(self, name: str, duration_s: float) -> subprocess.Popen:
+        f = self.files[name]
+        argv = [sys.executable, "-m", "pulsectl", name, str(self.scenario), "-i", "remote", "-c", self.remote]
+        argv += [*CIA402_ARGS[name], "--duration", f"{duration_s} s", "--json", "--can-log", str(f["blf"])]
+        with f["json"].open("wb") as out, f["stderr"].open("wb") as err:
+            return self.spawn(argv, stdout=out, stderr=err, env=node_env())
+
+    def wait_tpdo1(self, accept: Callable[[int, int], bool], what: str) -> float:
+        """The time.time() of the first TPDO1 (statusword, rpm) for which ``accept`` holds."""
+        deadline = time.monotonic() + 5 * STARTUP_BUDGET_S + 30.0
+        while time.monotonic() < deadline:
+            if self.controller.poll() is not None:
+                pytest.fail(
+                    f"pulsectl controller exited with {self.controller.returncode} before {what}:\n"
+                    f"{tail(self.files['controller']['stderr'].read_text())}"
+                )
+            msg = self.bus.recv(timeout=0.2)
+            if msg is not None and msg.arbitration_id == TPDO1 and len(msg.data) == 6:
+                sw, rpm, _ = struct.unpack("<Hhh", msg.data)
+                if accept(sw, rpm):
+                    return time.time()
+        pytest.fail(
+            f"no TPDO1 with {what} within {5 * STARTUP_BUDGET_S + 30.0:.0f} s (PULSECTL_TEST_STARTUP_S)"
+        )
+
+    def sdo_client(self):
+        """A third node's SDO client of the drive (canopen's, blocking), on its own bus end."""
+        import canopen
+
+        network = canopen.Network()
+        network.connect(interface="remote", channel=self.remote, ignore_config=True)
+        node = canopen.RemoteNode(DRIVE_NODE, cia402_od())
+        network.add_node(node)
+        node.sdo.RESPONSE_TIMEOUT = 2.0 + TIMING.tick_late_s  # a loaded drive answers late
+        return network, node
+
+    def finish(self) -> tuple[int, NodeRun, NodeRun]:
+        """Wait for the controller's end; SIGTERM the plant; (controller's exit status, plant, controller)."""
+        budget_s = 5 * STARTUP_BUDGET_S + self.controller_s + 60.0
+        try:
+            code = self.controller.wait(timeout=budget_s)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"pulsectl controller did not end within {budget_s:.0f} s")
+        finally:
+            self.bus.shutdown()
+        time.sleep(0.3)
+        self.plant.terminate()
+        plant_code = self.plant.wait(timeout=60.0)
+        assert plant_code == 130, tail(self.files["plant"]["stderr"].read_text())
+        runs = []
+        for name in ("plant", "controller"):
+            f = self.files[name]
+            stats = json.loads(f["json"].read_text())
+            runs.append(NodeRun(0, stats, f["stderr"].read_text(), read_blf(f["blf"]), 0.0))
+        return code, runs[0], runs[1]
+
+
+def cia402_long_run(short_schedule) -> Path:
+    """The pair's scenario with one long operation (the drive runs through the test's window)."""
+    return short_schedule(
+        t_op_s=600.0,
+        t_idle_s=T_IDLE_S,
+        command_timeout_s=TIMING.command_timeout_s,
+        status_timeout_s=TIMING.status_timeout_s,
+    )
+
+
+#: How long the master runs in the tests of a third node: its boot (~1.5 s), the drive at speed,
+#: the third node's act, and seconds of the master sending on after it.
+THIRD_NODE_CONTROLLER_S = 10.0
+
+
+def operation_enabled_at_speed(sw: int, rpm: int) -> bool:
+    return sw & 0x6F == 0x27 and rpm == RUN_RPM
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", [0x80, 0x82], ids=["enter-pre-operational", "reset-communication"])
+def test_nmt_from_a_third_node_stops_the_running_cia402_drive_as_processes(
+    spawn, remote_server, short_schedule, tmp_path, command
+):
+    """Issue 19.1 as processes: the CiA 402 drive runs at 1500 rpm under its master; a third node sends
+    NMT "enter pre-operational" (0x80) or "reset communication" (0x82) to it. The drive no longer takes
+    RPDOs (the master's "shutdown" cannot reach it) and must stop by the reaction of 0x6007 the master
+    set (1, fault), and stay stopped while the master sends on.
+
+    Oracle: the drive's own velocity actual 0x6044 and statusword 0x6041, read by the third node over
+    SDO (served in pre-operational; no TPDO goes out there) every 0.1 s until the master's end. Bound:
+    the reaction at the drive's next tick, then the ramp down by the quick-stop deceleration 0x604A
+    where faster than the scenario's ramp-down (0 s here), plus a tick of the drive that may come
+    TIMING.tick_late_s late on a loaded machine and the lateness it measured. Each reading is taken
+    at the time its request went out or later, so a reading after the bound must say 0 rpm.
+    The master stops as in simulated time (test_canopen_master.py): drive_fault or drive_silent, exit 3.
+    """
+    pytest.importorskip("can_remote", reason="python-can-remote is not installed")
+    od = cia402_od()
+    from pulsectl.scenario.load import load_scenario
+
+    scenario = cia402_long_run(short_schedule)
+    quick_s = RUN_RPM * od[0x604A][2].default / od[0x604A][1].default
+    stop_s = min(load_scenario(scenario).drive.ramp_down_s, quick_s)  # a reaction ramps by 0x604A if faster
+    pair = Cia402Pair(spawn, remote_server, scenario, tmp_path, THIRD_NODE_CONTROLLER_S)
+    network = None
+    readings: list[tuple[float, int, int]] = []
+    try:
+        t_running = pair.wait_tpdo1(operation_enabled_at_speed, "operation enabled at 1500 rpm")
+        t_nmt = time.time()
+        pair.bus.send(can.Message(arbitration_id=0x000, data=[command, DRIVE_NODE], is_extended_id=False))
+        network, node = pair.sdo_client()
+        while pair.controller.poll() is None:
+            t_ask = time.time()
+            rpm = struct.unpack("<h", node.sdo.upload(0x6044, 0))[0]
+            sw = struct.unpack("<H", node.sdo.upload(0x6041, 0))[0]
+            readings.append((t_ask - t_nmt, rpm, sw))
+            time.sleep(0.1)
+    finally:
+        if network is not None:
+            network.disconnect()
+    code, plant, controller = pair.finish()
+    ps, cs = plant.stats, controller.stats
+    bound_s = CIA402_TICK_S + stop_s + TIMING.tick_late_s + ps["max_lateness_s"]
+    after = [(t, rpm, sw) for t, rpm, sw in readings if t > bound_s]
+    # Not vacuous: the drive ran just before the frame, and the readings go on well past the bound.
+    assert t_nmt - t_running < 1.0, f"the NMT frame went out {t_nmt - t_running:.2f} s after the drive ran"
+    assert len(after) >= 10, (
+        f"only {len(after)} readings past the bound {bound_s:.2f} s before the master's end: the machine "
+        f"took too long (raise THIRD_NODE_CONTROLLER_S)"
+    )
+    running = [(round(t, 3), rpm) for t, rpm, _ in after if rpm != 0]
+    assert running == [], (
+        f"NMT 0x{command:02X}: the drive still ran past {bound_s:.2f} s (next tick {CIA402_TICK_S} s, "
+        f"ramp {stop_s:.3f} s, a late tick {TIMING.tick_late_s} s, its lateness {ps['max_lateness_s']:.3f} s)"
+        f": {running[:5]}"
+    )
+    # The reaction of 0x6007 = 1: the fault state (statusword 0x4F mask 0x08), latched to the end.
+    assert {sw & 0x4F for _, _, sw in after} == {0x08}, sorted({hex(sw) for _, _, sw in after})
+    assert [d["code"] for d in ps["drive_faults"]] == [NMT_LEFT_ERROR], ps["drive_faults"]
+    assert ps["nmt_state"] == "PRE-OPERATIONAL" and ps["power_state"] == "fault"
+    assert ps["frequency_hz"] == 0.0 and ps["error_code"] == NMT_LEFT_ERROR
+    emcy = [struct.unpack_from("<H", f.data)[0] for f in plant.of(EMCY_DRIVE)]
+    assert emcy == [NMT_LEFT_ERROR], [hex(c) for c in emcy]
+    # The master sent on (RPDO1 every cycle until its end), every one reached the drive, and the
+    # drive refused each that came after the NMT frame (in its own log's order) as not operational.
+    sent_after = [f for f in controller.of(RPDO1) if f.t > t_nmt + bound_s]
+    assert len(sent_after) >= frames_expected(controller.of(RPDO1), readings[-1][0] - bound_s)
+    assert cs["sent"]["rpdo1"] == ps["accepted"]["rpdo1"]
+    k_nmt = next(
+        k for k, f in enumerate(plant.frames) if f.id == 0 and f.data == bytes([command, DRIVE_NODE])
+    )
+    late_rpdo = sum(f.id == RPDO1 for f in plant.frames[k_nmt:])
+    assert ps["rejected"] == {"pdo_not_operational": late_rpdo} and late_rpdo >= len(sent_after)
+    # The master stopped as in simulated time, with its reason, and its run ends in a safe stop.
+    assert cs["stop_reason_name"] in ("drive_fault", "drive_silent"), cs["reason"]
+    assert code == EXIT_FAULT_STOP, tail(controller.stderr)
+    assert f"safe stop: stop reason {cs['stop_reason_name']}" in controller.stderr
+    print(
+        f"NMT 0x{command:02X} as processes: {len(readings)} SDO readings, last at {readings[-1][0]:.1f} s, "
+        f"bound {bound_s:.2f} s, master: {cs['reason']}"
+    )
+
+
+@pytest.mark.slow
+def test_sdo_writes_that_would_switch_off_every_stop_are_refused_as_processes(
+    spawn, remote_server, short_schedule, tmp_path
+):
+    """Issue 19.3 as processes: while the CiA 402 drive runs, a third node writes over SDO the
+    deceleration 0x6049 of 1 rpm per 65535 s (a stop that never ends) and the abort connection option
+    0x6007 = 0 (no reaction to a lost master). The drive refuses each with the abort code of CiA 301
+    (below LowLimit, above HighLimit of its EDS), reads back what the master set, and the master's
+    scheduled stop still ends: TPDO1 says 0 rpm within the deceleration the drive holds (read back),
+    a tick, a TPDO1 period and the nodes' lateness after the master's first RPDO1 that commands it.
+    """
+    pytest.importorskip("can_remote", reason="python-can-remote is not installed")
+    from canopen.sdo import SdoAbortedError
+
+    from pulsectl.canbus.canopen.drive import ramp_time_s
+
+    scenario = short_schedule(
+        t_op_s=6.0,
+        t_idle_s=60.0,
+        command_timeout_s=TIMING.command_timeout_s,
+        status_timeout_s=TIMING.status_timeout_s,
+    )
+    pair = Cia402Pair(spawn, remote_server, scenario, tmp_path, 6.0 + 4.0)
+    network = None
+    refused: dict[tuple[int, int], int] = {}
+    try:
+        t_running = pair.wait_tpdo1(operation_enabled_at_speed, "operation enabled at 1500 rpm")
+        network, node = pair.sdo_client()
+        before = {key: node.sdo.upload(*key) for key in ((0x6049, 1), (0x6049, 2), (0x6007, 0))}
+        for index, sub, fmt, value in ((0x6049, 1, "<I", 1), (0x6049, 2, "<H", 65535), (0x6007, 0, "<h", 0)):
+            try:
+                node.sdo.download(index, sub, struct.pack(fmt, value))
+            except SdoAbortedError as exc:
+                refused[(index, sub)] = exc.code
+        after = {key: node.sdo.upload(*key) for key in before}
+        t_written = time.time()
+    finally:
+        if network is not None:
+            network.disconnect()
+    code, plant, controller = pair.finish()
+    ps, cs = plant.stats, controller.stats
+    assert refused == {
+        (0x6049, 1): SDO_ABORT_TOO_LOW,
+        (0x6049, 2): SDO_ABORT_TOO_HIGH,
+        (0x6007, 0): SDO_ABORT_TOO_LOW,
+    }, {k: hex(v) for k, v in refused.items()}
+    assert after == before
+    assert struct.unpack("<h", after[(0x6007, 0)])[0] == 1  # the master's: fault
+    decel = struct.unpack("<I", after[(0x6049, 1)])[0], struct.unpack("<H", after[(0x6049, 2)])[0]
+    # The scheduled stop: the master's first RPDO1 with target 0 after it ran; the drive's TPDO1 then.
+    rpdo = [(f.t, *struct.unpack("<Hh", f.data)) for f in controller.of(RPDO1)]
+    t_stop = next(t for t, cw, rpm in rpdo if t > t_running and rpm == 0)
+    assert t_written < t_stop, f"the writes ended {t_written - t_stop:.2f} s after the stop: too late to tell"
+    tpdo = [(f.t, *struct.unpack("<Hhh", f.data)) for f in plant.of(TPDO1)]
+    assert any(rpm == RUN_RPM for t, _, rpm, _ in tpdo if t_written < t < t_stop), (
+        "not running after the writes"
+    )
+    bound_s = (
+        ramp_time_s(RUN_HZ, *decel)
+        + CIA402_TICK_S
+        + tpdo1_period_s()
+        + TIMING.tick_late_s
+        + ps["max_lateness_s"]
+        + cs["max_lateness_s"]
+    )
+    later = [rpm for t, _, rpm, _ in tpdo if t > t_stop + bound_s]
+    assert later and set(later) == {0}, (
+        f"the drive still ran {bound_s:.2f} s after the stop (ramp {ramp_time_s(RUN_HZ, *decel):.2f} s, "
+        f"a tick, a TPDO1 period, a late tick {TIMING.tick_late_s} s and the lateness): {sorted(set(later))}"
+    )
+    t_zero = next(t for t, _, rpm, _ in tpdo if t > t_stop and rpm == 0)
+    assert code == 0 and cs["stop_reason_name"] == "none", tail(controller.stderr)
+    assert ps["drive_faults"] == [] and ps["rejected"] == {}
+    print(
+        f"SDO writes refused: {refused}; stop ended {t_zero - t_stop:.3f} s after it (bound {bound_s:.2f} s)"
+    )
+
+
+@pytest.mark.slow
+def test_forged_rpdo1_frames_during_idle_raise_the_masters_alarm_as_processes(
+    spawn, remote_server, short_schedule, tmp_path
+):
+    """Issue 19.2 (CiA 402) as processes: after the scheduled stop, a third node sends RPDO1 (enable
+    operation, 1499 rpm: a speed the master never commands, so that every RPDO1 in the logs tells whose
+    it is) every 10 ms, beside the master's own. The drive runs on them (CANopen has no
+    authentication: what the master can do is see it). The master alarms ``drive_not_stopping``, keeps
+    commanding stop (its RPDO1 never asks for speed after the stop), and ends in a safe stop (exit 3,
+    ``drive_disobeys``), as test_command_against_actual.py shows in simulated time. Bound of the
+    alarm: the drive shows speed in its next TPDO1 and the master judges at its next RPDO cycle
+    (2 × 20 ms and 2 drive ticks there), plus the nodes' lateness and a late tick.
+    """
+    pytest.importorskip("can_remote", reason="python-can-remote is not installed")
+    import re
+
+    from pulsectl.canbus.canopen.master import RPDO_CYCLE_S
+    from pulsectl.control.guard import GuardSettings
+
+    scenario = short_schedule(
+        t_op_s=T_OP_S,
+        t_idle_s=60.0,
+        command_timeout_s=TIMING.command_timeout_s,
+        status_timeout_s=TIMING.status_timeout_s,
+    )
+    stop_bound_s = GuardSettings(status_period_s=RPDO_CYCLE_S).stop_bound_s  # ramp-down 0 s
+    pair = Cia402Pair(spawn, remote_server, scenario, tmp_path, T_OP_S + 8.0)
+    forged = 0
+    try:
+        t_running = pair.wait_tpdo1(operation_enabled_at_speed, "operation enabled at 1500 rpm")
+        t_idle = pair.wait_tpdo1(lambda sw, rpm: rpm == 0, "0 rpm after the run (the scheduled stop)")
+        time.sleep(stop_bound_s + 0.5)  # well past the guard's stop bound: the drive obeyed
+        t_forge = time.time()
+        frame = can.Message(
+            arbitration_id=RPDO1, data=struct.pack("<Hh", 0x0F, FORGED_RPM), is_extended_id=False
+        )
+        while pair.controller.poll() is None and time.time() - t_forge < 4.0:
+            pair.bus.send(frame)
+            forged += 1
+            time.sleep(0.01)
+    finally:
+        t_forge_end = time.time()
+    code, plant, controller = pair.finish()
+    ps, cs = plant.stats, controller.stats
+    assert forged >= 50, f"only {forged} forged frames before the master's end: the machine took too long"
+    # Not vacuous: the drive stopped at the scheduled stop, then ran on the forged frames.
+    tpdo = [(f.t, struct.unpack("<Hhh", f.data)[1]) for f in plant.of(TPDO1)]
+    assert t_running < t_idle < t_forge
+    assert {rpm for t, rpm in tpdo if t_idle < t < t_forge} == {0}
+    assert any(rpm == FORGED_RPM for t, rpm in tpdo if t_forge < t < t_forge_end), (
+        "the forged RPDO1 ran nothing"
+    )
+    # The master: the alarm and its safe stop, as in simulated time.
+    assert cs["alarm"] == "drive_not_stopping" and cs["stop_reason_name"] == "drive_disobeys", cs["reason"]
+    assert code == EXIT_FAULT_STOP, tail(controller.stderr)
+    assert "safe stop: stop reason drive_disobeys" in controller.stderr
+    # When: the reason gives the master's clock (t = 0 at its first heartbeat).
+    m = re.search(r"told to stop at ([0-9.]+) s, still at [0-9.]+ Hz after ([0-9.]+) s", cs["reason"])
+    assert m, cs["reason"]
+    t_alarm = controller.of(HEARTBEAT_MASTER)[0].t + float(m[1]) + float(m[2])
+    slack = 0.1 + TIMING.tick_late_s + ps["max_lateness_s"] + cs["max_lateness_s"]
+    bound_s = 2 * RPDO_CYCLE_S + 2 * CIA402_TICK_S + slack
+    assert t_forge - slack <= t_alarm <= t_forge + bound_s, (
+        f"alarm {t_alarm - t_forge:.3f} s after the first forged frame (bound {bound_s:.2f} s: a TPDO1 and "
+        f"an RPDO cycle, 2 drive ticks, slack {slack:.2f} s)"
+    )
+    # It went on commanding stop: none of its RPDO1 after the scheduled stop asks for speed, to its end
+    # (its log holds the forged frames it received too: those at FORGED_RPM, the test's).
+    rpdo = [(f.t, *struct.unpack("<Hh", f.data)) for f in controller.of(RPDO1)]
+    t_stop = next(t for t, _, rpm in rpdo if t > t_running and rpm == 0)
+    after = [(cw, rpm) for t, cw, rpm in rpdo if t >= t_stop and rpm != FORGED_RPM]
+    assert {rpm for _, rpm in after} == {0}
+    assert 0 < sum(rpm == FORGED_RPM for _, _, rpm in rpdo) <= forged
+    assert cs["sent"]["rpdo1"] == len(rpdo) - sum(rpm == FORGED_RPM for _, _, rpm in rpdo)
+    assert len([1 for t, *_ in rpdo if t > t_alarm]) >= frames_expected(controller.of(RPDO1), 1.0)
+    print(f"forged RPDO1: {forged} frames; alarm {t_alarm - t_forge:.3f} s after the first; {cs['reason']}")
