@@ -1297,6 +1297,9 @@ def test_nmt_from_a_third_node_stops_the_running_cia402_drive_as_processes(
         k for k, f in enumerate(plant.frames) if f.id == 0 and f.data == bytes([command, DRIVE_NODE])
     )
     late_rpdo = sum(f.id == RPDO1 for f in plant.frames[k_nmt:])
+    # The drive's last TPDO1 before the NMT frame (its own log's order): operation enabled at speed.
+    last = next(f for f in reversed(plant.frames[:k_nmt]) if f.id == TPDO1)
+    assert operation_enabled_at_speed(*struct.unpack_from("<Hh", last.data)), last.data.hex()
     assert ps["rejected"] == {"pdo_not_operational": late_rpdo} and late_rpdo >= len(sent_after)
     # The master stopped as in simulated time, with its reason, and its run ends in a safe stop.
     assert cs["stop_reason_name"] in ("drive_fault", "drive_silent"), cs["reason"]
