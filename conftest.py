@@ -17,6 +17,9 @@ everyday budget.
 
 from __future__ import annotations
 
+import signal
+
+import pytest
 from hypothesis import settings
 
 collect_ignore = ["pulsectl/__main__.py", "pulsectl/report/__main__.py", "benchmarks"]
@@ -36,6 +39,22 @@ settings.register_profile(
     print_blob=True,
 )
 settings.load_profile("default")  # --hypothesis-profile=NAME loads another after this module
+
+
+@pytest.fixture(scope="session", autouse=True)
+def sigint_as_in_a_terminal():
+    """SIGINT raises KeyboardInterrupt during the run, however the suite was started.
+
+    A suite started in the background by a non-interactive shell (``nohup ... &``, a job under
+    some CI runners) inherits SIGINT ignored, and so do the commands it runs in-process and the
+    children it starts; a command keeps an ignored SIGINT ignored (as a background job must), so
+    every test of what a Ctrl-C does would fail there. The tests are of a Ctrl-C in a terminal:
+    Python's own handler for the session (children then start with the default action), and the
+    inherited disposition back at the end.
+    """
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
 
 
 def pytest_collection_modifyitems(config, items):

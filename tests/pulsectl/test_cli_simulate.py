@@ -6,7 +6,6 @@ import contextlib
 import csv
 import io
 import json
-import os
 import re
 import signal
 import subprocess
@@ -172,11 +171,6 @@ def test_summary_json_writes_nan_and_inf_as_null(tmp_path):
     assert json.loads((tmp_path / "s.json").read_text()) == {"a": None, "b": [None, 1.5]}
 
 
-def _default_sigint() -> None:
-    # A child started from a shell's background job inherits SIGINT ignored; Python then keeps it so.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 @pytest.fixture(scope="module")
 def signalled_runs(tmp_path_factory):
     """Two long runs side by side, stopped by SIGINT and SIGTERM: {signal: (status, stdout, stderr, out)}.
@@ -203,7 +197,6 @@ def signalled_runs(tmp_path_factory):
                     stdout=subprocess.PIPE,
                     stderr=subprocess.PIPE,
                     text=True,
-                    preexec_fn=_default_sigint if os.name == "posix" else None,
                 ),
                 out,
             )

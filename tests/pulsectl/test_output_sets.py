@@ -458,10 +458,6 @@ def test_no_plot_over_an_earlier_run_leaves_no_stale_plot(reference_sets, tmp_pa
 # -- item 6: signals within a second, also while the files are finished ------------------------------------
 
 
-def _default_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 @pytest.fixture(scope="module")
 def busy_runs(tmp_path_factory):
     """Two runs side by side that are slow per simulated second, stopped by SIGINT and SIGTERM.
@@ -498,7 +494,6 @@ def busy_runs(tmp_path_factory):
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
-                preexec_fn=_default_sigint,
             )
         for proc in procs.values():
             assert "simulating" in proc.stderr.readline()
@@ -535,14 +530,6 @@ def test_a_run_slow_per_simulated_second_obeys_a_signal_at_once(busy_runs, signu
     assert_allclose(total, summary["initial_mass_kg"], rtol=1e-9)
 
 
-@pytest.fixture
-def sigint_default():
-    """SIGINT as Python's default (a run from a shell's background job inherits it ignored)."""
-    old = signal.signal(signal.SIGINT, signal.default_int_handler)
-    yield
-    signal.signal(signal.SIGINT, old)
-
-
 def _signal_self(real, *, before: bool):
     """``real`` with a SIGINT to this process before or after it."""
 
@@ -559,7 +546,7 @@ def _signal_self(real, *, before: bool):
 
 @pytest.mark.parametrize("where", ["after the run", "while plotting"])
 def test_a_signal_while_the_files_are_finished_makes_the_run_interrupted(
-    tmp_path, monkeypatch, sigint_default, where
+    tmp_path, monkeypatch, where
 ):
     """Before, a signal after the simulation was dropped: exit 0 and status "empty" or "until"."""
     if where == "after the run":
@@ -580,7 +567,7 @@ def test_a_signal_while_the_files_are_finished_makes_the_run_interrupted(
     assert names == ["events.jsonl", "summary.json", "trace.csv"]
 
 
-def test_a_signal_after_the_run_without_out_still_exits_130(monkeypatch, sigint_default):
+def test_a_signal_after_the_run_without_out_still_exits_130(monkeypatch):
     monkeypatch.setattr(Simulation, "run", _signal_self(Simulation.run, before=False))
     status, stdout, _ = run_main(["simulate", str(RIG_A_160), "--until", "5min", "--json"])
     assert status == EXIT_INTERRUPTED
@@ -588,7 +575,7 @@ def test_a_signal_after_the_run_without_out_still_exits_130(monkeypatch, sigint_
 
 
 def test_a_second_signal_stops_at_once_and_keeps_the_old_set(
-    reference_sets, tmp_path, monkeypatch, sigint_default
+    reference_sets, tmp_path, monkeypatch
 ):
     refs, sets = reference_sets
     out = fresh_out(tmp_path, refs / "old")

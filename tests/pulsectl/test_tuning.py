@@ -579,11 +579,6 @@ def _children(pid: int) -> set[int]:
     return out
 
 
-def _default_sigint() -> None:
-    # A child started from a shell's background job inherits SIGINT ignored; Python then keeps it so.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to see the pool's workers")
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -595,7 +590,7 @@ def test_a_signal_stops_tune_and_its_pool_workers(tmp_path, signum):
     argv = [sys.executable, "-m", "pulsectl", "tune", str(ROOT / "scenarios" / "rig_a_gap160_ramps3s.toml")]
     argv += ["--method", "plant", "--workers", "2", "--out", str(out)]
     proc = subprocess.Popen(
-        argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint
+        argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     try:
         workers: set[int] = set()
