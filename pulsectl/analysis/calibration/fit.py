@@ -48,6 +48,9 @@ SCAN_LOG_OFFSETS = (-0.7, -0.4, -0.2, 0.2, 0.4, 0.7)
 #: A scanned point is a second start only where it lowers the cost by more than this (Δχ² = 1 with
 #: stated or scattered σ): a plateau's noise is no reason for a second fit.
 SCAN_GAIN = 1.0
+#: least_squares' options for the refit of the other keys at a scanned point (a profile): it gives a
+#: start, not the answer, so it stops early; its cost still resolves Δχ² far below :data:`SCAN_GAIN`.
+SCAN_REFIT: dict[str, Any] = {"ftol": 1e-6, "xtol": 1e-6, "max_nfev": 30}
 #: Δ cost from ±2 SE that the quadratic model predicts; a profile whose Δ differs by more than this
 #: share on either side is called non-linear and gets a profile-likelihood interval.
 PROFILE_TOLERANCE = 0.25
@@ -214,13 +217,14 @@ def calibrate(
         degenerate = _degenerate(j0, keys, features)
         if degenerate is not None:
             held[[k.key for k in keys].index(degenerate.held)] = True
-        starts, note = _starts(obj, x0, j0, lb, ub, held, keys)
+        starts, note, scanned = _starts(obj, jac, x0, j0, lb, ub, held, keys)
         if note:
             notes.append(note)
         fit, x = _best_fit(obj, jac, starts, lb, ub, held, "linear")
-        # A key may have no gradient at the start only because the others were far off (the plant
-        # fills the volume only at a larger d_eff): scan it again where the others went.
-        more, again = _starts(obj, x, jac(x, np.flatnonzero(~held)), lb, ub, held, keys)
+        # A key with gradient at the start may have none where the fit went (the plant no longer
+        # fills the volume there): scan it there. One scanned at the start was scanned with the
+        # others refitted, which is what a second scan where they went would do again.
+        more, again, _ = _starts(obj, jac, x, jac(x, np.flatnonzero(~held)), lb, ub, held | scanned, keys)
         if len(more) > 1:
             second, x2 = _solve(obj, jac, more[1], lb, ub, held, "linear")
             if second.cost < fit.cost:
@@ -313,8 +317,8 @@ def calibrate(
     )
 
 
-def _solve(obj, jac, x: np.ndarray, lb, ub, held: np.ndarray, loss: str):
-    """least_squares on the keys not ``held`` from ``x``; the full vector and the result."""
+def _solve(obj, jac, x: np.ndarray, lb, ub, held: np.ndarray, loss: str, **options: Any):
+    """least_squares on the keys not ``held`` from ``x`` (``options`` its own); the result and full vector."""
     idx = np.flatnonzero(~held)
 
     def full(xf: np.ndarray) -> np.ndarray:
@@ -330,6 +334,7 @@ def _solve(obj, jac, x: np.ndarray, lb, ub, held: np.ndarray, loss: str):
         method="trf",
         loss=loss,
         x_scale=FIRST_STEP_LOG,
+        **options,
     )
     mask = np.zeros(len(x), dtype=int)
     mask[idx] = fit.active_mask
@@ -347,43 +352,60 @@ def _best_fit(obj, jac, starts, lb, ub, held, loss):
     return best
 
 
-def _starts(obj, x0, j0, lb, ub, held, keys) -> tuple[list[np.ndarray], str | None]:
-    """The starts of the fit: ``x0``, and where a key has no gradient there the best of a coarse scan.
+def _starts(obj, jac, x0, j0, lb, ub, held, keys) -> tuple[list[np.ndarray], str | None, np.ndarray]:
+    """The starts of the fit, a note on how they were found, and the keys scanned (a mask).
 
-    A key the data do not depend on at the start (a volume the nominal plant never fills) would stay
-    frozen there: each such key is tried at :data:`SCAN_LOG_OFFSETS` (the others held), and the best
-    point of the scan is a second start when it beats ``x0``.
+    A key the data do not depend on at ``x0`` (a volume the nominal plant never fills) would stay
+    frozen there, or drift by the noise of its finite difference. Each such key is tried at
+    :data:`SCAN_LOG_OFFSETS`, and at each value the keys that have a gradient are refitted (the
+    cost's profile, :data:`SCAN_REFIT`): on a plateau the key alone cannot lower the cost when the
+    others must move with it (a smaller volume fills only at a larger d_eff). The first start is
+    ``x0`` with those keys refitted; the scan's best point is a second where it is lower by more
+    than :data:`SCAN_GAIN`. Judged on costs that differ by Δχ² of order one or more, not on the
+    size of a Jacobian column's noise, the choice does not turn on the model's last digits.
     """
-    frozen = np.flatnonzero(_hardly_depend(j0) & ~held)
-    if frozen.size == 0:
-        return [x0], None
+    frozen = _hardly_depend(j0) & ~held
+    if not frozen.any():
+        return [x0], None, frozen
     before = obj.evaluations
-    r0 = obj(x0)
-    base = float(r0 @ r0)
-    start = x0.copy()
+    hold = held | frozen
+
+    def profile(x: np.ndarray) -> tuple[float, np.ndarray]:
+        if hold.all():
+            r = obj(x)
+            return float(r @ r), x
+        fit, refitted = _solve(obj, jac, x, lb, ub, hold, "linear", **SCAN_REFIT)
+        return 2.0 * float(fit.cost), refitted
+
+    base, first = profile(x0)
+    start = first
     tried = 0
-    for k in frozen:
-        best = (base, x0[k])
+    for k in np.flatnonzero(frozen):
+        best = (base, start)
         for off in SCAN_LOG_OFFSETS:
             if not lb[k] < x0[k] + off < ub[k]:
                 continue
             trial = start.copy()
             trial[k] = x0[k] + off
-            r = obj(trial)
             tried += 1
-            if float(r @ r) < best[0] - SCAN_GAIN:
-                best = (float(r @ r), trial[k])
-        start[k] = best[1]
-    names = ", ".join(keys[k].key for k in frozen)
+            cost, refitted = profile(trial)
+            if cost < best[0] - SCAN_GAIN:
+                best = (cost, refitted)
+        base, start = best
+    names = ", ".join(keys[k].key for k in np.flatnonzero(frozen))
     scanned = obj.evaluations - before
-    if np.array_equal(start, x0):
-        return [x0], (
-            f"no gradient at the start in {names}: a coarse scan of {tried} values ({scanned} model "
-            "evaluations) found no better start; fitted from 1 start"
+    how = f"a coarse scan of {tried} values, the other keys refitted at each ({scanned} model evaluations)"
+    if start is first:
+        return (
+            [first],
+            f"no gradient at the start in {names}: {how} found no better start; fitted from 1 start",
+            frozen,
         )
-    return [x0, start], (
-        f"no gradient at the start in {names}: a coarse scan of {tried} values ({scanned} model "
-        f"evaluations) gave a second start at {obj._at(start)}; fitted from 2 starts, the better kept"
+    return (
+        [first, start],
+        f"no gradient at the start in {names}: {how} gave a second start at {obj._at(start)}; fitted from "
+        "2 starts, the better kept",
+        frozen,
     )
 
 
