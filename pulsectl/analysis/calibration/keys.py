@@ -10,11 +10,7 @@ from pulsectl import units
 from pulsectl.analysis.calibration.errors import CalibrationError
 from pulsectl.analysis.sweep import SweepError, parse_vary
 from pulsectl.errors import ScenarioError, describe_value
-from pulsectl.scenario.load import (
-    _parse_section,  # the loader's own parse of one section
-    apply_overrides,
-    parse_scenario,
-)
+from pulsectl.scenario.load import apply_overrides
 from pulsectl.scenario.schema import NUMBER
 from pulsectl.scenario.sections import SECTIONS
 from pulsectl.scenario.settings import Scenario
@@ -106,7 +102,9 @@ def key_value(scenario: Scenario, key: str) -> float:
     if key in derived:
         return float(derived[key](scenario))
     section, _, name = key.rpartition(".")
-    value = _parse_section(scenario.source, section, SECTIONS[section], scenario.raw.get(section))[name]
+    if section not in scenario.parsed:
+        raise CalibrationError(f"--fit {key}: {scenario.source} was not built by the scenario loader")
+    value = scenario.parsed[section][name]
     if value is None:
         raise CalibrationError(
             f"--fit {key}: {scenario.source} does not give it and it has no default value; "
@@ -116,12 +114,12 @@ def key_value(scenario: Scenario, key: str) -> float:
 
 
 def written(fit: FitKey, si: float) -> Any:
-    """An SI value as it goes into a scenario file: ``"3.3e-05 m"``, or a bare number."""
+    """An SI value as messages show it: ``"3.3e-05 m"``, or a bare number (12 digits)."""
     return f"{si:.12g} {fit.unit}" if fit.unit else float(f"{si:.12g}")
 
 
 #: Keys that must move with a fitted key for a rule between them to keep holding, as
-#: ``{fitted key: f(scenario, {key: SI value}) -> {other key: text as written in a scenario}}``.
+#: ``{fitted key: f(scenario, {key: SI value}) -> {other key: SI value, as Scenario.with_values takes}}``.
 #: The hook for ``[powder] particle_density`` (ρ_b = ρ_p·(1 − ε)): fitting ρ_b or ε should move it
 #: with them. Empty: which of the three follows is a modelling choice not made here.
 COUPLED: dict[str, Callable[[Scenario, dict[str, float]], dict[str, Any]]] = {}
@@ -132,16 +130,21 @@ def with_values(
 ) -> Scenario:
     """The scenario with the keys set to ``values`` (SI), the loader's rules applied to them.
 
-    The one place the calibration changes a scenario (the fit, the rows' checks, the benchmarks).
-    Today it writes the values into the scenario's table and parses it again; a typed
-    ``Scenario.with_values`` that applies the keys' rules to SI values replaces this body alone.
+    The one place the fit changes a scenario: :meth:`Scenario.with_values` on the SI values,
+    nothing written as text and parsed again.
+
+    >>> from pulsectl.scenario.load import load_scenario
+    >>> s = load_scenario("scenarios/rig_a_gap160.toml")
+    >>> t = with_values(s, parse_fit(["powder.permeation_size"]), [4.1e-05], source="trial")
+    >>> t.powder.permeation_size_m, key_value(t, "powder.permeation_size"), t.raw["powder"]["permeation_size"]
+    (4.1e-05, 4.1e-05, '4.1e-05 m')
     """
     si = {k.key: float(v) for k, v in zip(keys, values, strict=True)}
-    overrides: dict[str, Any] = {k.key: written(k, v) for k, v in zip(keys, values, strict=True)}
+    changes: dict[str, Any] = dict(si)
     for key in si:
         if key in COUPLED:
-            overrides.update(COUPLED[key](scenario, si))
-    return parse_scenario(apply_overrides(scenario.raw, overrides, source=source), source=source)
+            changes.update(COUPLED[key](scenario, si))
+    return scenario.with_values(changes, source=source)
 
 
 __all__ = ["FitKey", "key_value", "parse_fit", "with_values", "written"]

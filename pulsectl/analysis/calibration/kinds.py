@@ -17,7 +17,6 @@ from pulsectl.analysis.calibration.errors import CalibrationError
 from pulsectl.analysis.calibration.model import row_model, trace_model
 from pulsectl.analysis.calibration.uncertainty import scatter_sigma
 from pulsectl.errors import ScenarioError
-from pulsectl.scenario.load import apply_overrides, parse_scenario
 from pulsectl.scenario.settings import Scenario
 
 #: τ of the bridging penalty, in m, where the file gives no ``gap_width_m_sigma``.
@@ -231,16 +230,16 @@ class _Rows(DataKind):
         c = ds.columns
         drive = ("frequency_hz", "amplitude_m")
         for i in range(ds.n):
-            overrides: dict[str, object] = {"hopper.gap_width": f"{float(c['gap_width_m'][i])!r} m"}
+            changes: dict[str, object] = {"hopper.gap_width": float(c["gap_width_m"][i])}
             if "outlet_width_m" in c:
-                overrides["hopper.outlet_width"] = f"{float(c['outlet_width_m'][i])!r} m"
+                changes["hopper.outlet_width"] = float(c["outlet_width_m"][i])
             if all(d in c for d in drive):
-                overrides["drive.frequency"] = f"{float(c['frequency_hz'][i])!r} Hz"
-                overrides["drive.amplitude"] = f"{float(c['amplitude_m'][i])!r} m"
-                overrides["drive.static_moment"] = None
+                changes["drive.frequency"] = float(c["frequency_hz"][i])
+                changes["drive.amplitude"] = float(c["amplitude_m"][i])
+                changes["drive.static_moment"] = None
             where = f"{ds.path}: {ds.where(i)}"
             try:
-                parse_scenario(apply_overrides(scenario.raw, overrides, source=where), source=where)
+                scenario.with_values(changes, source=where)
             except ScenarioError as exc:
                 raise CalibrationError(str(exc)) from None
 
