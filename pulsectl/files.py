@@ -155,15 +155,19 @@ def write_csv(path: str | os.PathLike[str], columns: Sequence[str], rows: Sequen
             w.writerow([cell(x) for x in row])
 
 
-#: The hidden directories of a :class:`FileSet`: ``.DIR.pulsectl-set-new.PID.TOKEN`` (and ``-old``).
+#: The hidden directories of a :class:`FileSet`: ``.DIR.pulsectl-new.PID.TOKEN`` (and ``-old``); a
+#: ``pulsectl-set-`` prefix is what tune, calibrate and sweep named theirs before they shared this one.
 _SET_HIDDEN = re.compile(
-    r"^\.(?P<name>.+)\.pulsectl-set-(?P<kind>new|old)\.(?P<pid>\d+)\.(?P<token>[0-9a-f]+)$"
+    r"^\.(?P<name>.+)\.pulsectl-(?:set-)?(?P<kind>new|old)\.(?P<pid>\d+)\.(?P<token>[0-9a-f]+)$"
 )
 #: Tokens of the sets this process has open (their hidden directories are no leftovers).
 _OPEN_SETS: set[str] = set()
+#: What a set does with the other entries of DIR (:class:`FileSet`'s ``others``).
+OTHERS = ("keep", "refuse")
 
 
 def _set_in_use(pid: int, token: str) -> bool:
+    """Whether the hidden directory of ``pid`` and ``token`` may belong to a set still being written."""
     if pid == os.getpid():
         return f"{pid}.{token}" in _OPEN_SETS
     try:
@@ -179,38 +183,46 @@ class FileSet:
     """The files one command writes into ``--out DIR``, staged beside DIR and swapped in whole.
 
     Each file is written (whole, :func:`atomic_write`) into a staging directory beside DIR on the
-    same file system, ``.DIR.pulsectl-set-new.PID.TOKEN``; :meth:`commit` then hard-links into it
-    whatever else DIR holds (a user's notes: not this command's ``names``) and swaps it in with
-    two renames, DIR to ``.DIR.pulsectl-set-old.PID.TOKEN`` and the staging directory to DIR, as
-    ``simulate --out`` swaps its set (:mod:`pulsectl.simulation.outputs`). DIR therefore holds the
+    same file system, ``.DIR.pulsectl-new.PID.TOKEN``; :meth:`commit` then carries into it
+    whatever else DIR holds (not this set's ``names``: hard links to the files, a symlink made
+    again, a directory moved) and swaps it in with two renames, DIR to
+    ``.DIR.pulsectl-old.PID.TOKEN`` and the staging directory to DIR. DIR therefore holds the
     earlier set or this one, each whole, whenever the process is killed; never a new grid beside
     an old heatmap. Between the two renames DIR is missing and both sets are whole under their
     hidden names: the next set opened on DIR renames the old one back and removes every leftover
     of its naming whose process is gone (no stray ``.tmp`` stays).
 
     A file of the set that this run does not write is absent afterwards (an interrupted tuning
-    keeps only its grid). DIR may hold other files, not other directories (they cannot be linked).
-    Every error is one :class:`~pulsectl.errors.OutputError` naming ``option``, DIR and the file.
+    keeps only its grid; no stale ``plot.png`` after ``simulate --no-plot``). ``others`` is the
+    policy for DIR's other entries when the set is opened: ``keep`` (tune, calibrate, sweep,
+    truths) keeps a user's files beside the set and refuses a directory in DIR; ``refuse``
+    (``simulate --out``, :class:`pulsectl.simulation.outputs.OutputSet`) takes a DIR that holds
+    nothing but the set's files, since the whole directory is the run's. Either way what appears
+    in DIR while the set is written is carried over. Every error is one
+    :class:`~pulsectl.errors.OutputError` naming ``option``, DIR and what could not be done.
     """
 
     def __init__(
-        self, out_dir: str | os.PathLike[str], names: Sequence[str], *, option: str = "--out"
+        self,
+        out_dir: str | os.PathLike[str],
+        names: Sequence[str],
+        *,
+        option: str = "--out",
+        others: str = "keep",
     ) -> None:
+        if others not in OTHERS:
+            raise ValueError(f"others must be one of {OTHERS}, got {others!r}")
         self.option = option
         self.shown = os.fspath(out_dir)
-        self.path = Path(self.shown)
+        if not self.shown.strip():
+            raise OutputError(f"{option} must name a directory, got the empty string")
+        self.path = Path(self.shown)  # the user's spelling, for the names printed
         self.names = tuple(names)
-        self._target = Path(os.path.realpath(self.shown))
+        self.others = others
+        self._target = Path(os.path.realpath(self.shown))  # where the renames happen (a link is followed)
         self.written: list[Path] = []
         self._committed = False
-        if self._target.is_dir():
-            with self.errors("list it"):
-                folders = sorted(p.name for p in self._target.iterdir() if p.is_dir() and p.name not in names)
-            if folders:
-                raise OutputError(
-                    f"{option} {self.shown}: holds the directory {folders[0]!r}; a run swaps in its files "
-                    "with the directory's other files, not its directories: give a new or empty one"
-                )
+        self._check_target()
         with self.errors("make its parent directory"):
             self._target.parent.mkdir(parents=True, exist_ok=True)
         self.recover()
@@ -221,19 +233,45 @@ class FileSet:
         with self.errors("make a directory beside it"):
             self.staging.mkdir(mode=0o777)
 
+    def _check_target(self) -> None:
+        """DIR is a directory (or not there yet) whose other entries ``others`` allows."""
+        target = self._target
+        if target.exists() and not target.is_dir():
+            raise OutputError(f"{self.option} {self.shown}: is a file, not a directory")
+        if not target.is_dir():
+            return
+        with self.errors("list it"):
+            entries = sorted(p for p in target.iterdir() if p.name not in self.names)
+        if self.others == "refuse" and entries:
+            raise OutputError(
+                f"{self.option} {self.shown}: holds {entries[0].name!r}, which is not a file of a run "
+                f"({', '.join(self.names)}); a run replaces the whole directory, so give "
+                "a new or empty one, or one that a run wrote"
+            )
+        folders = [p.name for p in entries if p.is_dir()]
+        if folders:
+            raise OutputError(
+                f"{self.option} {self.shown}: holds the directory {folders[0]!r}; a run swaps in its files "
+                "with the directory's other files, not its directories: give a new or empty one"
+            )
+
     def _hidden(self, kind: str) -> Path:
-        return self._target.parent / f".{self._target.name}.pulsectl-set-{kind}.{self._token}"
+        return self._target.parent / f".{self._target.name}.pulsectl-{kind}.{self._token}"
+
+    def error(self, action: str, exc: OSError) -> OutputError:
+        """An OSError as one line: ``--out DIR: cannot ACTION: reason`` (no hidden name, no errno)."""
+        reason = exc.strerror or str(exc) or type(exc).__name__
+        return OutputError(f"{self.option} {self.shown}: cannot {action}: {reason}")
 
     @contextlib.contextmanager
     def errors(self, action: str) -> Iterator[None]:
-        """OSError (ENOSPC, EACCES) as one line: ``--out DIR: cannot ACTION: reason``."""
+        """OSError (ENOSPC, EACCES) in the block as :meth:`error`'s one line."""
         try:
             yield
         except OutputError:
             raise
         except OSError as exc:
-            reason = exc.strerror or str(exc) or type(exc).__name__
-            raise OutputError(f"{self.option} {self.shown}: cannot {action}: {reason}") from exc
+            raise self.error(action, exc) from exc
 
     def recover(self) -> None:
         """Finish what an earlier, killed run on DIR left: roll back a half-done swap, remove leftovers."""
@@ -276,17 +314,12 @@ class FileSet:
         return self.write(name, write)
 
     def commit(self) -> list[Path]:
-        """Swap the staged files in for DIR (with DIR's other files); returns the files written."""
+        """Swap the staged files in for DIR (with DIR's other entries); returns the files written."""
         with self.errors("write its files"):
             fsync_directory(self.staging, strict=True)
         with self.errors("replace it"):
             if self._target.exists():
-                for p in self._target.iterdir():
-                    if p.name not in self.names and not (self.staging / p.name).exists():
-                        if p.is_symlink():
-                            os.symlink(os.readlink(p), self.staging / p.name)
-                        else:
-                            os.link(p, self.staging / p.name)
+                self._carry_over()
                 os.rename(self._target, self._old)
             # The window: DIR is missing, both sets are whole (see recover()).
             os.rename(self.staging, self._target)
@@ -295,6 +328,20 @@ class FileSet:
         shutil.rmtree(self._old, ignore_errors=True)  # what stays (an I/O error) the next run removes
         _OPEN_SETS.discard(self._token)
         return list(self.written)
+
+    def _carry_over(self) -> None:
+        """DIR's entries that are not this set's into the staged set: a file linked (it stays in the old
+        set too until the swap), a symlink made again, a directory (one that appeared during the run:
+        it cannot be linked) moved."""
+        for p in self._target.iterdir():
+            if p.name in self.names or (self.staging / p.name).exists():
+                continue
+            if p.is_symlink():
+                os.symlink(os.readlink(p), self.staging / p.name)
+            elif p.is_dir():
+                os.rename(p, self.staging / p.name)
+            else:
+                os.link(p, self.staging / p.name)
 
     def abort(self) -> None:
         """Remove the staging directory; DIR keeps its earlier set."""

@@ -14,12 +14,13 @@ An :class:`OutputSet` writes, for one run:
 
 One run's files only
 --------------------
-All files go into a staging directory beside DIR (same file system),
-``.DIR.pulsectl-new.PID.TOKEN``, which is flushed and fsynced before
-:meth:`OutputSet.commit` swaps it in with two renames: DIR (an earlier run's set,
-if any) to ``.DIR.pulsectl-old.PID.TOKEN``, then the staging directory to DIR,
-then the old set is removed. DIR therefore holds the old set or the new one,
-each whole, never a mix, and never a stale ``plot.png`` beside a new trace.
+An :class:`OutputSet` is a :class:`pulsectl.files.FileSet` whose directory is the run's alone
+(``others="refuse"``): all files go into a staging directory beside DIR (same file system),
+``.DIR.pulsectl-new.PID.TOKEN``, which is flushed and fsynced before :meth:`OutputSet.commit`
+swaps it in with two renames: DIR (an earlier run's set, if any) to
+``.DIR.pulsectl-old.PID.TOKEN``, then the staging directory to DIR, then the old set is removed.
+DIR therefore holds the old set or the new one, each whole, never a mix, and never a stale
+``plot.png`` beside a new trace.
 
 The one window that is not atomic lies between the two renames: there DIR is
 missing and both sets are whole under their hidden names. The next run on the
@@ -35,9 +36,6 @@ import csv
 import itertools
 import math
 import os
-import re
-import secrets
-import shutil
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
@@ -45,8 +43,7 @@ from typing import IO, TYPE_CHECKING, Any
 import numpy as np
 
 from plant_model.plant import TRACE_COLUMNS
-from pulsectl.errors import OutputError
-from pulsectl.files import atomic_write, dumps_json, fsync_directory, new_figure
+from pulsectl.files import FileSet, atomic_write, dumps_json, new_figure
 
 if TYPE_CHECKING:
     from pulsectl.simulation.run import SimulationResult
@@ -79,8 +76,6 @@ PLOT_EXACT_ROWS = 20_000
 PLOT_BUCKETS = 1200
 #: The probe written before a run, to find a full or read-only ``--out`` early.
 _PROBE_BYTES = 64 * 1024
-#: Staging and old-set directories beside DIR: ``.DIR.pulsectl-new.PID.TOKEN``.
-_HIDDEN = re.compile(r"^\.(?P<name>.+)\.pulsectl-(?P<kind>new|old)\.(?P<pid>\d+)\.(?P<token>[0-9a-f]+)$")
 
 
 def _trace_rows(trace: Mapping[str, np.ndarray], columns: Sequence[str]) -> Iterator[list[Any]]:
@@ -398,24 +393,7 @@ def trace_cells(row: Sequence[Any]) -> list[Any]:
     ]
 
 
-#: Tokens of the sets this process has open: its other hidden directories are leftovers.
-_OPEN_TOKENS: set[str] = set()
-
-
-def _in_use(pid: int, token: str) -> bool:
-    """Whether the hidden directory of ``pid`` and ``token`` may belong to a set still being written."""
-    if pid == os.getpid():
-        return f"{pid}.{token}" in _OPEN_TOKENS
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True  # exists, owned by someone else
-    return True
-
-
-class OutputSet:
+class OutputSet(FileSet):
     """The files of one run, staged beside ``out_dir`` and swapped in whole by :meth:`commit`.
 
     Parameters
@@ -423,7 +401,7 @@ class OutputSet:
     out_dir : path
         The directory the user named (``--out``); made with its parents. It
         must not be a file, and may hold only an earlier run's files (it is
-        replaced as a whole).
+        replaced as a whole: :class:`~pulsectl.files.FileSet` with ``others="refuse"``).
     option : str
         The option that named it, for error messages (default ``--out``).
 
@@ -439,97 +417,27 @@ class OutputSet:
     """
 
     def __init__(self, out_dir: str | os.PathLike[str], *, option: str = "--out") -> None:
-        self.option = option
-        shown = os.fspath(out_dir)
-        if not shown.strip():
-            raise OutputError(f"{option} must name a directory, got the empty string")
-        self.shown = shown
-        self.path = Path(shown)  # the user's spelling, for the names printed
-        self._target = Path(os.path.realpath(shown))  # where the renames happen (a symlink is followed)
         self.rows = 0
         self.events = 0
         self.last_t_s = 0.0
-        self._committed = False
         self._trace: IO[str] | None = None
         self._events: IO[str] | None = None
-        self._check_target()
-        with self._errors("make its parent directory"):
-            self._target.parent.mkdir(parents=True, exist_ok=True)
-        self.recover()
-        token = self._token = f"{os.getpid()}.{secrets.token_hex(4)}"
-        _OPEN_TOKENS.add(token)
-        self.staging = self._hidden("new", token)
-        self._old = self._hidden("old", token)
-        with self._errors("make a directory beside it"):
-            self.staging.mkdir(mode=0o777)
+        super().__init__(out_dir, tuple(FILE_NAMES.values()), option=option, others="refuse")
         try:
             self._probe()
-            with self._errors("write trace.csv"):
+            with self.errors("write trace.csv"):
                 self._trace = open(self.staging / FILE_NAMES["trace"], "w", encoding="utf-8", newline="")
                 self._writer = csv.writer(self._trace, lineterminator="\n")
                 self._writer.writerow(TRACE_COLUMNS)
-            with self._errors("write events.jsonl"):
+            with self.errors("write events.jsonl"):
                 self._events = open(self.staging / FILE_NAMES["events"], "w", encoding="utf-8")
         except BaseException:
             self.abort()
             raise
 
-    # -- checks before the run ---------------------------------------------------
-
-    def _error(self, action: str, exc: OSError) -> OutputError:
-        reason = exc.strerror or str(exc) or type(exc).__name__
-        return OutputError(f"{self.option} {self.shown}: cannot {action}: {reason}")
-
-    @contextlib.contextmanager
-    def _errors(self, action: str) -> Iterator[None]:
-        try:
-            yield
-        except OutputError:
-            raise
-        except OSError as exc:
-            raise self._error(action, exc) from exc
-
-    def _check_target(self) -> None:
-        target = self._target
-        if target.exists() and not target.is_dir():
-            raise OutputError(f"{self.option} {self.shown}: is a file, not a directory")
-        if target.is_dir():
-            with self._errors("list it"):
-                foreign = sorted(p.name for p in target.iterdir() if p.name not in FILE_NAMES.values())
-            if foreign:
-                raise OutputError(
-                    f"{self.option} {self.shown}: holds {foreign[0]!r}, which is not a file of a run "
-                    f"({', '.join(FILE_NAMES.values())}); a run replaces the whole directory, so give "
-                    "a new or empty one, or one that a run wrote"
-                )
-
-    def _hidden(self, kind: str, token: str) -> Path:
-        return self._target.parent / f".{self._target.name}.pulsectl-{kind}.{token}"
-
-    def _leftovers(self) -> list[tuple[str, Path]]:
-        found = []
-        with contextlib.suppress(OSError):
-            for p in self._target.parent.iterdir():
-                m = _HIDDEN.match(p.name)
-                if m and m["name"] == self._target.name and not _in_use(int(m["pid"]), m["token"]):
-                    found.append((m["kind"], p))
-        return found
-
-    def recover(self) -> None:
-        """Finish what an earlier, killed run left: roll back a half-done swap, remove its leftovers."""
-        leftovers = self._leftovers()
-        if not self._target.exists():
-            olds = sorted((p for kind, p in leftovers if kind == "old"), key=lambda p: p.stat().st_mtime)
-            if olds:
-                with self._errors("restore the earlier run's files"):
-                    os.rename(olds[-1], self._target)
-                leftovers = [(k, p) for k, p in leftovers if p != olds[-1]]
-        for _, p in leftovers:
-            shutil.rmtree(p, ignore_errors=True)
-
     def _probe(self) -> None:
         probe = self.staging / ".probe"
-        with self._errors("write a file there"):
+        with self.errors("write a file there"):
             with open(probe, "wb") as f:
                 f.write(b"\0" * _PROBE_BYTES)
                 f.flush()
@@ -543,7 +451,7 @@ class OutputSet:
         try:
             self._writer.writerow(trace_cells(row))
         except OSError as exc:
-            raise self._error("write trace.csv", exc) from exc
+            raise self.error("write trace.csv", exc) from exc
         self.rows += 1
         self.last_t_s = float(row[0])
 
@@ -552,7 +460,7 @@ class OutputSet:
         try:
             self._events.write(dumps_json(event) + "\n")
         except OSError as exc:
-            raise self._error("write events.jsonl", exc) from exc
+            raise self.error("write events.jsonl", exc) from exc
         self.events += 1
 
     # -- finishing ----------------------------------------------------------------------
@@ -563,7 +471,7 @@ class OutputSet:
             f = getattr(self, kind)
             if f is None:
                 continue
-            with self._errors(f"write {FILE_NAMES[name]}"):
+            with self.errors(f"write {FILE_NAMES[name]}"):
                 f.flush()
                 os.fsync(f.fileno())
                 f.close()
@@ -571,7 +479,7 @@ class OutputSet:
 
     def write_summary(self, summary: Mapping[str, Any]) -> None:
         """``summary.json`` into the staging directory (replacing an earlier one)."""
-        with self._errors("write summary.json"), atomic_write(self.staging / FILE_NAMES["summary"]) as f:
+        with self.errors("write summary.json"), atomic_write(self.staging / FILE_NAMES["summary"]) as f:
             f.write(dumps_json(summary, indent=2))
             f.write("\n")
 
@@ -580,20 +488,20 @@ class OutputSet:
         self.close_streams()
         trace = self.read_plot_series(stop=stop)
         with (
-            self._errors("write plot.png"),
+            self.errors("write plot.png"),
             atomic_write(self.staging / FILE_NAMES["plot"], binary=True) as f,
         ):
             draw_plot(f, trace, summary, stop=stop)
 
     def drop_plot(self) -> None:
         """Remove a drawn ``plot.png`` from the set (it no longer matches the summary)."""
-        with self._errors("remove plot.png"), contextlib.suppress(FileNotFoundError):
+        with self.errors("remove plot.png"), contextlib.suppress(FileNotFoundError):
             os.unlink(self.staging / FILE_NAMES["plot"])
 
     def read_plot_series(self, *, stop: Callable[[], bool] | None = None) -> dict[str, np.ndarray]:
         """The plotted columns of ``trace.csv`` (see :func:`plot_series`)."""
         with (
-            self._errors("read trace.csv back"),
+            self.errors("read trace.csv back"),
             open(self.staging / FILE_NAMES["trace"], encoding="utf-8", newline="") as f,
         ):
             return plot_series(csv.reader(f), rows=self.rows, duration_s=self.last_t_s, stop=stop)
@@ -601,31 +509,9 @@ class OutputSet:
     def commit(self) -> dict[str, Path]:
         """Swap the staged set in for ``out_dir``; returns the files by kind (under the user's path)."""
         self.close_streams()
-        with self._errors("write its files"):
-            fsync_directory(self.staging, strict=True)
-        with self._errors("replace it"):
-            if self._target.exists():
-                self._carry_over_foreign()
-                os.rename(self._target, self._old)
-            # The window: the target is missing, both sets are whole (see recover()).
-            os.rename(self.staging, self._target)
-            self._committed = True
-        fsync_directory(self._target.parent)
-        shutil.rmtree(self._old, ignore_errors=True)  # what stays (an I/O error) the next run removes
-        _OPEN_TOKENS.discard(self._token)
+        super().commit()
         names = sorted(os.listdir(self._target))
         return {kind: self.path / name for kind, name in FILE_NAMES.items() if name in names}
-
-    def _carry_over_foreign(self) -> None:
-        """Move into the new set what appeared in ``out_dir`` during the run and is no file of a run.
-
-        The directory held only a run's files when the set was opened; anything
-        else came later (a user's note, a log) and must not be removed with the
-        old set.
-        """
-        for p in self._target.iterdir():
-            if p.name not in FILE_NAMES.values():
-                os.rename(p, self.staging / p.name)
 
     def finish(self, summary: Mapping[str, Any], *, plot: bool = True) -> dict[str, Path]:
         """Close the streams, write the summary (and the plot), swap the set in; returns the files by kind."""
@@ -642,19 +528,10 @@ class OutputSet:
                 with contextlib.suppress(OSError):
                     f.close()
         self._trace = self._events = None
-        if not self._committed:
-            if not self._target.exists() and self._old.exists():
-                with contextlib.suppress(OSError):
-                    os.rename(self._old, self._target)  # stopped between the two renames: roll back
-            shutil.rmtree(self.staging, ignore_errors=True)
-        _OPEN_TOKENS.discard(self._token)
+        super().abort()
 
     def __enter__(self) -> OutputSet:
         return self
-
-    def __exit__(self, *exc: object) -> None:
-        if not self._committed:
-            self.abort()
 
 
 def plot_series(

@@ -196,3 +196,31 @@ def test_an_out_holding_a_directory_is_refused_before_the_run(tmp_path, capsys):
     assert main([*TUNE_ARGS, "--out", str(out)]) == EXIT_ERROR
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"pulsectl: error: --out {out}: holds the directory 'sub'") and "\n" not in err
+
+
+def test_a_set_on_a_file_is_refused_when_opened_and_the_file_kept(tmp_path):
+    """The check simulate's set made before its run, now FileSet's own for every command."""
+    from pulsectl.errors import OutputError
+    from pulsectl.files import FileSet
+
+    out = tmp_path / "taken"
+    out.write_text("mine\n")
+    with pytest.raises(OutputError, match=r"^--out .*taken: is a file, not a directory$"):
+        FileSet(out, ["a.csv"])
+    assert out.read_text() == "mine\n" and sorted(p.name for p in tmp_path.iterdir()) == ["taken"]
+
+
+def test_what_appears_in_out_while_a_set_is_written_is_carried_into_it(tmp_path):
+    """A user's file (linked) and a directory (moved: it cannot be linked) made during the run stay."""
+    from pulsectl.files import FileSet
+
+    out = tmp_path / "set"
+    with FileSet(out, ["a.csv"]) as files:
+        files.write_text("a.csv", "new a\n")
+        (out / "log").mkdir(parents=True)
+        (out / "log" / "x.txt").write_text("during\n")
+        (out / "notes.txt").write_text("the user's\n")
+        files.commit()
+    assert (out / "a.csv").read_text() == "new a\n" and (out / "notes.txt").read_text() == "the user's\n"
+    assert (out / "log" / "x.txt").read_text() == "during\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["set"]
