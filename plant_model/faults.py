@@ -64,9 +64,58 @@ _SWITCH = re.compile(r"^level_switch_(?P<n>[1-9]\d*)$")
 #: The grammar of every fault, the plant's and the CAN nodes' (:mod:`pulsectl.canbus.faults`):
 #: ``NAME:KIND[=VALUE][@START[-END]]``, NAME a target of the plant or a message of the DBC.
 FAULT_PATTERN = re.compile(
-    r"^(?P<message>[A-Za-z_]\w*):(?P<kind>[a-z_]+)(?:=(?P<value>[^@]+))?"
+    r"^(?P<name>[A-Za-z_]\w*):(?P<kind>[a-z_]+)(?:=(?P<value>[^@]+))?"
     r"(?:@(?P<start>[0-9.eE+]+)(?:-(?P<end>[0-9.eE+]+))?)?$"
 )
+
+
+@dataclass(frozen=True)
+class FaultText:
+    """A fault as written, cut by :func:`split` along the grammar; what NAME and KIND may be is the reader's.
+
+    ``value``, ``start`` and ``end`` are as written (None where absent); :meth:`numbers` reads them.
+    """
+
+    text: str
+    name: str
+    kind: str
+    value: str | None
+    start: str | None
+    end: str | None
+
+    def numbers(self, units: str = "SI, times in s") -> tuple[float | None, float, float]:
+        """The value (None where not given), the start (0) and the end (infinity), as floats.
+
+        :class:`ModelError` naming ``units`` and the text where one is not a number.
+        """
+        try:
+            value = float(self.value) if self.value is not None else None
+            start = float(self.start) if self.start else 0.0
+            end = float(self.end) if self.end else math.inf
+        except ValueError:
+            raise ModelError(f"fault value and times must be numbers ({units}), got {self.text!r}") from None
+        return value, start, end
+
+
+def split(text: str, *, name: str = "TARGET") -> FaultText:
+    """``NAME:KIND[=VALUE][@START[-END]]`` cut into its parts; :class:`ModelError` where it is not that.
+
+    ``name`` is what NAME stands for in the message (``TARGET`` of the plant, a CAN ``MESSAGE``).
+    The one reader of the grammar: :func:`parse` (the plant's faults) and
+    :func:`pulsectl.canbus.faults.parse_fault` (the CAN nodes') check what it gives, each its own way.
+
+    >>> t = split("DriveCommand:drop=0.5@10-20")
+    >>> (t.name, t.kind, t.value, t.start, t.end), t.numbers()
+    (('DriveCommand', 'drop', '0.5', '10', '20'), (0.5, 10.0, 20.0))
+    >>> split("drive no_stop", name="TARGET")
+    Traceback (most recent call last):
+    ...
+    plant_model.errors.ModelError: a fault is TARGET:KIND[=VALUE][@START[-END]], got 'drive no_stop'
+    """
+    m = FAULT_PATTERN.match(text.strip())
+    if m is None:
+        raise ModelError(f"a fault is {name}:KIND[=VALUE][@START[-END]], got {text!r}")
+    return FaultText(text, m["name"], m["kind"], m["value"], m["start"], m["end"])
 
 
 def target_kinds(target: str) -> tuple[str, ...] | None:
@@ -154,20 +203,12 @@ def parse(text: str) -> PlantFault:
     ...
     plant_model.errors.ModelError: no_stop takes no value, got 2.0; in 'drive:no_stop=2'
     """
-    m = FAULT_PATTERN.match(text.strip())
-    if m is None:
-        raise ModelError(f"a fault is TARGET:KIND[=VALUE][@START[-END]], got {text!r}")
-    target, kind = m["message"], m["kind"]
-    if target_kinds(target) is None:
+    written = split(text)
+    if target_kinds(written.name) is None:
         raise ModelError(f"the target must be one of {', '.join(targets())}, got {text!r}")
+    value, start, end = written.numbers()
     try:
-        value = float(m["value"]) if m["value"] is not None else None
-        start = float(m["start"]) if m["start"] else 0.0
-        end = float(m["end"]) if m["end"] else math.inf
-    except ValueError:
-        raise ModelError(f"fault value and times must be numbers (SI, times in s), got {text!r}") from None
-    try:
-        return PlantFault(target, kind, value, start, end)
+        return PlantFault(written.name, written.kind, value, start, end)
     except ModelError as exc:
         raise ModelError(f"{exc}; in {text!r}") from None
 

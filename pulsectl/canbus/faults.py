@@ -33,13 +33,12 @@ from dataclasses import dataclass
 
 from plant_model import faults as plant_faults
 from plant_model.errors import ModelError
-from plant_model.faults import FAULT_PATTERN, PlantFault, target_kinds
+from plant_model.faults import PlantFault, target_kinds
 from pulsectl.errors import PulsectlError, ScenarioError
 
 KINDS = ("drop", "cycle", "delay", "freeze_counter", "corrupt_crc", "wrong_length")
 #: What each kind's VALUE is; a kind not listed takes none.
 VALUES = {"drop": "a probability in [0, 1]", "cycle": "a time > 0 in s", "delay": "a time > 0 in s"}
-_PATTERN = FAULT_PATTERN  # one grammar for the CAN faults and the plant's
 
 
 class FaultSpecError(PulsectlError, ValueError):
@@ -104,10 +103,11 @@ def parse_fault(text: str, *, where: str = "--fault", sent_by: tuple[str, ...] |
     pulsectl.canbus.faults.FaultSpecError: --fault: the message must be one of ..., got 'DriveComand' \
 (did you mean DriveCommand?) in 'DriveComand:drop'
     """
-    m = _PATTERN.match(text.strip())
-    if m is None:
-        raise FaultSpecError(f"{where}: a fault is MESSAGE:KIND[=VALUE][@START[-END]], got {text!r}")
-    message = m["message"]
+    try:
+        written = plant_faults.split(text, name="MESSAGE")  # the one reader of the grammar
+    except ModelError as exc:
+        raise FaultSpecError(f"{where}: {exc}") from None
+    message = written.name
     if message not in dbc_senders():
         raise FaultSpecError(f"{where}: {_unknown('the message', message, dbc_senders())} in {text!r}")
     if sent_by is not None and dbc_senders()[message] not in sent_by:
@@ -115,17 +115,15 @@ def parse_fault(text: str, *, where: str = "--fault", sent_by: tuple[str, ...] |
         raise FaultSpecError(
             f"{where}: this node sends {sent}, not {message}; a fault on it would never apply, got {text!r}"
         )
-    kind = m["kind"]
+    kind = written.kind
     if kind not in KINDS:
         raise FaultSpecError(f"{where}: {_unknown('the fault kind', kind, KINDS)} in {text!r}")
-    if m["value"] is not None and kind not in VALUES:
+    if written.value is not None and kind not in VALUES:
         raise FaultSpecError(f"{where}: {kind} takes no value, got {text!r}")
     try:
-        value = float(m["value"]) if m["value"] is not None else None
-        start = float(m["start"]) if m["start"] else 0.0
-        end = float(m["end"]) if m["end"] else math.inf
-    except ValueError:
-        raise FaultSpecError(f"{where}: fault value and times must be numbers (s), got {text!r}") from None
+        value, start, end = written.numbers("s")
+    except ModelError as exc:
+        raise FaultSpecError(f"{where}: {exc}") from None
     if kind in ("cycle", "delay") and (value is None or not 0.0 < value < math.inf):
         raise FaultSpecError(f"{where}: {kind} needs {VALUES[kind]}, got {text!r}")
     if kind == "drop" and value is not None and not 0.0 <= value <= 1.0:
@@ -134,7 +132,7 @@ def parse_fault(text: str, *, where: str = "--fault", sent_by: tuple[str, ...] |
         raise FaultSpecError(f"{where}: fault start must be a finite time in s, got {text!r}")
     if not end > start:
         raise FaultSpecError(f"{where}: fault end must be after its start, got {text!r}")
-    return Fault(m["message"], kind, value, start, end)
+    return Fault(message, kind, value, start, end)
 
 
 def parse_plant_fault(text: str, *, where: str = "--fault") -> PlantFault:
