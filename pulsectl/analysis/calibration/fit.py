@@ -158,9 +158,15 @@ class _Jacobian:
     def __init__(self, objective: _Objective, lb: np.ndarray, ub: np.ndarray) -> None:
         self.objective, self.lb, self.ub = objective, lb, ub
 
-    def __call__(self, x: np.ndarray, columns: Sequence[int] | None = None) -> np.ndarray:
-        """The Jacobian at ``x``; only ``columns`` differentiated (the others 0), default all."""
-        f0 = self.objective(x)
+    def __call__(
+        self, x: np.ndarray, columns: Sequence[int] | None = None, f0: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The Jacobian at ``x``; only ``columns`` differentiated (the others 0), default all.
+
+        ``f0``: the residuals at ``x`` where the caller has them (evaluated under the same weights).
+        """
+        if f0 is None:
+            f0 = self.objective(x)
         out = np.zeros((f0.size, len(x)))
         for j in range(len(x)) if columns is None else columns:
             h = self.STEP if x[j] + self.STEP <= self.ub[j] else -self.STEP
@@ -326,10 +332,23 @@ def _solve(obj, jac, x: np.ndarray, lb, ub, held: np.ndarray, loss: str, **optio
         out[idx] = xf
         return out
 
+    # least_squares asks for the Jacobian where it has just evaluated the residuals (an accepted
+    # step): those are its f0, one model evaluation fewer per iteration, the same numbers.
+    last: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def residuals(xf: np.ndarray) -> np.ndarray:
+        r = obj(full(xf))
+        last[:] = [(xf.copy(), r)]
+        return r
+
+    def jacobian(xf: np.ndarray) -> np.ndarray:
+        f0 = last[0][1] if last and np.array_equal(last[0][0], xf) else None
+        return jac(full(xf), idx, f0)[:, idx]
+
     fit = least_squares(
-        lambda xf: obj(full(xf)),
+        residuals,
         x[idx],
-        jac=lambda xf: jac(full(xf), idx)[:, idx],
+        jac=jacobian,
         bounds=(lb[idx], ub[idx]),
         method="trf",
         loss=loss,
