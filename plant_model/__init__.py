@@ -5,38 +5,54 @@ inside, and the discrete-event plant built on it. This package imports neither
 python-can, cantools nor :mod:`pulsectl`.
 """
 
-from plant_model.bridge import CONE, WEDGE, G, minimum_outlet_width, powder_minimum_outlet_width
-from plant_model.design import Bottleneck, HopperDesign, design_hopper
-from plant_model.discharge import (
-    discharge_time,
-    height_at_time,
-    incipient_time,
-    integrate_incipient_flow,
-    residence_time,
-    steady_discharge_velocity,
-    time_to_height,
-    velocity_at_height,
-    velocity_at_time,
-)
-from plant_model.errors import ModelError, NoArchFreeOutletError
-from plant_model.hopper import (
-    HopperGeometry,
-    annular_gap_area,
-    frustum_volume,
-    idle_time,
-    mass_flow,
-    operation_time,
-    outlet_area,
-)
-from plant_model.materials import AIR, REFERENCE_LIMESTONE, Fluid, Powder
-from plant_model.permeation import (
-    bed_euler_number,
-    drag_coefficient,
-    pressure_gradient,
-    reynolds_number,
-    separation_ratio,
-)
-from plant_model.vibration import Drive, VibrationCurve, peak_velocity, unbalance_amplitude
+from __future__ import annotations
+
+import importlib
+
+#: Where each public name lives: imported on first use (PEP 562), so that importing one
+#: submodule (``plant_model.design``, what ``pulsectl design`` needs) does not import the others
+#: and scipy with them.
+_WHERE: dict[str, str] = {
+    "CONE": "bridge",
+    "G": "bridge",
+    "WEDGE": "bridge",
+    "minimum_outlet_width": "bridge",
+    "powder_minimum_outlet_width": "bridge",
+    "Bottleneck": "design",
+    "HopperDesign": "design",
+    "design_hopper": "design",
+    "discharge_time": "discharge",
+    "height_at_time": "discharge",
+    "incipient_time": "discharge",
+    "integrate_incipient_flow": "discharge",
+    "residence_time": "discharge",
+    "steady_discharge_velocity": "discharge",
+    "time_to_height": "discharge",
+    "velocity_at_height": "discharge",
+    "velocity_at_time": "discharge",
+    "ModelError": "errors",
+    "NoArchFreeOutletError": "errors",
+    "HopperGeometry": "hopper",
+    "annular_gap_area": "hopper",
+    "frustum_volume": "hopper",
+    "idle_time": "hopper",
+    "mass_flow": "hopper",
+    "operation_time": "hopper",
+    "outlet_area": "hopper",
+    "AIR": "materials",
+    "Fluid": "materials",
+    "Powder": "materials",
+    "REFERENCE_LIMESTONE": "materials",
+    "bed_euler_number": "permeation",
+    "drag_coefficient": "permeation",
+    "pressure_gradient": "permeation",
+    "reynolds_number": "permeation",
+    "separation_ratio": "permeation",
+    "Drive": "vibration",
+    "VibrationCurve": "vibration",
+    "peak_velocity": "vibration",
+    "unbalance_amplitude": "vibration",
+}
 
 __all__ = [
     "AIR",
@@ -79,3 +95,17 @@ __all__ = [
     "velocity_at_height",
     "velocity_at_time",
 ]
+
+
+def __getattr__(name: str) -> object:
+    try:
+        module = _WHERE[name]
+    except KeyError:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value  # the next look-up is a plain one
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.integrate import solve_ivp
 
 from plant_model.bridge import G
 from plant_model.errors import ModelError
@@ -365,6 +364,8 @@ def integrate_incipient_flow(
         def jac(_t, y):
             v = np.maximum(y[0], 1e-300)
             return [[-float(coef.slope(np.asarray(v)))]]
+
+    from scipy.integrate import solve_ivp  # here, not at import: the closed form needs no scipy
 
     sol = solve_ivp(
         rhs,

@@ -9,11 +9,11 @@ passes while the frequency ramps linearly.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import brentq
 
 from plant_model.bottleneck import bottleneck_flow
 from plant_model.bridge import CONE, WEDGE, powder_minimum_outlet_width
@@ -25,6 +25,14 @@ from plant_model.vibration import VibrationCurve
 #: integrands are analytic between the opening frequencies, where the
 #: integration is split, so 20 nodes give them to round-off.
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(20)
+
+
+def brentq(f: Callable[[float], float], a: float, b: float, **options: float) -> float:
+    """scipy's :func:`~scipy.optimize.brentq`, imported on its first call, so that importing the
+    plant (``pulsectl design`` does, through the scenario's adapters) imports no scipy."""
+    from scipy.optimize import brentq as scipy_brentq
+
+    return scipy_brentq(f, a, b, **options)
 
 
 class FlowModel:

@@ -25,15 +25,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import simpy
-from scipy.optimize import brentq
 
 from plant_model.errors import EventBudgetError, ModelError
 from plant_model.faults import SPIKES_PER_READING, PlantFault
-from plant_model.flows import FlowModel, flow_model_of
+from plant_model.flows import FlowModel, brentq, flow_model_of
 from plant_model.hopper import HopperGeometry
 from plant_model.materials import AIR, Fluid, Powder
 from plant_model.settings import (
@@ -42,6 +40,9 @@ from plant_model.settings import (
     SensorSettings,
 )
 from plant_model.vibration import Drive, VibrationCurve
+
+if TYPE_CHECKING:  # the plant runs in the caller's environment; importing it needs no simpy
+    import simpy
 
 #: Ψ closer than this to a level counts as at the level (guards re-triggering).
 PSI_TOL = 1e-12

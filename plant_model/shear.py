@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import least_squares
 
 from plant_model.errors import ShearTestError
 
@@ -310,6 +309,8 @@ def fit_yield_loci(
     x0 = _start(sigma_pre, tau_pre, normal_stress_pa, shear_stress_pa) / np.array([1.0, 1.0, scale])
     tiny = 1e-6
     lower, upper = np.array([tiny, tiny, 0.0]), np.array([np.pi / 2 - tiny, np.pi / 2 - tiny, np.inf])
+    from scipy.optimize import least_squares  # here, not at import: a scenario without a test needs none
+
     result = least_squares(
         lambda x: model(x) - measured, np.clip(x0, lower, upper), bounds=(lower, upper), x_scale="jac"
     )

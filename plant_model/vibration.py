@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import PchipInterpolator
 
 from plant_model.errors import ModelError
+
+if TYPE_CHECKING:  # a measured table is interpolated by scipy, imported where one is met
+    from scipy.interpolate import PchipInterpolator
 
 __all__ = [
     "CALIBRATION_PEAK_VELOCITY_M_S",
@@ -132,6 +135,8 @@ class VibrationCurve:
             raise ModelError(f"table peak velocities must be >= 0 and strictly increasing, got {list(xs)}")
         if np.any(y <= 0.0) or np.any(np.diff(y) > 0.0):
             raise ModelError(f"table b_min values must be > 0 and non-increasing, got {list(ys)}")
+        from scipy.interpolate import PchipInterpolator
+
         object.__setattr__(self, "_interp", PchipInterpolator(x, y, extrapolate=False))
 
     @property
