@@ -1,8 +1,12 @@
 """Physical quantities written as text ("160 mm", "30 deg") and read into SI floats.
 
 One pint registry serves the whole package: :func:`registry` creates it on
-first use (it takes about 0.3 s) and ``pulsectl.units.ureg`` names the same
-object. :func:`parse_quantity` is the one entry point the scenario loader uses.
+first use (importing pint and building it takes about 0.3 s) and
+``pulsectl.units.ureg`` names the same object. :func:`parse_quantity` is the one
+entry point the scenario loader uses. The units scenarios are written in
+(:data:`KNOWN_UNITS`: mm, deg, kg/m^3, Pa*s, ...) are read from a table without
+pint, each factor the very float pint gives (tests/pulsectl/test_units_fast.py
+holds that); pint is imported where another unit, or an error, is met.
 
 The text is a number, then a unit: ``"160 mm"``, ``"1.8e-5 Pa*s"``,
 ``"751 kg/m^3"``, ``"30 deg"``. Units multiply with ``*`` or a space, divide
@@ -25,10 +29,12 @@ import math
 import re
 import threading
 from dataclasses import dataclass
-
-import pint
+from typing import TYPE_CHECKING
 
 from pulsectl.errors import QuantityError, describe_value
+
+if TYPE_CHECKING:
+    import pint
 
 
 @dataclass(frozen=True)
@@ -66,8 +72,50 @@ _NUMBER = re.compile(
 )
 _ATOM = r"(?:[^\W\d]|°)+(?:\s*(?:\^|\*\*)\s*[+-]?\d{1,2})?"
 _UNIT = re.compile(rf"{_ATOM}(?:\s*[*/]\s*{_ATOM}|\s+{_ATOM})*")
-#: pint's own errors and what its parser raises on text it cannot read.
-_PINT_ERRORS = (pint.errors.PintError, ValueError, TypeError, AttributeError, KeyError, AssertionError)
+
+#: Unit texts read without pint: each its dimension of :data:`DIMENSIONS` and the SI value of 1 of
+#: it, the float pint's path below gives (pint's ratio of root-unit factors: hence 0.0010000000000000002
+#: for a litre and 999.9999999999999 for g/cm^3). Only a text written exactly so and asked for in
+#: its own dimension takes this path; anything else, and every refusal, goes through pint.
+KNOWN_UNITS: dict[str, tuple[str, float]] = {
+    "m": ("length", 1.0),
+    "mm": ("length", 0.001),
+    "cm": ("length", 0.01),
+    "um": ("length", 1e-06),
+    "µm": ("length", 1e-06),  # MICRO SIGN
+    "μm": ("length", 1e-06),  # GREEK SMALL LETTER MU
+    "deg": ("angle", 0.017453292519943295),
+    "degree": ("angle", 0.017453292519943295),
+    "°": ("angle", 0.017453292519943295),
+    "rad": ("angle", 1.0),
+    "s": ("time", 1.0),
+    "ms": ("time", 0.001),
+    "min": ("time", 60.0),
+    "h": ("time", 3600.0),
+    "kg": ("mass", 1.0),
+    "g": ("mass", 0.001),
+    "t": ("mass", 1000.0),
+    "Pa": ("pressure", 1.0),
+    "kPa": ("pressure", 1000.0),
+    "MPa": ("pressure", 1000000.0),
+    "m/s": ("velocity", 1.0),
+    "mm/s": ("velocity", 0.001),
+    "m^3": ("volume", 1.0),
+    "m**3": ("volume", 1.0),
+    "l": ("volume", 0.0010000000000000002),
+    "L": ("volume", 0.0010000000000000002),
+    "kg/m^3": ("density", 1.0),
+    "kg/m**3": ("density", 1.0),
+    "g/cm^3": ("density", 999.9999999999999),
+    "Pa*s": ("viscosity", 1.0),
+    "Pa s": ("viscosity", 1.0),
+    "mPa*s": ("viscosity", 0.001),
+    "Hz": ("frequency", 1.0),
+    "rpm": ("frequency", 0.016666666666666666),  # a rotational speed, read as its frequency
+    "kg*m": ("static_moment", 1.0),
+    "kg m": ("static_moment", 1.0),
+    "kg*mm": ("static_moment", 0.001),
+}
 
 
 _registry: pint.UnitRegistry | None = None
@@ -84,6 +132,8 @@ def registry() -> pint.UnitRegistry:
     global _registry
     with _registry_lock:
         if _registry is None:
+            import pint  # here, not at import: the units of KNOWN_UNITS need none
+
             _registry = pint.UnitRegistry()
         return _registry
 
@@ -197,9 +247,21 @@ def _si_factor(unit_text: str, dimension: str, expected: str, got: str) -> float
     """SI value of 1 ``unit_text``, checking that it has ``dimension`` (angles and rpm included)."""
     if _UNIT.fullmatch(unit_text) is None:
         raise QuantityError(f"{expected}, got {got} (cannot read the unit {describe_value(unit_text)})")
+    known = KNOWN_UNITS.get(unit_text)
+    if known is not None and known[0] == dimension:
+        return known[1]
+    return _pint_si_factor(unit_text, dimension, expected, got)
+
+
+def _pint_si_factor(unit_text: str, dimension: str, expected: str, got: str) -> float:
+    """:func:`_si_factor` by pint, for any unit it knows, and the message of each refusal."""
+    import pint
+
+    #: pint's own errors and what its parser raises on text it cannot read.
+    pint_errors = (pint.errors.PintError, ValueError, TypeError, AttributeError, KeyError, AssertionError)
     try:
         factor, root = _root(unit_text)
-    except _PINT_ERRORS as exc:
+    except pint_errors as exc:
         raise QuantityError(f"{expected}, got {got} (unknown unit {describe_value(unit_text)})") from exc
     si_factor, si_root = _root(DIMENSIONS[dimension].si_unit)
     if root == si_root:

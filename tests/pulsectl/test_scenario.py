@@ -254,7 +254,7 @@ def test_two_threads_that_parse_their_first_quantity_at_once_share_one_registry(
         return real()
 
     monkeypatch.setattr(units, "_registry", None, raising=False)
-    monkeypatch.setattr(units.pint, "UnitRegistry", slow_registry)
+    monkeypatch.setattr(pint, "UnitRegistry", slow_registry)  # registry() imports pint when it builds
     got = []
     threads = [threading.Thread(target=lambda: got.append(units.registry())) for _ in range(2)]
     for thread in threads:
