@@ -97,6 +97,13 @@ __all__ = [
 ]
 
 
+# ``mass_flow`` names both a submodule (Jenike's mass-flow limit) and hopper's Eq. 27-28; the
+# package's name is the function, as when __init__ imported everything. The submodule is loaded
+# first, so that its loading (which binds its name on the package) cannot later replace the function.
+importlib.import_module(f"{__name__}.mass_flow")
+from plant_model.hopper import mass_flow  # noqa: E402  (after the submodule, on purpose)
+
+
 def __getattr__(name: str) -> object:
     try:
         module = _WHERE[name]

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from tolerances import ROUNDOFF, assert_close
 
 ROOT = Path(__file__).resolve().parents[2]
 HEAVY = ("numpy", "scipy", "pint", "can", "cantools", "canopen", "simpy", "matplotlib", "dask", "tqdm")
@@ -61,4 +62,53 @@ def test_a_command_imports_its_own_module_and_not_the_others(command):
     assert commands == {f"pulsectl.commands.{command}"}
     assert not {"pulsectl.analysis", "pulsectl.simulation"} & {m.rpartition(".")[0] for m in got["pulsectl"]}
     if command == "design":  # the closed form needs no bus library, no plot, no progress bar
-        assert not {"can", "cantools", "canopen", "matplotlib", "tqdm"} & set(got["top"])  # (pint takes dask)
+        assert not {"can", "cantools", "canopen", "matplotlib", "tqdm"} & set(got["top"])
+
+
+def test_design_imports_numpy_and_neither_scipy_nor_pint_nor_simpy():
+    """The closed form is numpy; scipy (the ODE, root finders, the shear fit), pint (units
+    outside pulsectl.units.KNOWN_UNITS) and simpy (the plant's runs) are imported where used."""
+    got = imported("design", "scenarios/rig_a_gap160.toml")
+    assert got["status"] == 0
+    assert "numpy" in got["top"]
+    assert not {"scipy", "pint", "simpy", "dask"} & set(got["top"])
+
+
+def test_a_scenario_in_units_outside_the_table_imports_pint_and_designs_rig_a_the_same(tmp_path):
+    """The table is a shortcut, not a limit: rig A in m, cm and inches is read by pint, and its
+    design is rig A's to round-off (the widths are the same lengths, multiplied out differently)."""
+    text = (ROOT / "scenarios/rig_a_gap160.toml").read_text(encoding="utf-8")
+    written = {
+        'diameter = "600 mm"': f'diameter = "{0.6 / 0.0254!r} in"',
+        'gap_width = "160 mm"': 'gap_width = "0.16 m"',
+        'outlet_width = "273 mm"': 'outlet_width = "27.3 cm"',
+    }
+    for old, new in written.items():
+        assert text.count(old) == 1
+        text = text.replace(old, new)
+    odd = tmp_path / "rig_a_other_units.toml"
+    odd.write_text(text, encoding="utf-8")
+    got = imported("design", str(odd))
+    assert got["status"] == 0 and "pint" in got["top"]
+
+    def design_json(path: str) -> dict:
+        done = subprocess.run(
+            [sys.executable, "-m", "pulsectl", "design", path, "--json"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=120,
+        )
+        return json.loads(done.stdout)
+
+    def numbers(tree: object, at: str = "") -> dict[str, float]:
+        if isinstance(tree, dict):
+            return {k: v for key, sub in tree.items() for k, v in numbers(sub, f"{at}.{key}").items()}
+        return {at: tree} if isinstance(tree, float) else {}
+
+    ours = numbers(design_json("scenarios/rig_a_gap160.toml"))
+    theirs = numbers(design_json(str(odd)))
+    assert len(ours) > 20 and theirs.keys() == ours.keys()
+    for key, value in ours.items():
+        assert_close(theirs[key], value, ROUNDOFF, key)
