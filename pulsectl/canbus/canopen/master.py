@@ -51,6 +51,7 @@ in every heartbeat (and sends no TPDO1, which the silence rule catches besides).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import struct
@@ -129,6 +130,7 @@ class Rpdo1(NamedTuple):
     target_rpm: int
 
 
+@functools.cache  # a pure function of 16 bits, asked several times in every cycle
 def state_of(statusword: int) -> str:
     """The CiA 402 power state a statusword shows, as canopen's ``State402`` names it.
 
@@ -139,6 +141,12 @@ def state_of(statusword: int) -> str:
         if statusword & mask == value:
             return name
     return "UNKNOWN"
+
+
+def pdo_value(var: Any) -> Any:
+    """What canopen's ``var.raw`` gives for a PDO variable (its OD entry decoding the map's bytes),
+    without the debug text ``raw`` formats on every read, wanted or not (the master reads every cycle)."""
+    return var.od.decode_raw(var.get_data())
 
 
 def milliseconds(seconds: float) -> int:
@@ -276,6 +284,12 @@ class Cia402Master(GuardedNode):
         self._status_pdo = self.drive.tpdo[1]
         self._sensor_pdo = self.drive.tpdo[2]
         self._rpdo = self.drive.rpdo[1]
+        # The mapped variables read and written every cycle, looked up once (the maps are read once).
+        self._statusword_var, self._rpm_var = self._status_pdo[0x6041], self._status_pdo[0x6044]
+        self._mass_var, self._level_var = self._sensor_pdo[0x2100], self._sensor_pdo[0x2101]
+        self._switches_var = self._sensor_pdo[0x2102]
+        self._controlword_var, self._target_var = self._rpdo[0x6040], self._rpdo[0x6042]
+        self._rpdo_packed: Rpdo1 | None = None  # what RPDO1's data holds now
         self._lengths = {
             0x700 + drive_node_id: (1,),
             0x080 + drive_node_id: (8,),
@@ -356,7 +370,7 @@ class Cia402Master(GuardedNode):
             seen = self._status_pdo.timestamp
             self.status_time_s = min(heartbeat, self._started_clock if seen is None else seen)
         if self._status_pdo.timestamp is not None:
-            self.status = {"statusword": self._status_pdo[0x6041].raw, "rpm": self._status_pdo[0x6044].raw}
+            self.status = {"statusword": pdo_value(self._statusword_var), "rpm": pdo_value(self._rpm_var)}
         if self._sensor_pdo.timestamp is not None:
             self.sensors_time_s = self._sensor_pdo.timestamp
 
@@ -377,7 +391,7 @@ class Cia402Master(GuardedNode):
         if entry is None:
             return
         self._emcy_unconfirmed = None
-        if pdo_map[0x6041].raw & (SW_FAULT | SW_WARNING):
+        if pdo_value(pdo_map[0x6041]) & (SW_FAULT | SW_WARNING):
             if self.emcy_error is None:
                 self.emcy_error = entry
         else:
@@ -437,7 +451,7 @@ class Cia402Master(GuardedNode):
         trouble = self.trouble()
         pdo = self._sensor_pdo
         sensors = pdo.timestamp is not None
-        bits = pdo[0x2102].raw if sensors else 0
+        bits = pdo_value(self._switches_var) if sensors else 0
         target = self._target_rpm
         if trouble is not None and trouble[0] and self.power_state in ("FAULT", "FAULT REACTION ACTIVE"):
             state = "fault"
@@ -451,8 +465,8 @@ class Cia402Master(GuardedNode):
             state = "decelerating"
         return Observation(
             time_s=self.env.now,
-            mass_kg=float(pdo[0x2100].raw) if sensors else math.nan,
-            level_psi=pdo[0x2101].raw / 10000.0 if sensors else math.nan,
+            mass_kg=float(pdo_value(self._mass_var)) if sensors else math.nan,
+            level_psi=pdo_value(self._level_var) / 10000.0 if sensors else math.nan,
             switches=tuple(bool(bits >> i & 1) for i in range(8)),
             drive_state=state,
             frequency_hz=rpm / RPM_PER_HZ,
@@ -572,8 +586,13 @@ class Cia402Master(GuardedNode):
         return Rpdo1(State402.CW_OPERATION_ENABLED, rpm)
 
     def _send_rpdo(self, command: Rpdo1) -> None:
-        self._rpdo[0x6040].raw = command.controlword
-        self._rpdo[0x6042].raw = command.target_rpm
+        if command != self._rpdo_packed:  # else the map's data holds these values already
+            # canopen's ``var.raw = value`` is these two calls (and a debug line formatted whether or not
+            # it is logged); a map re-packed only on a change, as the drive's TPDOs are.
+            values = ((self._controlword_var, command.controlword), (self._target_var, command.target_rpm))
+            for var, value in values:
+                var.set_data(var.od.encode_raw(value))
+            self._rpdo_packed = command
         self._rpdo.transmit()
         self._sent_rpdo = command
         self._target_rpm = command.target_rpm
