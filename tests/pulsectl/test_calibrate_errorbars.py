@@ -185,3 +185,52 @@ def test_a_volume_the_start_never_fills_is_found_by_the_scan(timer, overfilled):
     (note,) = [n for n in r.notes if n.startswith("no gradient at the start")]
     assert "fitted from 2 starts" in note
     assert abs(r.values[0] - 0.036) < 4 * r.std_errors[0]
+
+
+@pytest.fixture(scope="module")
+def timer_60(rig_a):
+    """Rig A on the 20 s / 60 s timer of the coverage benchmark (an idle that about empties the hopper)."""
+    return parse_scenario(apply_overrides(rig_a.raw, {"control.t_op": "20 s", "control.t_idle": "60 s"}))
+
+
+BOTH = "powder.permeation_size,hopper.volume_below_gap"
+
+
+@pytest.mark.parametrize("d_um, volume", [(27.0, 0.040), (32.0, 0.062)])
+def test_a_volume_the_trace_sees_only_as_a_lower_limit_gets_no_standard_error(timer_60, d_um, volume):
+    """A 1 s trace, drive logged, of a rig whose hopper never runs empty: V only bounded from below.
+
+    The premise, by the plant itself: the truth's load cells are the same at V and at 2V (the
+    hopper neither empties nor overfills), so no value above the onset of emptying can be told
+    apart. The fit must say so, give V no standard error and read it as a lower limit the truth
+    lies above. Before, a fit at the plateau's edge (the hopper empty for a second at the end of
+    one idle, d_eff moved to match) gave V a standard error 53-127 SE from the truth, no warning.
+    """
+    keys = cal.parse_fit([BOTH])
+    truth = cal.with_values(timer_60, keys, [d_um * 1e-6, volume], source="truth")
+    t = np.arange(0.0, 300.0, 1.0)
+    twice = cal.with_values(timer_60, keys, [d_um * 1e-6, 2 * volume], source="twice")
+    probe = cal.DataSet("t", "load_cell_trace", {"t_s": t, "load_cell_mass_kg": t}, TRACE)
+    assert_allclose(
+        cal.trace_model(truth, probe)["load_cell_mass_kg"],
+        cal.trace_model(twice, probe)["load_cell_mass_kg"],
+        atol=1e-9,
+    )
+    data = recorded(truth, t, noise=0.45, seed=1, drive=True)
+    r = cal.calibrate(timer_60, [data], keys)
+    (warning,) = [w for w in r.warnings if "only from below" in w]
+    assert warning.startswith("not identifiable: the data bound hopper.volume_below_gap only from below")
+    assert "read it as a lower limit" in warning
+    assert not np.isfinite(r.std_errors[1]) and not r.identifiable
+    assert r.values[1] < volume  # the limit holds: the truth lies above it
+
+
+def test_a_volume_the_trace_sees_keeps_its_two_se_interval(timer_60):
+    """The same logger on a rig whose hopper runs empty in every idle: V covered by its ±2 SE, no warning."""
+    keys = cal.parse_fit([BOTH])
+    truth = cal.with_values(timer_60, keys, [36e-6, 0.028], source="truth")
+    data = recorded(truth, np.arange(0.0, 300.0, 1.0), noise=0.45, seed=1, drive=True)
+    r = cal.calibrate(timer_60, [data], keys)
+    assert not [w for w in r.warnings if w.startswith("not identifiable")]
+    assert abs(r.values[1] - 0.028) < 2 * r.std_errors[1]
+    assert r.intervals[1]["low"] < 0.028 < r.intervals[1]["high"]

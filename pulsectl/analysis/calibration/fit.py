@@ -56,6 +56,14 @@ PROFILE_TOLERANCE = 0.25
 ONE_SIDED_SHARE = 0.1
 #: ... or that, a factor e^FAR_LOG away on one side, the cost rises by less than FAR_CHI2 (3σ).
 FAR_LOG = 0.5
+#: The far side's Δχ² is a profile's (the other keys fitted again) wherever the data do not depend
+#: on the key there (a plateau: a volume the plant neither empties nor overfills at that size). The
+#: error analysis: a plateau that holds the truth has a profile minimum no higher than the cost at
+#: the truth, whose Δχ² from the optimum is about χ² of the p fitted keys; P(χ²₂ > 9) = 1.1 %, so
+#: a truth on the plateau is read as a one-sided bound in about 99 % of fits. Held at their fitted
+#: values instead (the conditional Δχ²), the others keep the optimum's compensation: a fit at the
+#: edge of the plateau (the hopper running empty for a second at the end of one idle, d_eff moved
+#: to match) then saw the plateau 10-135 above it and gave V a standard error 25-640 SE off.
 FAR_CHI2 = 9.0
 
 
@@ -270,7 +278,7 @@ def calibrate(
         warnings += why + bars.warnings
         notes += bars.notes
         intervals, one_sided = _intervals(
-            obj, x, bars, se_log, keys, fixed=(sides != 0) | held, features=features
+            obj, jac, x, bars, se_log, keys, fixed=(sides != 0) | held, features=features, bounds=(lb, ub)
         )
         for i, text in one_sided.items():
             se_log[i] = np.inf
@@ -611,7 +619,7 @@ def _edge_covariance(obj, x, jw, groups, slices, inflation, free, notes) -> np.n
 
 
 def _intervals(
-    obj, x, bars: _Bars, se_log, keys, *, fixed, features: set[str]
+    obj, jac, x, bars: _Bars, se_log, keys, *, fixed, features: set[str], bounds
 ) -> tuple[list[dict[str, Any]], dict[int, str]]:
     """Per key: a 95 % interval, ±2 SE where the cost is quadratic there, else by profile likelihood.
 
@@ -652,7 +660,7 @@ def _intervals(
         alone = [cost(x + sgn * 2 * axis) - base for sgn in (1.0, -1.0)]
         # And a factor e^±0.5 away: a side where the data do not exclude that at 3σ (Δχ² < 9) is
         # not bounded by them (a well determined key rises by (0.5/SE)², thousands, there).
-        far = [cost(x + sgn * FAR_LOG * np.eye(len(x))[i]) - base for sgn in (1.0, -1.0)]
+        far = [_far_rise(obj, jac, x, i, sgn * FAR_LOG, free, bounds, weight, base) for sgn in (1.0, -1.0)]
         if max(far) >= FAR_CHI2 > min(far):
             alone = [a if f >= FAR_CHI2 else 0.0 for a, f in zip(alone, far, strict=True)]
         if min(alone) < ONE_SIDED_SHARE * max(alone):
@@ -684,6 +692,47 @@ def _intervals(
         lo, hi = sorted(float(obj.initial[i] * math.exp(e)) for e in ends)
         out.append({"low": lo, "high": hi, "method": "profile likelihood"})
     return out, one_sided
+
+
+def _far_rise(obj, jac, x, i, step, free, bounds, weight, base) -> float:
+    """Δχ² (inflated weights) with key ``i`` moved by ``step`` in log: held others, else a profile.
+
+    The others stay at their fitted values where the data still depend on key ``i`` there (a
+    quadratic or kinked cost rises far more than :data:`FAR_CHI2` and the check is one evaluation);
+    where they do not (a plateau, :func:`_hardly_depend` of its Jacobian column), the others are
+    fitted again with key ``i`` held, so that the plateau's height is the profile's
+    (see :data:`FAR_CHI2`).
+    """
+    xx = x.copy()
+    xx[i] += step
+    lb, ub = bounds
+    r = obj(xx) * weight
+    held_rise = float(r @ r) - base
+    others = np.array([k for k in free if k != i], dtype=int)
+    if held_rise < FAR_CHI2 or others.size == 0:
+        return held_rise
+    column = jac(xx, [i])[:, i] * weight
+    if not _hardly_depend(column[:, None])[0]:
+        return held_rise
+    obj.track = False  # a profile point is no point of the fit (Ctrl-C keeps the fit's best)
+    try:
+
+        def full(xf: np.ndarray) -> np.ndarray:
+            out = xx.copy()
+            out[others] = xf
+            return out
+
+        fit = least_squares(
+            lambda xf: obj(full(xf)) * weight,
+            xx[others],
+            jac=lambda xf: jac(full(xf), others)[:, others] * weight[:, None],
+            bounds=(lb[others], ub[others]),
+            method="trf",
+            x_scale=FIRST_STEP_LOG,
+        )
+    finally:
+        obj.track = True
+    return min(held_rise, 2.0 * float(fit.cost) - base)
 
 
 def _profile_end(g: Callable[[float], float], guess: float) -> float:
