@@ -196,19 +196,25 @@ def timer_60(rig_a):
 BOTH = "powder.permeation_size,hopper.volume_below_gap"
 
 
-@pytest.mark.parametrize("d_um, volume", [(27.0, 0.040), (32.0, 0.062)])
-def test_a_volume_the_trace_sees_only_as_a_lower_limit_gets_no_standard_error(timer_60, d_um, volume):
-    """A 1 s trace, drive logged, of a rig whose hopper never runs empty: V only bounded from below.
+@pytest.mark.parametrize(
+    "d_um, volume, horizon", [(27.0, 0.040, 300.0), (32.0, 0.062, 300.0), (27.6, 0.040, 480.0)]
+)
+def test_a_volume_the_trace_sees_only_as_a_lower_limit_gets_no_standard_error(
+    timer_60, d_um, volume, horizon
+):
+    """A 1 s trace, drive logged, of a rig whose hopper never overfills: V only bounded from below.
 
-    The premise, by the plant itself: the truth's load cells are the same at V and at 2V (the
-    hopper neither empties nor overfills), so no value above the onset of emptying can be told
-    apart. The fit must say so, give V no standard error and read it as a lower limit the truth
-    lies above. Before, a fit at the plateau's edge (the hopper empty for a second at the end of
-    one idle, d_eff moved to match) gave V a standard error 53-127 SE from the truth, no warning.
+    The premise, by the plant itself: the truth's load cells are the same at V and at 2V, so no
+    value above the onset of overfilling can be told apart. The fit must say so, give V no
+    standard error and read it as a lower limit the truth lies above. Before, a fit at the
+    plateau's edge (the model's hopper empty for a second at the end of one idle, d_eff moved to
+    match) gave V a standard error 53-127 SE from the truth, no warning. The 480 s rig runs empty
+    for 0.1 s before the first drive-on, on the whole second where the logger sees it: replayed
+    half a second early, only a smaller V gave that step back until the edges' phase was profiled.
     """
     keys = cal.parse_fit([BOTH])
     truth = cal.with_values(timer_60, keys, [d_um * 1e-6, volume], source="truth")
-    t = np.arange(0.0, 300.0, 1.0)
+    t = np.arange(0.0, horizon, 1.0)
     twice = cal.with_values(timer_60, keys, [d_um * 1e-6, 2 * volume], source="twice")
     probe = cal.DataSet("t", "load_cell_trace", {"t_s": t, "load_cell_mass_kg": t}, TRACE)
     assert_allclose(

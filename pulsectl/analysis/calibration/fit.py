@@ -60,11 +60,21 @@ FAR_LOG = 0.5
 #: on the key there (a plateau: a volume the plant neither empties nor overfills at that size). The
 #: error analysis: a plateau that holds the truth has a profile minimum no higher than the cost at
 #: the truth, whose Δχ² from the optimum is about χ² of the p fitted keys; P(χ²₂ > 9) = 1.1 %, so
-#: a truth on the plateau is read as a one-sided bound in about 99 % of fits. Held at their fitted
+#: a truth on the plateau is read as a one-sided bound in about 99 % of fits. That holds where the
+#: model at the truth is the truth: drive edges known only to a logger's grid are profiled too
+#: (:data:`EDGE_PHASES`), else the plateau carries their misfit. Held at their fitted
 #: values instead (the conditional Δχ²), the others keep the optimum's compensation: a fit at the
 #: edge of the plateau (the hopper running empty for a second at the end of one idle, d_eff moved
 #: to match) then saw the plateau 10-135 above it and gave V a standard error 25-640 SE off.
 FAR_CHI2 = 9.0
+#: The phases (shares of a logger's interval, rising and falling edges apart) a plateau's profile
+#: tries for drive edges known only to the logger's grid (replayed mid-way, so within ±1/2). A
+#: timer on whole seconds puts every true edge on a sample, half an interval after the midpoint:
+#: replayed there, a hopper that ran empty for 0.1 s before the drive came on does not, and only a
+#: smaller V (overfilled, so emptier at the end of the idle) gave the trace's 0.14 kg step back,
+#: 16 above the plateau at 480 s. Steps of 1/2 (nine fits of the others): the profile's edges
+#: within 1/4 of the truth's.
+EDGE_PHASES = (-0.5, 0.0, 0.5)
 
 
 @dataclass
@@ -699,40 +709,70 @@ def _far_rise(obj, jac, x, i, step, free, bounds, weight, base) -> float:
 
     The others stay at their fitted values where the data still depend on key ``i`` there (a
     quadratic or kinked cost rises far more than :data:`FAR_CHI2` and the check is one evaluation);
-    where they do not (a plateau, :func:`_hardly_depend` of its Jacobian column), the others are
-    fitted again with key ``i`` held, so that the plateau's height is the profile's
-    (see :data:`FAR_CHI2`).
+    where they do not (a plateau, :func:`_hardly_depend` of its Jacobian column), the plateau's
+    height is a profile's: the other keys fitted again with key ``i`` held, at each phase of
+    :data:`EDGE_PHASES` of the drive edges known only to a logger's interval, the least kept
+    (see :data:`FAR_CHI2`). Its cost: one fit of the others per phase (9 with a logged drive).
     """
     xx = x.copy()
     xx[i] += step
-    lb, ub = bounds
     r = obj(xx) * weight
     held_rise = float(r @ r) - base
-    others = np.array([k for k in free if k != i], dtype=int)
-    if held_rise < FAR_CHI2 or others.size == 0:
+    if held_rise < FAR_CHI2:
         return held_rise
     column = jac(xx, [i])[:, i] * weight
     if not _hardly_depend(column[:, None])[0]:
         return held_rise
+    others = np.array([k for k in free if k != i], dtype=int)
+    logged = [ds for ds in obj.datasets if ds.edge_resolution_s is not None]
+    rises = [held_rise]
     obj.track = False  # a profile point is no point of the fit (Ctrl-C keeps the fit's best)
     try:
-
-        def full(xf: np.ndarray) -> np.ndarray:
-            out = xx.copy()
-            out[others] = xf
-            return out
-
-        fit = least_squares(
-            lambda xf: obj(full(xf)) * weight,
-            xx[others],
-            jac=lambda xf: jac(full(xf), others)[:, others] * weight[:, None],
-            bounds=(lb[others], ub[others]),
-            method="trf",
-            x_scale=FIRST_STEP_LOG,
-        )
+        # The others fitted again at each phase of the edges (the phase and the others interact:
+        # a later drive-off fills the hopper more, as a larger d_eff does, so one fit per phase).
+        for phase in itertools.product(EDGE_PHASES, repeat=2) if logged else [(0.0, 0.0)]:
+            _shift_edges(logged, phase)
+            fitted = _refit(obj, jac, xx, others, bounds, weight)
+            rises.append(_cost_at(obj, fitted, weight, logged, phase) - base)
     finally:
+        _shift_edges(logged, (0.0, 0.0))
         obj.track = True
-    return min(held_rise, 2.0 * float(fit.cost) - base)
+    return min(rises)
+
+
+def _refit(obj, jac, x, others: np.ndarray, bounds, weight) -> np.ndarray:
+    """``x`` with the keys ``others`` fitted again (inflated weights), the rest held; as is if none."""
+    if others.size == 0:
+        return x
+    lb, ub = bounds
+
+    def full(xf: np.ndarray) -> np.ndarray:
+        out = x.copy()
+        out[others] = xf
+        return out
+
+    fit = least_squares(
+        lambda xf: obj(full(xf)) * weight,
+        x[others],
+        jac=lambda xf: jac(full(xf), others)[:, others] * weight[:, None],
+        bounds=(lb[others], ub[others]),
+        method="trf",
+        x_scale=FIRST_STEP_LOG,
+    )
+    return full(fit.x)
+
+
+def _shift_edges(datasets, phase: tuple[float, float]) -> None:
+    """Every rising and every falling edge of ``datasets`` moved by its share of the logger's interval."""
+    for ds in datasets:
+        ds.edge_shift_s = (phase[0] * ds.edge_resolution_s, phase[1] * ds.edge_resolution_s)
+
+
+def _cost_at(obj, x, weight, datasets, phase) -> float:
+    """The inflated cost at ``x`` with the drive edges of ``datasets`` at ``phase``."""
+    _shift_edges(datasets, phase)
+    r = obj(x) * weight
+    return float(r @ r)
 
 
 def _profile_end(g: Callable[[float], float], guess: float) -> float:
