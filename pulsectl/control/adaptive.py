@@ -58,7 +58,10 @@ for good and names the sensor in :attr:`AdaptiveController.reason`.
   take out (its ṁ_II bound, the nominal's at +3 initial uncertainties) or rose, each beyond 10σ
   of the cells' noise (a step, a spike, a change of gain or noise); after the learning cycles the
   outflow rose above the learned one by twice the falling threshold, or the mass rose (a drift);
-  or the cells did not fall while the switch showed the volume discharging (stuck).
+  or the cells did not fall while the switch showed the volume discharging (stuck); or a weighing
+  of the volume (the drop from the switch's fall to empty, a learning cycle's) is not the
+  switch's mass ρ_b·V·Ψ_s that the nominal's spreads allow (a gain, an offset that scales: the
+  second, independent measurement of the cells, :meth:`AdaptiveController._weighing_implausible`).
 
 Whether the drive obeys (running after a stop, not at speed after a run) is not the controller's
 to judge: the loop's guard (:mod:`pulsectl.control.guard`) checks it for every mode.
@@ -92,6 +95,8 @@ MAX_SWITCH_EDGES = 4
 STEP_SIGMAS = 10.0
 #: This many samples in a row of one reading, from cells whose noise exceeds their resolution: stuck.
 FROZEN_SAMPLES = 10
+#: The relative error allowed one weighing of the switch's mass: 3× the 3 % σ given one weighing.
+WEIGHING_ERROR = 0.09
 #: Step of the predicted trajectories (s).
 _PREDICT_DT_S = 0.02
 
@@ -160,7 +165,9 @@ class NominalModel:
 
     ``frequency_table_hz`` and ``gap_flow_table_kg_s`` sample the nominal ṁ_I(f) from 0 to the
     running frequency (ascending); ``level_switches`` are the Ψ of the plant's switches, in the
-    order of the observation's ``switches``.
+    order of the observation's ``switches``. ``capacity_range`` is the range of the true volume's
+    capacity ρ_b·V that the nominal's spreads allow, as shares of ``capacity_kg`` (low, high); None
+    where the scenario gives no spreads (then 1 ± 3 ``initial_uncertainty``, at least 0).
     """
 
     frequency_hz: float
@@ -173,6 +180,7 @@ class NominalModel:
     level_switches: tuple[float, ...]
     mass_noise_kg: float = 0.0
     mass_resolution_kg: float = 0.0
+    capacity_range: tuple[float, float] | None = None
     # ∫ṁ_I,nom df from 0, on the table (for the mass over a linear ramp).
     _antiderivative: np.ndarray = field(init=False, repr=False, compare=False)
 
@@ -187,6 +195,11 @@ class NominalModel:
         if f.shape != g.shape or f.size < 2 or np.any(np.diff(f) <= 0.0):
             raise ControllerError(
                 "adaptive controller: the ṁ_I(f) table must be ascending, two points or more"
+            )
+        r = self.capacity_range
+        if r is not None and not (len(r) == 2 and 0.0 <= r[0] <= 1.0 <= r[1] and math.isfinite(r[1])):
+            raise ControllerError(
+                f"adaptive controller: the capacity range must be (low <= 1, high >= 1) shares, got {r!r}"
             )
         cum = np.concatenate([[0.0], np.cumsum(np.diff(f) * (g[1:] + g[:-1]) / 2.0)])
         object.__setattr__(self, "_antiderivative", cum)
@@ -578,6 +591,8 @@ class AdaptiveController:
             self.outlet_flow_kg_s = q2
             drop = q2 * (t_empty - t_fall) - self.alpha * (self._gap_mass - g_fall)
             if drop > 0.0:
+                if self._weighing_implausible(drop):
+                    return
                 self._anchors.append(drop)
                 self.switch_mass_kg = float(np.mean(self._anchors))
             self._falls_q2.append(q2)
@@ -741,6 +756,48 @@ class AdaptiveController:
             )
             return True
         return False
+
+    def weighing_bounds_kg(self) -> tuple[float, float]:
+        """The least and most a weighing of the switch's mass may give, kg (see below)."""
+        n, u = self.nominal, self.settings.initial_uncertainty
+        low, high = n.capacity_range or (max(1.0 - 3.0 * u, 0.0), 1.0 + 3.0 * u)
+        nominal = self.switch_psi * n.capacity_kg
+        slack = 3.0 * self._noise_kg()
+        return (
+            low * (1.0 - WEIGHING_ERROR) * nominal - slack,
+            high * (1.0 + WEIGHING_ERROR) * nominal + slack,
+        )
+
+    def _weighing_implausible(self, drop_kg: float) -> bool:
+        """A weighing of the switch's mass that no plant within the nominal's spreads gives: alarm.
+
+        The second measurement of the load cells, independent of the flows they also give: the
+        volume below the gap holds ρ_b·V·Ψ_s at the switch, a fact of geometry and of the powder's
+        bulk density, not of d_eff. The cells measure it as the drop from the switch's fall to the
+        volume's emptying (:meth:`_weigh`). Bound, derived: the true capacity ρ_b·V lies within
+        the nominal's :attr:`NominalModel.capacity_range` (from the scenario's [uncertainty] of
+        bulk_density and volume_below_gap: 1 ± 3σ of the product, σ = hypot of the two relative
+        spreads, and not below the draws' floor; a uniform's half-widths are hard limits), Ψ_s is
+        the switch's place (exact), and one weighing is within :data:`WEIGHING_ERROR` (3× the 3 %
+        σ the controller gives one weighing) and 3σ of the cells' noise of the truth. Outside:
+        the cells are off scale (a gain; an offset does not change a drop). Healthy truths drawn
+        from the same spreads raise it only beyond 3σ (normal) or never (uniform).
+
+        What it cannot see (issue 19's campaign): cells at half scale from the start on a plant
+        whose volume is known only to ±30 % (the uncertain rig A) weigh half the switch's mass,
+        which that spread still allows (0.1-1.9, the floor 0.25); a plant whose volume is known
+        better (a measured V, a spread of 10 %) sees it at the first weighing.
+        """
+        low, high = self.weighing_bounds_kg()
+        if low <= drop_kg <= high:
+            return False
+        self._alarm(
+            "load_cells_implausible",
+            f"load cells implausible: they weighed the volume up to the switch at {drop_kg:.2f} kg, where "
+            f"ρ_b·V·Ψ_s within the nominal's spreads is {max(low, 0.0):.2f}-{high:.2f} kg (a gain?); "
+            "drive stopped",
+        )
+        return True
 
     def _switch_implausible(self, now: float, mass: float, rise: bool, fall: bool, sampled: bool) -> bool:
         """The level switch against the model (see the module): alarm and True where it lies."""

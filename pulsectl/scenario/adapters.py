@@ -174,7 +174,42 @@ def nominal_model(scenario: Scenario) -> NominalModel:
         level_switches=tuple(sensors.level_switches),
         mass_noise_kg=sensors.mass_noise_kg,
         mass_resolution_kg=sensors.mass_resolution_kg,
+        capacity_range=capacity_range(scenario),
     )
+
+
+#: The spreads that move the volume's capacity ρ_b·V.
+_CAPACITY_SPREADS = ("bulk_density", "volume_below_gap")
+
+
+def capacity_range(scenario: Scenario) -> tuple[float, float] | None:
+    """The range of the true capacity ρ_b·V that ``[uncertainty]`` allows, as shares of the nominal.
+
+    A normal spread: 1 ± 3σ, σ the hypot of the relative spreads of bulk_density and
+    volume_below_gap (first order of the product), and not below the product of the draws'
+    floors; a uniform: the product of (1 ± half-width), each low end at least the floor. (1, 1)
+    where neither is spread (the capacity is known); None without an [uncertainty] section.
+    """
+    from pulsectl.scenario.settings import UNCERTAIN_PARAMETERS
+
+    u = scenario.uncertainty
+    if u is None:
+        return None
+    shares = []
+    for spread in u.spreads:
+        if spread.name not in _CAPACITY_SPREADS:
+            continue
+        p = UNCERTAIN_PARAMETERS[spread.name]
+        x0 = abs(float(getattr(getattr(scenario, p.section), p.nominal or p.field)))
+        shares.append(spread.spread if spread.relative else spread.spread / x0)
+    if not shares:
+        return (1.0, 1.0)
+    floor = u.floor ** len(shares)
+    if u.distribution == "uniform":
+        low = math.prod(max(1.0 - r, u.floor) for r in shares)
+        return (low, math.prod(1.0 + r for r in shares))
+    sigma = math.hypot(*shares)
+    return (min(max(1.0 - 3.0 * sigma, floor), 1.0), 1.0 + 3.0 * sigma)
 
 
 def make_adaptive_controller(scenario: Scenario) -> AdaptiveController:
