@@ -764,3 +764,37 @@ def test_one_forged_emcy_or_heartbeat_does_not_stop_the_master_and_a_real_fault_
     assert [c for _, c in bench.drive.fault_log] == [0x8130]
     assert master.stats()["stop_reason_name"] == "drive_fault" and "EMCY 0x8130" in master.reason
     assert bench.plant.frequency_hz == 0.0
+
+
+@pytest.mark.parametrize("status_timeout_s", [0.3, 2.0])
+def test_a_forged_heartbeat_between_the_first_two_after_the_boot_does_not_stop_the_master(
+    rig_a_160, status_timeout_s
+):
+    """The drive's heartbeat comes every half status timeout; the last one before the master's NMT
+    start says pre-operational, and the master had needed two heartbeats in a row to take the drive's
+    operational after the boot, i.e. up to the status timeout, as long as the fault mask after the
+    start. One forged "pre-operational" heartbeat between the first two real ones (found over
+    python-can-remote: tests/integration/test_faults_as_processes.py) kept the boot's pre-operational
+    until the mask ended and stopped the master. Now the state the master commanded (operational)
+    is taken from the drive's first heartbeat that says it; a change away from it still needs two.
+    """
+    scenario = with_schedule(rig_a_160, 30.0, 5.0, status_timeout_s=status_timeout_s)
+    hb = 0x700 + NODE_ID
+
+    def first_operational_heartbeat():
+        with simulated_bus_pair() as buses:
+            bench = Bench(scenario, buses).run(3.0 * status_timeout_s + 2.0)
+        booted = bench.master.first_run_s
+        return next(m.timestamp for m in bench.frames if m.arbitration_id == hb and m.data[0] == 0x05), booted
+
+    t_hb, t_booted = first_operational_heartbeat()
+    assert t_booted is not None and t_booted < t_hb + status_timeout_s / 2.0  # the window exists
+    with simulated_bus_pair() as buses:
+        bench = Bench(scenario, buses)
+        third = third_node(buses)
+        bench.at(t_hb + 0.013, lambda: third.send(forged(hb, bytes([0x7F]))))
+        bench.run(t_hb + 3.0 * status_timeout_s)
+        master = bench.master
+        assert master.stats()["stop_reason_name"] == "none", master.reason
+        assert master.drive_nmt_state == "OPERATIONAL"
+        assert bench.controller.phase == "operation" and bench.plant.frequency_hz == 25.0

@@ -104,6 +104,8 @@ SDO_TRIES = 2
 #: NMT states of the heartbeat (CiA 301).
 NMT_STATES = {0: "INITIALISING", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
 NMT_START, NMT_ENTER_PREOPERATIONAL = 0x01, 0x80
+#: The heartbeat's state byte for operational (CiA 301), the state NMT start asks for.
+NMT_OPERATIONAL = 0x05
 
 _OD = canopen.objectdictionary.import_od(eds_path())
 #: RPDO1 cycle of the master: the EDS's TPDO1 event timer (what the drive reports, it is told as often).
@@ -390,10 +392,17 @@ class Cia402Master(GuardedNode):
     def _on_drive_heartbeat(self, state: int) -> None:
         """canopen's heartbeat callback: the state the drive sent (not what the master last commanded).
 
-        Once booted, another state than the one held counts when the next heartbeat says it too.
+        Once booted, another state than the one held counts when the next heartbeat says it too;
+        but operational, the state the master's NMT start asked for, counts from the first
+        heartbeat that says it. (The last heartbeat before the start said pre-operational, and two
+        in a row after it take up to the status timeout, as long as the fault mask after the start:
+        one forged "pre-operational" between them kept the boot's state past the mask and stopped
+        the master. A forged "operational" delays a real change by one heartbeat at most, and a
+        drive out of operational sends no TPDO1, which the silence rule catches.)
         """
         held = self.drive_nmt_received
-        if not self._booted or held is None or state == held or state == self._nmt_heard:
+        commanded = state == NMT_OPERATIONAL and self._started_s is not None
+        if not self._booted or held is None or state == held or state == self._nmt_heard or commanded:
             self.drive_nmt_received, self._nmt_heard = state, None
         else:
             self._nmt_heard = state
