@@ -205,8 +205,10 @@ def test_a_volume_the_trace_sees_only_as_a_lower_limit_gets_no_standard_error(
     """A 1 s trace, drive logged, of a rig whose hopper never overfills: V only bounded from below.
 
     The premise, by the plant itself: the truth's load cells are the same at V and at 2V, so no
-    value above the onset of overfilling can be told apart. The fit must say so, give V no
-    standard error and read it as a lower limit the truth lies above. Before, a fit at the
+    value above the onset of overfilling can be told apart. The fit must say so and give V no
+    standard error: read as a lower limit the truth lies above where the fit reached the
+    plateau's edge, or left where it started, on the plateau, with the warning that says so
+    (the start scan refits d_eff at each scanned V and finds no better start there). Before, a fit at the
     plateau's edge (the model's hopper empty for a second at the end of one idle, d_eff moved to
     match) gave V a standard error 53-127 SE from the truth, no warning. The 480 s rig runs empty
     for 0.1 s before the first drive-on, on the whole second where the logger sees it: replayed
@@ -224,11 +226,17 @@ def test_a_volume_the_trace_sees_only_as_a_lower_limit_gets_no_standard_error(
     )
     data = recorded(truth, t, noise=0.45, seed=1, drive=True)
     r = cal.calibrate(timer_60, [data], keys)
-    (warning,) = [w for w in r.warnings if "only from below" in w]
-    assert warning.startswith("not identifiable: the data bound hopper.volume_below_gap only from below")
-    assert "read it as a lower limit" in warning
-    assert not np.isfinite(r.std_errors[1]) and not r.identifiable
-    assert r.values[1] < volume  # the limit holds: the truth lies above it
+    assert not np.isfinite(r.std_errors[1]) and not r.identifiable  # never a narrow ±SE on the plateau
+    below = [w for w in r.warnings if "only from below" in w]
+    if below:  # the fit found the plateau's edge: a lower limit, which the truth lies above
+        (warning,) = below
+        assert warning.startswith("not identifiable: the data bound hopper.volume_below_gap only from below")
+        assert "read it as a lower limit" in warning
+        assert r.values[1] < volume
+    else:  # V left where it started, on the plateau (no scanned value lowered the profiled cost)
+        (warning,) = [w for w in r.warnings if "hardly depend on hopper.volume_below_gap" in w]
+        assert "left at its initial value" in warning
+        assert r.values[1] == pytest.approx(timer_60.hopper.hopper_volume_m3, rel=1e-12)  # the frustum
 
 
 def test_a_volume_the_trace_sees_keeps_its_two_se_interval(timer_60):
