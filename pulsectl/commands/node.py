@@ -68,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         raise OptionError(f"{where}: {plant_faults[0].target} is the plant's; give it to pulsectl plant")
     scenario = with_plant_faults(scenario, plant_faults, where)
     profile, options = chosen(args, args.node)
+    import_deferred_libraries()
     # The bus first: a bus that cannot be opened leaves no --can-log file behind (an empty log
     # would read as a recording of nothing).
     bus = open_bus(args)
@@ -114,6 +115,21 @@ def run(args: argparse.Namespace) -> int:
 
 #: Alarms after which the controller keeps pulsing: reported, no safe stop.
 _PULSING_ALARMS = frozenset({"none", "discharge_falling"})
+
+
+def import_deferred_libraries() -> None:
+    """Import now what the model imports on first use (scipy's root finder, interpolator, integrator).
+
+    ``pulsectl design`` starts fast because plant_model defers scipy to the functions that call it;
+    a node on a real bus must not meet that first import mid-run. The plant's event times are roots
+    (brentq): its first one imported scipy.optimize during the run, which under load took longer
+    than the peer's 1 s sensor timeout, and the adaptive controller stopped on stale sensors (the
+    two-process test of the adaptive mode). A node pays it before its bus opens, where nothing is
+    timed yet.
+    """
+    import scipy.integrate
+    import scipy.interpolate
+    import scipy.optimize  # noqa: F401
 
 
 def fault_stop(stats: dict) -> str | None:

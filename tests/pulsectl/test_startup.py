@@ -112,3 +112,32 @@ def test_a_scenario_in_units_outside_the_table_imports_pint_and_designs_rig_a_th
     assert len(ours) > 20 and theirs.keys() == ours.keys()
     for key, value in ours.items():
         assert_close(theirs[key], value, ROUNDOFF, key)
+
+
+_NODE_CHILD = """
+import sys
+import pulsectl.commands.node as node
+from pulsectl.cli import main
+
+def open_bus(args):  # the node's bus opens: what has it imported by then?
+    print(sorted(m for m in ("scipy.optimize", "scipy.interpolate", "scipy.integrate") if m in sys.modules))
+    raise SystemExit(0)
+
+node.open_bus = open_bus
+main(sys.argv[1:])
+"""
+
+
+@pytest.mark.parametrize("node", ["plant", "controller"])
+def test_a_node_imports_what_the_model_defers_before_its_bus_opens(node):
+    """A real-time node must not stall mid-run on scipy's first import (the plant's event times are
+    brentq roots; under load the import outlasted the peer's 1 s timeout): it is done before the bus."""
+    done = subprocess.run(
+        [sys.executable, "-c", _NODE_CHILD, node, "scenarios/rig_a_gap160.toml", "-i", "virtual"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    deferred = "['scipy.integrate', 'scipy.interpolate', 'scipy.optimize']"
+    assert done.stdout.strip().splitlines()[-1] == deferred, done.stdout + done.stderr
