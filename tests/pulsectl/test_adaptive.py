@@ -7,16 +7,15 @@ noise, 0.1 kg resolution, one switch at Ψ = 0.4); the plant from a truth that d
 
 from __future__ import annotations
 
-import importlib.util
 import inspect
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import simpy
+from benchmark_modules import load_benchmark
 
 from plant_model.plant import HopperPlant
 from pulsectl.canbus.codec import MessageCodec
@@ -34,20 +33,7 @@ from pulsectl.simulation.run import Simulation
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location(
-        "_bench_adaptive", ROOT / "benchmarks" / "bench_adaptive.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    return module
-
-
-bench = _bench()
+bench = load_benchmark("bench_adaptive")
 HORIZON_S = 1500.0
 
 

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
+from benchmark_modules import load_benchmark
 
 from pulsectl.cli import build_parser, main
 
@@ -28,16 +27,7 @@ def commands() -> dict[str, argparse.ArgumentParser]:
 
 
 def benchmark_parser(path: Path) -> argparse.ArgumentParser:
-    sys.path.insert(0, str(path.parent))  # the scripts import benchmarks/_goals.py as run from there
-    try:
-        spec = importlib.util.spec_from_file_location(f"_bench_{path.stem}", path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = module  # its dataclasses look their module up there
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(path.parent))
-        sys.modules.pop(spec.name, None)
-    return module.build_parser()
+    return load_benchmark(path.stem).build_parser()
 
 
 def assert_defaults_shown(parser: argparse.ArgumentParser) -> int:

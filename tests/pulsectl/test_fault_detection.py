@@ -22,12 +22,11 @@ controller: there the bound is on the detection, the loop's guard's stop bound a
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import pytest
+from benchmark_modules import load_benchmark
 
 from pulsectl.analysis.truths import draw_truths, truth_values
 from pulsectl.control.guard import GuardSettings
@@ -36,18 +35,7 @@ from pulsectl.scenario.load import apply_overrides, load_scenario
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("_bench_faults", ROOT / "benchmarks" / "bench_faults.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    return module
-
-
-bench = _bench()
+bench = load_benchmark("bench_faults")
 HORIZON_S = 900.0
 RAMP_DOWN_S = 3.0
 SAMPLE_S = 1.0

@@ -13,13 +13,12 @@ cells 0.5 kg noise, one switch at Ψ = 0.4), in simulated time, in process.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from benchmark_modules import load_benchmark
 
 from pulsectl.analysis.truths import draw_truths, truth_values
 from pulsectl.control.adaptive import WEIGHING_ERROR, AdaptiveController, NominalModel
@@ -30,18 +29,7 @@ ROOT = Path(__file__).resolve().parents[2]
 HORIZON_S = 900.0
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("_bench_faults_w", ROOT / "benchmarks" / "bench_faults.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    return module
-
-
-bench = _bench()
+bench = load_benchmark("bench_faults")
 
 
 def truths(scenario, n):
